@@ -1,0 +1,99 @@
+"""Command line: ``lightcuts render SCENE.xml -o out.exr [--spp N] [-D key=value ...]``.
+
+Renders with the scene's own integrator (the shipped scenes default to ``lightcuts``), writes
+the image (EXR with every film channel; a PNG preview with ``--png`` or a ``.png`` output) and
+prints a one-line summary.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+
+def _parse_defines(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"lightcuts: -D expects key=value, got {item!r}")
+        out[key] = value
+    return out
+
+
+def load_scene(path: str, defines: dict[str, str]):
+    import lightcuts
+
+    return lightcuts.load_file(path, **defines)
+
+
+def write_outputs(film, out: str, png: bool) -> list[str]:
+    import mitsuba as mi
+
+    bitmap = film.bitmap()
+    written = []
+    root, ext = os.path.splitext(out)
+    if ext.lower() == ".png":
+        png, out = True, None
+    if out:
+        bitmap.write(out)
+        written.append(out)
+    if png:
+        rgb = dict(bitmap.split()).get("<root>", bitmap) if bitmap.channel_count() > 3 else bitmap
+        preview = rgb.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
+        preview.write(root + ".png")
+        written.append(root + ".png")
+    return written
+
+
+def summary(scene, seconds: float) -> str:
+    film = scene.sensors()[0].film()
+    size = film.crop_size()
+    parts = [f"{size[0]}x{size[1]}"]
+    stats = getattr(scene.integrator(), "stats", None) or {}
+    if "lights" in stats:
+        parts.append("lights " + ", ".join(f"{k} {v}" for k, v in stats["lights"].items()))
+        parts.append(f"shadow rays {stats['shadow_rays']:,} ({stats['mean_shadow_rays']:.1f}/sample)")
+    if "mean_cut_size" in stats:
+        parts.append(f"cut mean {stats['mean_cut_size']:.1f} max {stats['max_cut_size']}")
+    if "build_seconds" in stats:
+        parts.append(f"build {stats['build_seconds']:.2f} s")
+    parts.append(f"{seconds:.2f} s")
+    return ", ".join(parts)
+
+
+def cmd_render(args) -> int:
+    import lightcuts
+
+    scene = load_scene(args.scene, _parse_defines(args.define))
+    t = time.perf_counter()
+    lightcuts.render(scene, spp=args.spp or 0, seed=args.seed)
+    seconds = time.perf_counter() - t
+    written = write_outputs(scene.sensors()[0].film(), args.output, args.png)
+    print(f"{', '.join(written)}: {summary(scene, seconds)}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="lightcuts", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("render", help="render a Mitsuba XML scene")
+    r.add_argument("scene")
+    r.add_argument("-o", "--output", default="out.exr", help="output EXR (or .png)")
+    r.add_argument("--spp", type=int, default=0, help="samples per pixel (default: the scene's)")
+    r.add_argument("--seed", type=int, default=0, help="sampler seed")
+    r.add_argument("--png", action="store_true", help="also write a PNG preview")
+    r.add_argument("-D", dest="define", action="append", default=[], metavar="KEY=VALUE",
+                   help="scene parameter override, like mitsuba -D")
+    r.set_defaults(func=cmd_render)
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
+        print(f"lightcuts: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

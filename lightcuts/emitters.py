@@ -1,0 +1,195 @@
+"""Turning a Mitsuba scene's emitters into a point-light set (system.md §3, thesis A.1–A.2).
+
+- ``point`` → OMNI, ``spot`` → SPOT (Mitsuba's falloff), ``directional`` → DIRECTIONAL.
+- Every area emitter, whatever its shape → COSINE point lights, sampled uniformly by area over
+  all area emitters together. Emitters receive a stratified share of the ``area_samples``
+  (proportional to area); inside one emitter the samples follow a randomly shifted rank-1
+  lattice through ``shape.sample_position`` (uniform by area, triangles ∝ area for meshes).
+  Each light carries radiance(sample) × total area / N, so textures are kept.
+- ``envmap`` / ``constant`` → DIRECTIONAL lights on a stratified (jittered Fibonacci) sphere:
+  every light covers 4π/N sr and carries radiance(direction) × 4π/N.
+
+The same ``seed`` gives the same set bit for bit: all random numbers come from numpy's
+seeded generator on the host.
+"""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .lights import Kind, LightSet, PointLights
+
+SUPPORTED = ("PointLight", "SpotLight", "DirectionalEmitter", "AreaLight",
+             "EnvironmentMapEmitter", "ConstantBackgroundEmitter")
+
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+_PLASTIC = 1.324717957244746  # generalised golden ratio for the 2D R2 lattice
+_R2 = (1.0 / _PLASTIC, 1.0 / _PLASTIC**2)
+
+
+def _uniform_value(params, key: str, name: str) -> np.ndarray:
+    if key not in params:
+        raise ValueError(f"emitter {name}: only a constant '{key.split('.')[0]}' is supported "
+                         "(textured delta lights are not)")
+    return np.array(params[key], dtype=np.float64).reshape(-1)[:3] * np.ones(3)
+
+
+def _to_world_vector(params, v) -> np.ndarray:
+    t = params["to_world"]
+    m = np.array(t.matrix, dtype=np.float64).reshape(4, 4)
+    d = m[:3, :3] @ np.asarray(v, np.float64)
+    norm = np.linalg.norm(d)
+    if not (np.isfinite(norm) and norm > 0):
+        raise ValueError(f"emitter transform is degenerate (to_world maps {v} to {d})")
+    return d / norm
+
+
+def _to_world_point(params) -> np.ndarray:
+    m = np.array(params["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+    return m[:3, 3].copy()
+
+
+def _check_finite(name: str, values: np.ndarray) -> None:
+    bad = ~np.isfinite(values) | (values < 0)
+    if bad.any():
+        raise ValueError(f"emitter {name}: {int(bad.any(axis=-1).sum())} samples have NaN, "
+                         "infinite or negative radiance; fix the emitter's data")
+
+
+def validate_counts(area_samples: int, env_samples: int) -> None:
+    for key, v in (("area_samples", area_samples), ("env_samples", env_samples)):
+        if not isinstance(v, (int, np.integer)) or v < 1 or v > 1 << 26:
+            raise ValueError(f"{key}={v!r}: must be an integer in [1, {1 << 26}]")
+
+
+def light_set_from_scene(scene: mi.Scene, area_samples: int = 16384, env_samples: int = 16384,
+                         seed: int = 0) -> LightSet:
+    """The point-light set of ``scene`` (see module doc)."""
+    validate_counts(area_samples, env_samples)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x1C]))
+    emitters = list(scene.emitters())
+    if not emitters:
+        raise ValueError("the scene has no emitters: nothing to light it with")
+
+    labels, parts = [], {}
+    areas, env = [], None
+    for index, e in enumerate(emitters):
+        cls = e.class_name()
+        label = f"{cls}[{index}]"
+        labels.append(label)
+        if cls not in SUPPORTED:
+            raise ValueError(f"emitter {label} (Mitsuba class {cls}) is not supported by lightcuts; "
+                             f"supported: point, spot, directional, area, envmap, constant")
+        params = mi.traverse(e)
+        if cls == "PointLight":
+            i = _uniform_value(params, "intensity.value", label)
+            p = np.array(params["position"], np.float64).reshape(-1)
+            parts.setdefault(Kind.OMNI, []).append(
+                PointLights.from_numpy(Kind.OMNI, p[None], i[None], emitter=[index]))
+        elif cls == "SpotLight":
+            if "texture.data" in params:
+                raise ValueError(f"emitter {label}: textured spot lights are not supported")
+            i = _uniform_value(params, "intensity.value", label)
+            cutoff = math.radians(float(params["cutoff_angle"][0]))
+            beam = math.radians(float(params["beam_width"][0]))
+            parts.setdefault(Kind.SPOT, []).append(PointLights.from_numpy(
+                Kind.SPOT, _to_world_point(params)[None], i[None],
+                _to_world_vector(params, [0, 0, 1])[None], [index],
+                cos_beam=[math.cos(beam)], cutoff=[cutoff]))
+        elif cls == "DirectionalEmitter":
+            e_irr = _uniform_value(params, "irradiance.value", label)
+            towards = -_to_world_vector(params, [0, 0, 1])
+            parts.setdefault(Kind.DIRECTIONAL, []).append(
+                PointLights.from_numpy(Kind.DIRECTIONAL, towards[None], e_irr[None],
+                                       emitter=[index]))
+        elif cls == "AreaLight":
+            areas.append((index, e, float(e.get_shape().surface_area()[0])))
+        else:
+            env = (index, e)
+
+    if areas:
+        parts.setdefault(Kind.COSINE, []).append(
+            _sample_area_lights(areas, area_samples, rng, labels))
+    if env is not None:
+        parts.setdefault(Kind.DIRECTIONAL, []).append(
+            _sample_environment(*env, env_samples, rng, labels[env[0]]))
+
+    groups = {k: (v[0] if len(v) == 1 else PointLights.concat(v)) for k, v in sorted(parts.items())}
+    return LightSet(groups, labels, _scene_bbox(scene, groups))
+
+
+def _host_colors(c, n: int) -> np.ndarray:
+    """(n, 3) float64 copy of a Color3f (a constant emitter evaluates to width 1)."""
+    return np.broadcast_to(np.array(c, dtype=np.float64).reshape(3, -1).T, (n, 3)).copy()
+
+
+def _lattice(n: int, rng: np.random.Generator) -> np.ndarray:
+    """n points of the R2 rank-1 lattice with a random (Cranley–Patterson) shift, in [0,1)²."""
+    i = np.arange(n, dtype=np.float64)[:, None]
+    u = np.mod(rng.random(2)[None, :] + i * np.array(_R2)[None, :], 1.0)
+    return np.minimum(u, np.nextafter(1.0, 0.0)).astype(np.float32)
+
+
+def _sample_area_lights(areas, n: int, rng, labels) -> PointLights:
+    total_area = sum(a for _, _, a in areas)
+    if not total_area > 0:
+        raise ValueError("area emitters have zero total surface area")
+    cdf = np.cumsum([a for _, _, a in areas]) / total_area
+    strata = (np.arange(n) + rng.random(n)) / n
+    counts = np.bincount(np.minimum(np.searchsorted(cdf, strata, side="right"), len(areas) - 1),
+                         minlength=len(areas))
+    pos, nrm, rad, src = [], [], [], []
+    for (index, e, _), count in zip(areas, counts):
+        if count == 0:
+            continue
+        u = _lattice(int(count), rng)
+        ps = e.get_shape().sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
+        si = dr.zeros(mi.SurfaceInteraction3f, int(count))
+        si.p, si.n, si.uv = ps.p, ps.n, ps.uv
+        si.sh_frame = mi.Frame3f(ps.n)
+        si.wi = mi.Vector3f(0, 0, 1)
+        radiance = _host_colors(e.eval(si), int(count))
+        _check_finite(labels[index], radiance)
+        pos.append(np.array(ps.p, np.float32).reshape(3, -1).T)
+        nrm.append(np.array(ps.n, np.float32).reshape(3, -1).T)
+        rad.append(radiance * (total_area / n))
+        src.append(np.full(int(count), index, np.uint32))
+    return PointLights.from_numpy(Kind.COSINE, np.concatenate(pos), np.concatenate(rad),
+                                  np.concatenate(nrm), np.concatenate(src))
+
+
+def sphere_directions(n: int, rng: np.random.Generator) -> np.ndarray:
+    """n unit vectors, each the centre of an equal-area (4π/n) stratum: jittered in z,
+    golden-ratio spaced in φ with a random rotation."""
+    i = np.arange(n, dtype=np.float64)
+    z = 1.0 - 2.0 * (i + rng.random(n)) / n
+    phi = 2.0 * np.pi * np.mod(i * _GOLDEN + rng.random(), 1.0)
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def _sample_environment(index: int, e, n: int, rng, label: str) -> PointLights:
+    d = sphere_directions(n, rng)
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.wi = -mi.Vector3f(*(mi.Float(d[:, k].astype(np.float32)) for k in range(3)))
+    radiance = _host_colors(e.eval(si), n)
+    _check_finite(label, radiance)
+    return PointLights.from_numpy(Kind.DIRECTIONAL, d, radiance * (4.0 * np.pi / n),
+                                  emitter=np.full(n, index, np.uint32))
+
+
+def _scene_bbox(scene, groups) -> tuple[np.ndarray, np.ndarray]:
+    bb = scene.bbox()
+    lo, hi = np.array(bb.min, np.float64).reshape(3), np.array(bb.max, np.float64).reshape(3)
+    if not np.all(np.isfinite(lo)) or not np.all(lo <= hi):
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for kind, g in groups.items():
+        if kind != Kind.DIRECTIONAL:
+            p = g.numpy()["position"]
+            lo, hi = np.minimum(lo, p.min(0)), np.maximum(hi, p.max(0))
+    if not np.all(np.isfinite(lo)):
+        lo, hi = -np.ones(3), np.ones(3)
+    return lo, hi

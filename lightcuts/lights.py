@@ -1,0 +1,116 @@
+"""Point-light sets: the structure-of-arrays every integrator works on (system.md §2, §3).
+
+All lights of one *kind* live in one :class:`PointLights` group of Dr.Jit arrays (never one
+Mitsuba emitter object per light: Mitsuba's kernels grow with the number of emitters). Groups
+are kept apart so that each kind gets its own light tree and a kernel only contains the
+geometric term of the kinds a scene really has.
+
+Conventions
+- ``position``: the light's position; for DIRECTIONAL lights the unit direction *towards* the
+  light (so that directional lights cluster as points on the unit sphere).
+- ``axis``: unit emission axis (COSINE, ORIENTED, SPOT); unused otherwise.
+- ``intensity``: RGB radiant intensity (W/sr) at the axis; irradiance for DIRECTIONAL lights.
+- SPOT lights also carry ``cos_beam`` (full intensity inside) and ``cutoff`` (radians, zero
+  outside); the falloff between is linear in the angle, exactly as Mitsuba's ``spot``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from enum import IntEnum
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+
+class Kind(IntEnum):
+    OMNI = 0
+    ORIENTED = 1  # uniform over the front hemisphere
+    COSINE = 2  # cosine-weighted: area-light samples and VPLs
+    SPOT = 3
+    DIRECTIONAL = 4
+
+    @property
+    def has_axis(self) -> bool:
+        return self in (Kind.ORIENTED, Kind.COSINE, Kind.SPOT)
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+
+@dataclasses.dataclass
+class PointLights:
+    """One kind of point light, as Dr.Jit arrays of equal length."""
+
+    kind: Kind
+    position: mi.Point3f
+    axis: mi.Vector3f
+    intensity: mi.Color3f
+    emitter: mi.UInt32  # index into LightSet.emitters
+    cos_beam: mi.Float | None = None  # SPOT only
+    cutoff: mi.Float | None = None  # SPOT only
+
+    def __len__(self) -> int:
+        return dr.width(self.intensity)
+
+    def numpy(self) -> dict[str, np.ndarray]:
+        """Host copies (for tree building and tests)."""
+        out = {
+            "position": np.array(self.position, dtype=np.float32).reshape(3, -1).T,
+            "axis": np.array(self.axis, dtype=np.float32).reshape(3, -1).T,
+            "intensity": np.array(self.intensity, dtype=np.float32).reshape(3, -1).T,
+            "emitter": np.array(self.emitter, dtype=np.uint32),
+        }
+        if self.kind == Kind.SPOT:
+            out["cos_beam"] = np.array(self.cos_beam, dtype=np.float32)
+            out["cutoff"] = np.array(self.cutoff, dtype=np.float32)
+        return out
+
+    @classmethod
+    def from_numpy(cls, kind: Kind, position, intensity, axis=None, emitter=None,
+                   cos_beam=None, cutoff=None) -> "PointLights":
+        position = np.asarray(position, dtype=np.float32).reshape(-1, 3)
+        n = len(position)
+        axis = np.zeros((n, 3), np.float32) if axis is None else np.asarray(axis, np.float32)
+        emitter = np.zeros(n, np.uint32) if emitter is None else np.asarray(emitter, np.uint32)
+        intensity = np.asarray(intensity, dtype=np.float32).reshape(-1, 3)
+        spot = {}
+        if kind == Kind.SPOT:
+            spot = {"cos_beam": mi.Float(np.asarray(cos_beam, np.float32)),
+                    "cutoff": mi.Float(np.asarray(cutoff, np.float32))}
+        return cls(kind, _vec(mi.Point3f, position), _vec(mi.Vector3f, axis),
+                   _vec(mi.Color3f, intensity), mi.UInt32(emitter), **spot)
+
+    @staticmethod
+    def concat(groups: list["PointLights"]) -> "PointLights":
+        """Concatenates groups of one kind (host round trip: only done at set-up)."""
+        kind = groups[0].kind
+        arrays = [g.numpy() for g in groups]
+        cat = {k: np.concatenate([a[k] for a in arrays]) for k in arrays[0]}
+        return PointLights.from_numpy(kind, cat["position"], cat["intensity"], cat["axis"],
+                                      cat["emitter"], cat.get("cos_beam"), cat.get("cutoff"))
+
+
+def _vec(cls, a: np.ndarray):
+    return cls(*(mi.Float(np.ascontiguousarray(a[:, i])) for i in range(3)))
+
+
+@dataclasses.dataclass
+class LightSet:
+    """All point lights of a scene, grouped by kind, plus where they came from."""
+
+    groups: dict[Kind, PointLights]
+    emitters: list[str]  # a label per source emitter ("AreaLight[3]", ...)
+    scene_bbox: tuple[np.ndarray, np.ndarray]
+
+    def counts(self) -> dict[str, int]:
+        return {k.label: len(g) for k, g in self.groups.items()}
+
+    def __len__(self) -> int:
+        return sum(len(g) for g in self.groups.values())
+
+    @property
+    def scene_diagonal(self) -> float:
+        lo, hi = self.scene_bbox
+        return float(np.linalg.norm(hi - lo))

@@ -1,0 +1,80 @@
+"""Reading and validating plugin parameters at scene load.
+
+Every parameter is checked when the scene loads; the error names the parameter, its value and
+the allowed range, and an unknown parameter name (a typo) is an error instead of being ignored.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+
+class Params:
+    """Typed, range-checked access to a ``mi.Properties`` for one plugin."""
+
+    def __init__(self, props, plugin: str):
+        self.props = props
+        self.plugin = plugin
+        self.known: set[str] = set()
+
+    def _raw(self, name: str, default: Any) -> Any:
+        self.known.add(name)
+        return self.props.get(name, default) if name in self.props else default
+
+    def _fail(self, name: str, value: Any, allowed: str) -> None:
+        raise ValueError(f"{self.plugin}: parameter '{name}' = {value!r} is invalid; "
+                         f"allowed: {allowed}")
+
+    def int(self, name: str, default: int, lo: int | None = None, hi: int | None = None) -> int:
+        v = self._raw(name, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            if isinstance(v, float) and v.is_integer():
+                v = int(v)
+            else:
+                self._fail(name, v, "an integer")
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            self._fail(name, v, _range(lo, hi))
+        return v
+
+    def float(self, name: str, default: float, lo: float | None = None,
+              hi: float | None = None, lo_open: bool = False) -> float:
+        v = self._raw(name, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self._fail(name, v, "a number")
+        v = float(v)
+        if not math.isfinite(v) or (lo is not None and (v < lo or (lo_open and v == lo))) \
+                or (hi is not None and v > hi):
+            self._fail(name, v, _range(lo, hi, lo_open))
+        return v
+
+    def bool(self, name: str, default: bool) -> bool:
+        v = self._raw(name, default)
+        if not isinstance(v, bool):
+            self._fail(name, v, "true or false")
+        return v
+
+    def choice(self, name: str, default: str, choices: tuple[str, ...]) -> str:
+        v = self._raw(name, default)
+        if v not in choices:
+            self._fail(name, v, " | ".join(choices))
+        return v
+
+    def string(self, name: str, default: str) -> str:
+        v = self._raw(name, default)
+        if not isinstance(v, str):
+            self._fail(name, v, "a string")
+        return v
+
+    def check_unknown(self) -> None:
+        unknown = sorted(set(self.props.keys()) - self.known - {"type", "id"})
+        if unknown:
+            raise ValueError(f"{self.plugin}: unknown parameter(s) {', '.join(unknown)}; "
+                             f"known: {', '.join(sorted(self.known))}")
+
+
+def _range(lo, hi, lo_open=False) -> str:
+    if lo is not None and hi is not None:
+        return f"{'(' if lo_open else '['}{lo}, {hi}]"
+    if lo is not None:
+        return f"{'>' if lo_open else '>='} {lo}"
+    return f"<= {hi}"

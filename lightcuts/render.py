@@ -1,0 +1,201 @@
+"""The batched render loop shared by every many-light integrator.
+
+For each batch of pixels (``batch_size`` samples per kernel launch, which bounds memory):
+primary rays exactly as Mitsuba's own integrators sample them (a single-batch render uses the
+same sample positions as ``mi.render`` with Mitsuba's integrators, which makes per-pixel
+comparisons against ``direct`` meaningful), the emission seen by the camera (``hide_emitters``),
+specular chains followed through delta BSDFs up to ``max_depth`` (system.md §2: mirror and
+refraction are handled by recursion before refinement), then the integrator's
+:meth:`ManyLightIntegrator.shade` at the first non-delta hit. Per-pixel statistics become film
+AOV channels, totals go to ``integrator.stats``.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import drjit as dr
+import mitsuba as mi
+from tqdm import tqdm
+
+from .emitters import light_set_from_scene
+from .params import Params
+
+
+class ManyLightIntegrator(mi.SamplingIntegrator):
+    """Base class: parameter parsing, light-set construction and the render loop.
+
+    Subclasses set ``PLUGIN``, extend :meth:`parse` and implement :meth:`shade`.
+    """
+
+    PLUGIN = "many-light"
+    #: names of the per-pixel statistics :meth:`shade` returns, in order
+    STATS_AOVS: tuple[str, ...] = ("shadow_rays",)
+
+    def __init__(self, props):
+        super().__init__(props)
+        p = Params(props, self.PLUGIN)
+        self.parse(p)
+        p.check_unknown()
+        self.stats: dict = {}
+        self._lights_key = None
+        self._lights = None
+
+    def parse(self, p: Params) -> None:
+        self.area_samples = p.int("area_samples", 16384, 1, 1 << 26)
+        self.env_samples = p.int("env_samples", 16384, 1, 1 << 26)
+        self.seed = p.int("seed", 0, 0, 2**32 - 1)
+        self.hide_emitters = p.bool("hide_emitters", False)
+        self.max_depth = p.int("max_depth", 8, 1, 64)
+        self.collect_stats = p.bool("stats", False)
+        self.batch_size = p.int("batch_size", 1 << 20, 1, 1 << 28)
+        self.progress = p.bool("progress", sys.stderr.isatty())
+        # Mitsuba's SamplingIntegrator reads these itself.
+        p.known.update({"samples_per_pass", "timeout"})
+
+    # -- light set -------------------------------------------------------------------------
+    def light_set(self, scene):
+        """The scene's point lights, built once per scene and parameter set."""
+        key = (id(scene), self.area_samples, self.env_samples, self.seed)
+        if self._lights_key != key:
+            self._lights = light_set_from_scene(scene, self.area_samples, self.env_samples,
+                                                self.seed)
+            self._lights_key = key
+            self.prepare_lights(scene, self._lights)
+        return self._lights
+
+    def prepare_lights(self, scene, lights) -> None:
+        """Hook for per-scene set-up after the light set is built (light trees, ...)."""
+
+    def invalidate(self) -> None:
+        """Forget cached lights (call after the scene's emitters or geometry changed)."""
+        self._lights_key = None
+
+    # -- Mitsuba interface -------------------------------------------------------------------
+    def aov_names(self):
+        return list(self.STATS_AOVS) if self.collect_stats else []
+
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        raise RuntimeError(f"{self.PLUGIN}: render with mi.render(scene) (the integrator drives "
+                           "its own batched render loop)")
+
+    def shade(self, scene, si, bsdf, active):
+        """Radiance reflected at ``si`` from the light set, and the per-lane statistics
+        named in STATS_AOVS (as Floats)."""
+        raise NotImplementedError
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        t0 = time.perf_counter()
+        lights = self.light_set(scene)
+        build_seconds = time.perf_counter() - t0
+
+        film = sensor.film()
+        sampler = sensor.sampler().clone()
+        if spp:
+            sampler.set_sample_count(spp)
+        spp = sampler.sample_count()
+        sampler.set_samples_per_wavefront(spp)
+        film.prepare(self.aov_names())
+        block = film.create_block()
+        block.set_coalesce(block.coalesce() and spp >= 4)
+
+        size = film.crop_size()
+        n_pixels = int(size[0]) * int(size[1])
+        pixels_per_batch = max(1, self.batch_size // spp)
+        starts = range(0, n_pixels, pixels_per_batch)
+        totals = {name: 0.0 for name in self.STATS_AOVS}
+        t1 = time.perf_counter()
+        bar = tqdm(total=n_pixels, unit="px", delay=3.0, leave=False,
+                   desc=self.PLUGIN, disable=not self.progress)
+        for b, start in enumerate(starts):
+            count = min(pixels_per_batch, n_pixels - start)
+            # Batch 0 is seeded like Mitsuba's single-pass render.
+            sampler.seed(seed if b == 0 else mi.sample_tea_32(seed, b)[0], count * spp)
+            stats = self._render_batch(scene, sensor, sampler, block, start, count, spp)
+            dr.eval(block.tensor(), *stats)
+            for name, s in zip(self.STATS_AOVS, stats):
+                totals[name] += float(dr.sum(mi.Float64(s))[0])
+            bar.update(count)
+        bar.close()
+        film.put_block(block)
+        image = film.develop() if develop else None
+        if develop:
+            dr.eval(image)
+        render_seconds = time.perf_counter() - t1
+        self.stats = self.summarize(lights, totals, n_pixels * spp,
+                                    build_seconds=build_seconds, render_seconds=render_seconds)
+        return image
+
+    def summarize(self, lights, totals, n_samples, **times) -> dict:
+        return {"lights": lights.counts(), "total_lights": len(lights),
+                "shadow_rays": int(totals["shadow_rays"]),
+                "mean_shadow_rays": totals["shadow_rays"] / max(n_samples, 1), **times}
+
+    def _render_batch(self, scene, sensor, sampler, block, start, count, spp):
+        film = sensor.film()
+        size = film.crop_size()
+        idx = dr.arange(mi.UInt32, count * spp)
+        idx = idx // dr.opaque(mi.UInt32, spp) + dr.opaque(mi.UInt32, start)
+        pos = mi.Vector2u(idx % size[0], idx // size[0])
+        pos_f = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset()) + sampler.next_2d()
+        scale = dr.rcp(mi.ScalarVector2f(size))
+        offset = -mi.ScalarVector2f(film.crop_offset()) * scale
+        aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
+        t = sensor.shutter_open()
+        if sensor.shutter_open_time() > 0:
+            t += sampler.next_1d() * sensor.shutter_open_time()
+        wavelength = sampler.next_1d() if mi.is_spectral else 0.0
+        ray, weight = sensor.sample_ray_differential(t, wavelength, dr.fma(pos_f, scale, offset),
+                                                     aperture)
+        L, stats = self.radiance(scene, sampler, mi.Ray3f(ray))
+        splat = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset()) \
+            if film.rfilter().is_box_filter() else pos_f
+        channels = [c for c in (L * weight)]
+        if mi.has_flag(film.flags(), mi.FilmFlags.Alpha):
+            channels.append(mi.Float(1.0))
+        block.put(splat, channels + [mi.Float(1.0)] + (stats if self.collect_stats else []))
+        return stats
+
+    def radiance(self, scene, sampler, ray):
+        """Camera ray → radiance: emission, the specular chain, then :meth:`shade`."""
+        ctx = mi.BSDFContext()
+        si = scene.ray_intersect(ray)
+        emitted = si.emitter(scene).eval(si)
+        L = mi.Color3f(0.0) if self.hide_emitters else emitted
+        throughput = mi.Color3f(1.0)
+        active = mi.Bool(si.is_valid())
+
+        # Follow purely specular surfaces (mirror, glass) until a surface the light set can
+        # shade; a BSDF with any smooth lobe is shaded where it is.
+        def is_delta(si, active):
+            flags = si.bsdf().flags()
+            return active & mi.has_flag(flags, mi.BSDFFlags.Delta) & \
+                ~mi.has_flag(flags, mi.BSDFFlags.Smooth)
+
+        depth = dr.zeros(mi.UInt32, dr.width(active))
+
+        def cond(sampler, si, L, throughput, active, depth):
+            return is_delta(si, active) & (depth < self.max_depth)
+
+        def body(sampler, si, L, throughput, active, depth):
+            m = is_delta(si, active) & (depth < self.max_depth)
+            bs, w = si.bsdf().sample(ctx, si, sampler.next_1d(m), sampler.next_2d(m), m)
+            throughput[m] = throughput * w
+            si_next = scene.ray_intersect(si.spawn_ray(si.to_world(bs.wo)), m)
+            L[m] = L + throughput * si_next.emitter(scene).eval(si_next, m)
+            active[m] = si_next.is_valid() & dr.any(throughput > 0)
+            si[m] = si_next
+            depth[m] = depth + 1
+            return sampler, si, L, throughput, active, depth
+
+        # Literal fields of ``si`` (e.g. zero differentials) would otherwise be presumed
+        # constant by the loop recorder and fail when a bounce writes them.
+        dr.make_opaque(si, L, throughput)
+        sampler, si, L, throughput, active, depth = dr.while_loop(
+            (sampler, si, L, throughput, active, depth), cond, body, label="specular_chain")
+        active &= ~is_delta(si, active)
+        Ls, stats = self.shade(scene, si, si.bsdf(), active)
+        L += throughput * Ls
+        return L, stats

@@ -1,0 +1,52 @@
+"""Loading and rendering scenes with the errors a user can act on.
+
+Mitsuba wraps an exception raised inside a Python plugin into a ``RuntimeError`` that carries
+the original traceback as text; these helpers re-raise the original ``ValueError`` /
+``FileNotFoundError`` instead, so bad input reads as what it is.
+"""
+from __future__ import annotations
+
+import os
+import re
+
+import mitsuba as mi
+
+_WRAPPED = re.compile(r"^(ValueError|FileNotFoundError): (.*)$", re.MULTILINE)
+
+
+def _unwrap(e: Exception) -> Exception:
+    cause = e.__cause__ or e.__context__
+    if isinstance(cause, (ValueError, FileNotFoundError)):
+        return cause
+    m = _WRAPPED.findall(str(e))
+    if m:
+        kind, message = m[-1]
+        return (ValueError if kind == "ValueError" else FileNotFoundError)(message)
+    return cause if isinstance(cause, Exception) else e
+
+
+def load_file(path: str, **params):
+    """``mi.load_file`` with a FileNotFoundError for a missing file and the plugins' own
+    ValueErrors for bad parameters. ``params`` are the XML ``$name`` substitutions."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"scene file not found: {path}")
+    try:
+        return mi.load_file(path, parallel=False, **{k: str(v) for k, v in params.items()})
+    except RuntimeError as e:
+        raise _unwrap(e) from None
+
+
+def load_dict(d: dict):
+    """``mi.load_dict`` with the plugins' own ValueErrors."""
+    try:
+        return mi.load_dict(d, parallel=False)
+    except RuntimeError as e:
+        raise _unwrap(e) from None
+
+
+def render(scene, **kwargs):
+    """``mi.render`` with the integrator's own ValueErrors (e.g. an unsupported emitter)."""
+    try:
+        return mi.render(scene, **kwargs)
+    except RuntimeError as e:
+        raise _unwrap(e) from None

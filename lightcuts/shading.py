@@ -1,0 +1,96 @@
+"""Evaluating point lights at shading points: the M·G·I term shared by every integrator.
+
+``L_i(x, ω) = M_i(x, ω) · G_i(x) · V_i(x) · I_i`` (system.md §2). This module computes the
+unshadowed part M·G·I of one light per lane, and the shadow ray that decides V. The geometric
+term is specialised per light kind at trace time (a Python branch on the kind), so a kernel
+only holds the formulas of the kinds a scene has. The material term is Mitsuba's own
+``bsdf.eval`` (cosine included), so any Mitsuba BSDF, textured or not, works.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import drjit as dr
+import mitsuba as mi
+
+from .lights import Kind, PointLights
+
+
+@dataclasses.dataclass
+class Attenuation:
+    """Distance attenuation ``1 / (a + b·d + c·d²)`` applied instead of ``1/d²`` (thesis §4.2.1
+    writes ``1/(1 + a + b·d + c·d²)``; here ``a`` is the full constant term). The default
+    (0, 0, 1) is the physical inverse square law."""
+
+    a: float = 0.0
+    b: float = 0.0
+    c: float = 1.0
+
+    @property
+    def is_inverse_square(self) -> bool:
+        return self.a == 0.0 and self.b == 0.0 and self.c == 1.0
+
+    def __call__(self, dist2, dist):
+        if self.is_inverse_square:
+            return dr.rcp(dist2)
+        return dr.rcp(self.a + self.b * dist + self.c * dist2)
+
+
+def spot_falloff(cos_phi, cos_beam, cutoff):
+    """Mitsuba's spot profile: 1 inside the beam, linear in angle to 0 at the cutoff."""
+    angle = dr.acos(dr.clip(cos_phi, -1.0, 1.0))
+    ramp = dr.clip((cutoff - angle) / dr.maximum(cutoff - dr.acos(cos_beam), 1e-7), 0.0, 1.0)
+    return dr.select(cos_phi >= cos_beam, 1.0, ramp)
+
+
+@dataclasses.dataclass
+class LightSample:
+    wo: mi.Vector3f  # unit direction from the shading point to the light (world)
+    gi: mi.Color3f  # G · I, the light's unshadowed irradiance-like term
+    ray: mi.Ray3f  # shadow ray; occluded means V = 0
+
+
+def geometric_term(kind: Kind, cos_light, dist2, dist, atten: Attenuation):
+    """G_i for a light at squared distance ``dist2``; ``cos_light`` is the cosine between the
+    light's axis and the direction from the light to the shading point."""
+    inv = atten(dist2, dist)
+    if kind == Kind.OMNI:
+        return inv
+    if kind == Kind.ORIENTED:
+        return dr.select(cos_light > 0, inv, 0.0)
+    if kind == Kind.COSINE:
+        return dr.maximum(cos_light, 0.0) * inv
+    raise ValueError(f"no distance-based geometric term for {kind!r}")
+
+
+def sample_light(lights: PointLights, index, si: mi.SurfaceInteraction3f, active,
+                 atten: Attenuation = Attenuation()) -> LightSample:
+    """M-less contribution and shadow ray of light ``index`` (per lane) at ``si``."""
+    kind = lights.kind
+    p = dr.gather(mi.Point3f, lights.position, index, active)
+    intensity = dr.gather(mi.Color3f, lights.intensity, index, active)
+    if kind == Kind.DIRECTIONAL:
+        wo = mi.Vector3f(p)
+        return LightSample(wo, intensity, si.spawn_ray(wo))
+    axis = dr.gather(mi.Vector3f, lights.axis, index, active)
+    d = p - si.p
+    dist2 = dr.squared_norm(d)
+    dist = dr.sqrt(dist2)
+    wo = d / dr.maximum(dist, 1e-30)
+    cos_light = -dr.dot(axis, wo)
+    if kind == Kind.SPOT:
+        cos_beam = dr.gather(mi.Float, lights.cos_beam, index, active)
+        cutoff = dr.gather(mi.Float, lights.cutoff, index, active)
+        g = spot_falloff(cos_light, cos_beam, cutoff) * atten(dist2, dist)
+    else:
+        g = geometric_term(kind, cos_light, dist2, dist, atten)
+    # A light exactly at the shading point has no defined direction: it contributes nothing
+    # rather than an infinity.
+    g = dr.select(dist2 > 0, g, 0.0)
+    return LightSample(wo, intensity * g, si.spawn_ray_to(p))
+
+
+def unshadowed(bsdf, ctx, si, sample: LightSample, active) -> mi.Color3f:
+    """M·G·I: the light's contribution if it is visible."""
+    f = bsdf.eval(ctx, si, si.to_local(sample.wo), active)
+    return dr.select(active, f * sample.gi, 0.0)

@@ -1,0 +1,72 @@
+"""Linear integrator (``type="linear"``): the exact many-light baseline (system.md §4).
+
+At the first non-delta hit of every camera ray it sums M·G·V·I over *every* point light of
+the scene's light set, tracing one shadow ray for each light with M·G·I > 0. Exact for the
+light set, and the reference every approximation in this package is measured against.
+
+.. pluginparameters::
+
+ * - area_samples
+   - |int|
+   - Point lights sampled over all area emitters together (default: 16384).
+ * - env_samples
+   - |int|
+   - Directional lights an ``envmap`` / ``constant`` emitter is turned into (default: 16384).
+ * - seed
+   - |int|
+   - Seed of the light-set sampling; the same seed gives the same set (default: 0).
+ * - max_depth
+   - |int|
+   - Longest chain of delta (mirror, glass) bounces followed from the camera (default: 8).
+ * - hide_emitters
+   - |bool|
+   - Hide directly visible emitters (default: false).
+ * - stats
+   - |bool|
+   - Add the AOV channel ``shadow_rays`` and fill ``integrator.stats`` (default: false).
+ * - batch_size
+   - |int|
+   - Samples (pixels × spp) per kernel launch; bounds memory (default: 2^20).
+ * - progress
+   - |bool|
+   - Show a progress bar on renders that take more than a few seconds (default: true).
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from lightcuts.render import ManyLightIntegrator
+from lightcuts.shading import sample_light, unshadowed
+
+
+class LinearIntegrator(ManyLightIntegrator):
+    PLUGIN = "linear"
+
+    def shade(self, scene, si, bsdf, active):
+        ctx = mi.BSDFContext()
+        L = mi.Color3f(0.0)
+        rays = mi.Float(0.0)
+        for group in self.light_set(scene).groups.values():
+            n = len(group)
+
+            def cond(i, L, rays):
+                return active & (i < n)
+
+            def body(i, L, rays):
+                m = active & (i < n)
+                s = sample_light(group, i, si, m)
+                c = unshadowed(bsdf, ctx, si, s, m)
+                trace = m & dr.any(c > 0)
+                visible = trace & ~scene.ray_test(s.ray, trace)
+                L[visible] = L + c
+                rays[trace] = rays + 1
+                return i + 1, L, rays
+
+            i = dr.zeros(mi.UInt32, dr.width(active))
+            _, L, rays = dr.while_loop((i, L, rays), cond, body, label=f"linear_{group.kind.label}")
+        return L, [rays]
+
+
+def create(props):
+    return LinearIntegrator(props)

@@ -1,0 +1,130 @@
+"""Small programmatic test scenes (Python dicts for ``mi.load_dict``)."""
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+
+T = mi.ScalarTransform4f
+
+
+def diffuse(rgb=(0.8, 0.8, 0.8)):
+    return {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(rgb)}}
+
+
+def ortho_down(res: int, half: float = 1.0, height: float = 5.0, spp: int = 4):
+    """Orthographic camera looking straight down at the plane y=0, seeing [-half, half]²;
+    pixel (i, j) sees x = -half + (j+0.5)·2half/res, z = -half + (i+0.5)·2half/res."""
+    return {"type": "orthographic",
+            "to_world": T().look_at(origin=[0, height, 0], target=[0, 0, 0], up=[0, 0, -1])
+            .scale([half, half, 1]),
+            "sampler": {"type": "independent", "sample_count": spp},
+            "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}}
+
+
+def perspective(res: int, origin=(0, 2.5, 4.0), target=(0, 0, 0), spp: int = 4, fov=45):
+    return {"type": "perspective", "fov": fov,
+            "to_world": T().look_at(origin=list(origin), target=list(target), up=[0, 1, 0]),
+            "sampler": {"type": "independent", "sample_count": spp},
+            "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"}}}
+
+
+def floor(size: float = 2.0, bsdf=None):
+    return {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(size),
+            "bsdf": bsdf or diffuse()}
+
+
+def objects_on_floor(bsdf=None):
+    """A floor, a cube and a sphere: geometry that casts shadows."""
+    return {
+        "floor": floor(2.0, bsdf),
+        "cube": {"type": "cube", "to_world": T().translate([-0.5, 0.3, 0]).scale(0.3),
+                 "bsdf": diffuse((0.7, 0.3, 0.2))},
+        "ball": {"type": "sphere", "center": [0.5, 0.35, 0.2], "radius": 0.35,
+                 "bsdf": diffuse((0.2, 0.5, 0.7))},
+    }
+
+
+def scene(integrator, sensor, **content):
+    return {"type": "scene", "integrator": integrator, "sensor": sensor, **content}
+
+
+def point_light(pos=(0.3, 2.0, 0.2), intensity=(4.0, 3.0, 2.0)):
+    return {"type": "point", "position": list(pos),
+            "intensity": {"type": "rgb", "value": list(intensity)}}
+
+
+def spot_light(origin=(0.0, 2.0, 0.5), target=(0.0, 0.0, 0.0), intensity=(6.0, 6.0, 5.0),
+               cutoff=30.0, beam=20.0):
+    d = np.subtract(target, origin)
+    up = [0, 0, 1] if abs(d[1]) > 0.9 * np.linalg.norm(d) else [0, 1, 0]
+    return {"type": "spot", "cutoff_angle": cutoff, "beam_width": beam,
+            "to_world": T().look_at(origin=list(origin), target=list(target), up=up),
+            "intensity": {"type": "rgb", "value": list(intensity)}}
+
+
+def directional_light(direction=(0.3, -1.0, -0.4), irradiance=(1.0, 0.9, 0.8)):
+    return {"type": "directional", "direction": list(direction),
+            "irradiance": {"type": "rgb", "value": list(irradiance)}}
+
+
+def area_rect(center=(0, 1.5, 0), size=0.4, radiance=(5.0, 5.0, 5.0), texture=None):
+    rad = texture if texture is not None else {"type": "rgb", "value": list(radiance)}
+    return {"type": "rectangle",
+            "to_world": T().translate(list(center)).rotate([1, 0, 0], 90).scale(size),
+            "emitter": {"type": "area", "radiance": rad}}
+
+
+def bitmap_texture(data: np.ndarray, filter_type="nearest"):
+    return {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(data, np.float32)),
+            "raw": True, "filter_type": filter_type}
+
+
+def smooth_envmap(h=32, w=64):
+    """A smooth HDR sky: bright blue top, warm glow around one azimuth, dark ground."""
+    v = (np.arange(h) + 0.5) / h
+    u = (np.arange(w) + 0.5) / w
+    theta, phi = np.meshgrid(np.pi * v, 2 * np.pi * u, indexing="ij")
+    up = np.cos(theta)
+    glow = np.exp(2.0 * (np.cos(phi - 1.0) - 1.0)) * np.clip(1.2 - up, 0, None)
+    sky = np.stack([0.3 + 0.5 * glow, 0.5 + 0.3 * glow, 1.0 + 0.1 * glow], -1)
+    sky *= np.where(up > 0, 1.0 + up, 0.15)[..., None]
+    return sky.astype(np.float32)
+
+
+def envmap(data: np.ndarray, scale: float = 1.0):
+    return {"type": "envmap", "bitmap": mi.Bitmap(data), "scale": scale}
+
+
+def envmap_integral(data: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """∫ L dω over the sphere of a lat-long map (Mitsuba's envmap interpolates bilinearly,
+    so integrate the bilinear reconstruction finely)."""
+    h, w, _ = data.shape
+    # upsample bilinearly (periodic in u, clamped in v) by 8 and integrate with sin θ
+    k = 8
+    v = (np.arange(h * k) + 0.5) / (h * k) * h - 0.5
+    u = (np.arange(w * k) + 0.5) / (w * k) * w - 0.5
+    v0 = np.clip(np.floor(v).astype(int), 0, h - 1)
+    v1 = np.clip(v0 + 1, 0, h - 1)
+    fv = np.clip(v - np.floor(v), 0, 1)
+    fv = np.where(v < 0, 0, fv)
+    u0 = np.floor(u).astype(int) % w
+    u1 = (u0 + 1) % w
+    fu = u - np.floor(u)
+    rows = data[v0] * (1 - fv)[:, None, None] + data[v1] * fv[:, None, None]
+    img = rows[:, u0] * (1 - fu)[None, :, None] + rows[:, u1] * fu[None, :, None]
+    theta = np.pi * (np.arange(h * k) + 0.5) / (h * k)
+    dw = (np.pi / (h * k)) * (2 * np.pi / (w * k)) * np.sin(theta)
+    return scale * (img * dw[:, None, None]).sum((0, 1))
+
+
+def render(scene_dict, spp=None, seed=0):
+    import lightcuts
+
+    s = lightcuts.load_dict(scene_dict)
+    img = lightcuts.render(s, spp=spp or 0, seed=seed)
+    return np.array(img), s
+
+
+def rel_mse(a, ref, eps=1e-3):
+    a, ref = np.asarray(a, np.float64)[..., :3], np.asarray(ref, np.float64)[..., :3]
+    return float(np.mean((a - ref) ** 2 / (ref ** 2 + eps)))
