@@ -122,7 +122,8 @@ def light_set_from_scene(scene: mi.Scene, area_samples: int = 16384, env_samples
 
 
 def _host_colors(c, n: int) -> np.ndarray:
-    """(n, 3) float64 copy of a Color3f (a constant emitter evaluates to width 1)."""
+    """(n, 3) float64 copy of a 3-vector array (constants, e.g. a uniform emitter's radiance
+    or a flat shape's normal, come back with width 1)."""
     return np.broadcast_to(np.array(c, dtype=np.float64).reshape(3, -1).T, (n, 3)).copy()
 
 
@@ -154,7 +155,7 @@ def _sample_area_lights(areas, n: int, rng, labels) -> PointLights:
         radiance = _host_colors(e.eval(si), int(count))
         _check_finite(labels[index], radiance)
         pos.append(np.array(ps.p, np.float32).reshape(3, -1).T)
-        nrm.append(np.array(ps.n, np.float32).reshape(3, -1).T)
+        nrm.append(_host_colors(ps.n, int(count)).astype(np.float32))
         rad.append(radiance * (total_area / n))
         src.append(np.full(int(count), index, np.uint32))
     return PointLights.from_numpy(Kind.COSINE, np.concatenate(pos), np.concatenate(rad),

@@ -72,9 +72,11 @@ class PointLights:
                    cos_beam=None, cutoff=None) -> "PointLights":
         position = np.asarray(position, dtype=np.float32).reshape(-1, 3)
         n = len(position)
-        axis = np.zeros((n, 3), np.float32) if axis is None else np.asarray(axis, np.float32)
+        # Constant attributes (a flat emitter's normal) may arrive as a single row.
+        axis = np.zeros((n, 3), np.float32) if axis is None else \
+            np.broadcast_to(np.asarray(axis, np.float32).reshape(-1, 3), (n, 3))
         emitter = np.zeros(n, np.uint32) if emitter is None else np.asarray(emitter, np.uint32)
-        intensity = np.asarray(intensity, dtype=np.float32).reshape(-1, 3)
+        intensity = np.broadcast_to(np.asarray(intensity, np.float32).reshape(-1, 3), (n, 3))
         spot = {}
         if kind == Kind.SPOT:
             spot = {"cos_beam": mi.Float(np.asarray(cos_beam, np.float32)),

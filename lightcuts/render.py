@@ -79,9 +79,10 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         raise RuntimeError(f"{self.PLUGIN}: render with mi.render(scene) (the integrator drives "
                            "its own batched render loop)")
 
-    def shade(self, scene, si, bsdf, active):
+    def shade(self, scene, si, bsdf, active, pixel):
         """Radiance reflected at ``si`` from the light set, and the per-lane statistics
-        named in STATS_AOVS (as Floats)."""
+        named in STATS_AOVS (as Floats). ``pixel`` is the lane's pixel index (row-major in
+        the film's crop)."""
         raise NotImplementedError
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
@@ -106,6 +107,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         pixels_per_batch = max(1, self.batch_size // spp)
         starts = range(0, n_pixels, pixels_per_batch)
         totals = {name: 0.0 for name in self.STATS_AOVS}
+        maxima = {name: 0.0 for name in self.STATS_AOVS}
         t1 = time.perf_counter()
         bar = tqdm(total=n_pixels, unit="px", delay=3.0, leave=False,
                    desc=self.PLUGIN, disable=not self.progress)
@@ -117,6 +119,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
             dr.eval(block.tensor(), *stats)
             for name, s in zip(self.STATS_AOVS, stats):
                 totals[name] += float(dr.sum(mi.Float64(s))[0])
+                maxima[name] = max(maxima[name], float(dr.max(s)[0]))
             bar.update(count)
         bar.close()
         film.put_block(block)
@@ -124,11 +127,11 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         if develop:
             dr.eval(image)
         render_seconds = time.perf_counter() - t1
-        self.stats = self.summarize(lights, totals, n_pixels * spp,
+        self.stats = self.summarize(lights, totals, maxima, n_pixels * spp,
                                     build_seconds=build_seconds, render_seconds=render_seconds)
         return image
 
-    def summarize(self, lights, totals, n_samples, **times) -> dict:
+    def summarize(self, lights, totals, maxima, n_samples, **times) -> dict:
         return {"lights": lights.counts(), "total_lights": len(lights),
                 "shadow_rays": int(totals["shadow_rays"]),
                 "mean_shadow_rays": totals["shadow_rays"] / max(n_samples, 1), **times}
@@ -149,7 +152,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         wavelength = sampler.next_1d() if mi.is_spectral else 0.0
         ray, weight = sensor.sample_ray_differential(t, wavelength, dr.fma(pos_f, scale, offset),
                                                      aperture)
-        L, stats = self.radiance(scene, sampler, mi.Ray3f(ray))
+        L, stats = self.radiance(scene, sampler, mi.Ray3f(ray), idx)
         splat = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset()) \
             if film.rfilter().is_box_filter() else pos_f
         channels = [c for c in (L * weight)]
@@ -158,7 +161,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         block.put(splat, channels + [mi.Float(1.0)] + (stats if self.collect_stats else []))
         return stats
 
-    def radiance(self, scene, sampler, ray):
+    def radiance(self, scene, sampler, ray, pixel):
         """Camera ray → radiance: emission, the specular chain, then :meth:`shade`."""
         ctx = mi.BSDFContext()
         si = scene.ray_intersect(ray)
@@ -196,6 +199,6 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         sampler, si, L, throughput, active, depth = dr.while_loop(
             (sampler, si, L, throughput, active, depth), cond, body, label="specular_chain")
         active &= ~is_delta(si, active)
-        Ls, stats = self.shade(scene, si, si.bsdf(), active)
+        Ls, stats = self.shade(scene, si, si.bsdf(), active, pixel)
         L += throughput * Ls
         return L, stats

@@ -46,7 +46,8 @@ def spot_falloff(cos_phi, cos_beam, cutoff):
 @dataclasses.dataclass
 class LightSample:
     wo: mi.Vector3f  # unit direction from the shading point to the light (world)
-    gi: mi.Color3f  # G · I, the light's unshadowed irradiance-like term
+    g: mi.Float  # geometric term G
+    intensity: mi.Color3f  # the light's I
     ray: mi.Ray3f  # shadow ray; occluded means V = 0
 
 
@@ -71,7 +72,7 @@ def sample_light(lights: PointLights, index, si: mi.SurfaceInteraction3f, active
     intensity = dr.gather(mi.Color3f, lights.intensity, index, active)
     if kind == Kind.DIRECTIONAL:
         wo = mi.Vector3f(p)
-        return LightSample(wo, intensity, si.spawn_ray(wo))
+        return LightSample(wo, mi.Float(1.0), intensity, si.spawn_ray(wo))
     axis = dr.gather(mi.Vector3f, lights.axis, index, active)
     d = p - si.p
     dist2 = dr.squared_norm(d)
@@ -87,10 +88,15 @@ def sample_light(lights: PointLights, index, si: mi.SurfaceInteraction3f, active
     # A light exactly at the shading point has no defined direction: it contributes nothing
     # rather than an infinity.
     g = dr.select(dist2 > 0, g, 0.0)
-    return LightSample(wo, intensity * g, si.spawn_ray_to(p))
+    return LightSample(wo, g, intensity, si.spawn_ray_to(p))
+
+
+def material_geometric(bsdf, ctx, si, sample: LightSample, active) -> mi.Color3f:
+    """M·G: the contribution of a unit-intensity light at the sample's position."""
+    f = bsdf.eval(ctx, si, si.to_local(sample.wo), active)
+    return dr.select(active, f * sample.g, 0.0)
 
 
 def unshadowed(bsdf, ctx, si, sample: LightSample, active) -> mi.Color3f:
     """M·G·I: the light's contribution if it is visible."""
-    f = bsdf.eval(ctx, si, si.to_local(sample.wo), active)
-    return dr.select(active, f * sample.gi, 0.0)
+    return material_geometric(bsdf, ctx, si, sample, active) * sample.intensity

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-_MODULES = ("linear",)
+_MODULES = ("linear", "lightcuts")
 
 
 def register() -> None:

@@ -43,7 +43,7 @@ from lightcuts.shading import sample_light, unshadowed
 class LinearIntegrator(ManyLightIntegrator):
     PLUGIN = "linear"
 
-    def shade(self, scene, si, bsdf, active):
+    def shade(self, scene, si, bsdf, active, pixel):
         ctx = mi.BSDFContext()
         L = mi.Color3f(0.0)
         rays = mi.Float(0.0)

@@ -1,0 +1,229 @@
+"""Lightcuts cut refinement, batched in lock-step (system.md §2 "Cut refinement",
+"Batched refinement"; thesis 3.3, 4.1.3, 4.2.4).
+
+Every lane (a camera sample's shading point) keeps its cut in a max-heap on the clusters'
+error bounds, held in per-lane local memory (``dr.alloc_local``), and the whole batch refines
+inside one symbolic ``dr.while_loop``: each iteration every unfinished lane pops its
+worst cluster, re-uses the representative's M·G·V for the child that shares it and traces one
+shadow ray — all lanes' rays in one ``scene.ray_test`` — for the other child. A lane stops when
+its largest bound is below ``threshold × L_current`` (then every other cluster is below too),
+when its cut reaches ``max_cut``, or when no cluster with a non-zero bound is left. Leaves are
+exact and clusters with a zero bound contribute nothing, so neither enters the heap.
+
+Kernels are specialised at trace time: only the light kinds of the scene's forest and the
+glossy lobes of its materials are traced into them.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import drjit as dr
+import mitsuba as mi
+
+from .bounds import geometric_bound
+from .forest import INVALID, LightForest
+from .lights import Kind
+from .materials import MaterialBound
+from .shading import Attenuation, sample_light
+
+
+@dataclasses.dataclass
+class CutResult:
+    L: mi.Color3f
+    cut_size: mi.UInt32
+    shadow_rays: mi.UInt32
+
+
+class Refiner:
+    """Evaluation and bounds of the forest's nodes at a batch of shading points."""
+
+    def __init__(self, scene, forest: LightForest, si, bsdf, mat: MaterialBound,
+                 atten: Attenuation = Attenuation()):
+        self.scene, self.forest, self.si, self.bsdf, self.mat = scene, forest, si, bsdf, mat
+        self.atten = atten
+        self.ctx = mi.BSDFContext()
+
+    def evaluate(self, node, active):
+        """M·G of the node's representative (unit intensity) and its shadow ray."""
+        f = self.forest
+        kind = dr.gather(mi.UInt32, f.kind, node, active)
+        rep = dr.gather(mi.UInt32, f.rep, node, active)
+        wo, g, ray = None, None, None
+        for k in f.kinds:
+            m = active & (kind == int(k)) if len(f.kinds) > 1 else active
+            s = sample_light(f.lights.groups[k], rep, self.si, m, self.atten)
+            if wo is None:
+                wo, g, ray = s.wo, s.g, s.ray
+            else:
+                wo = dr.select(m, s.wo, wo)
+                g = dr.select(m, s.g, g)
+                ray = mi.Ray3f(dr.select(m, s.ray.o, ray.o), dr.select(m, s.ray.d, ray.d),
+                               dr.select(m, s.ray.maxt, ray.maxt), ray.time, ray.wavelengths)
+        fval = self.bsdf.eval(self.ctx, self.si, self.si.to_local(wo), active)
+        return dr.select(active, fval * g, 0.0), ray
+
+    def bound(self, node, active):
+        """Scalar (luminance) error bound of the node's cluster; 0 for leaves."""
+        f = self.forest
+        inner = active & (dr.gather(mi.UInt32, f.other, node, active) != INVALID)
+        bmin = dr.gather(mi.Point3f, f.bmin, node, inner)
+        bmax = dr.gather(mi.Point3f, f.bmax, node, inner)
+        kind = dr.gather(mi.UInt32, f.kind, node, inner)
+        axis = dr.gather(mi.Vector3f, f.axis, node, inner)
+        cone = dr.gather(mi.Float, f.cone_cos, node, inner)
+        beam = dr.gather(mi.Float, f.beam, node, inner) if f.has_spot else None
+        cutoff = dr.gather(mi.Float, f.cutoff, node, inner) if f.has_spot else None
+        g, dmin, dmax = None, None, None
+        for k in f.kinds:
+            m = kind == int(k)
+            gk, (lo, hi) = geometric_bound(k, self.si.p, bmin, bmax, axis, cone, beam, cutoff,
+                                           self.atten)
+            if g is None:
+                g, dmin, dmax = gk, lo, hi
+            else:
+                g, dmin, dmax = dr.select(m, gk, g), dr.select(m, lo, dmin), dr.select(m, hi, dmax)
+        mi_ = self.mat.bound(dmin, dmax) * dr.gather(mi.Color3f, f.intensity, node, inner)
+        y = mi.luminance(mi_)
+        # inf · 0 must read as 0 (nothing to refine), never NaN.
+        return dr.select(inner & (y > 0) & (g > 0), y * g, 0.0)
+
+    def visible(self, ray, active):
+        return active & ~self.scene.ray_test(ray, active)
+
+
+def refine(refiner: Refiner, active, threshold, max_cut: int, base=None) -> CutResult:
+    """Refines every active lane's cut; ``threshold`` is per lane, ``base`` the radiance the
+    lane already has (emission), which counts in the stopping criterion."""
+    f = refiner.forest
+    n = dr.width(active)
+    cap = max(max_cut, len(f.roots))
+    key = dr.alloc_local(mi.Float, cap)
+    val = dr.alloc_local(mi.UInt32, cap)
+    mgv = dr.alloc_local(mi.Color3f, cap)
+    # Per-lane counters start as full-width arrays: a width-1 literal index would trigger the
+    # Dr.Jit 1.5 Local-array bug (every lane would use the largest lane's index).
+    count = dr.zeros(mi.UInt32, n)
+    L = dr.zeros(mi.Color3f, n)
+    rays = dr.zeros(mi.UInt32, n)
+    base_y = mi.Float(0.0) if base is None else mi.luminance(base)
+
+    def push(key, val, mgv, count, k, v, c, m):
+        """Sift-up insertion of (k, v, c) where ``m``."""
+        i = dr.select(m, count, 0)
+
+        def cond(key, val, mgv, i, go):
+            return go
+
+        def body(key, val, mgv, i, go):
+            parent = (i - 1) >> 1
+            pk = key.read(parent, go)
+            move = go & (pk < k)
+            key.write(pk, i, move)
+            val.write(val.read(parent, move), i, move)
+            mgv.write(mgv.read(parent, move), i, move)
+            i = dr.select(move, parent, i)
+            return key, val, mgv, i, move & (i > 0)
+
+        key, val, mgv, i, _ = dr.while_loop((key, val, mgv, i, m & (i > 0)), cond, body,
+                                            label="heap_push")
+        key.write(k, i, m)
+        val.write(v, i, m)
+        mgv.write(c, i, m)
+        return key, val, mgv, dr.select(m, count + 1, count)
+
+    def sift_down(key, val, mgv, count, k, v, c, m):
+        """Places (k, v, c) at the root (whose old entry was removed) and restores the heap."""
+        i = dr.zeros(mi.UInt32, n)
+
+        def cond(key, val, mgv, i, go):
+            return go
+
+        def body(key, val, mgv, i, go):
+            l = 2 * i + 1
+            r = l + 1
+            has_l = go & (l < count)
+            has_r = go & (r < count)
+            kl = key.read(l, has_l)
+            kr = key.read(r, has_r)
+            j = dr.select(has_r & (kr > kl), r, l)
+            kj = dr.select(has_r & (kr > kl), kr, kl)
+            move = has_l & (kj > k)
+            key.write(kj, i, move)
+            val.write(val.read(j, move), i, move)
+            mgv.write(mgv.read(j, move), i, move)
+            i = dr.select(move, j, i)
+            return key, val, mgv, i, move
+
+        key, val, mgv, i, _ = dr.while_loop((key, val, mgv, i, m), cond, body,
+                                            label="heap_sift_down")
+        key.write(k, i, m)
+        val.write(v, i, m)
+        mgv.write(c, i, m)
+        return key, val, mgv
+
+    # The cut starts as the roots of all trees.
+    for root in f.roots:
+        node = dr.full(mi.UInt32, root, n)
+        mg, ray = refiner.evaluate(node, active)
+        inten = dr.gather(mi.Color3f, f.intensity, node, active)
+        trace = active & dr.any(mg * inten > 0)
+        v = refiner.visible(ray, trace)
+        c = dr.select(v, mg, 0.0)
+        L += inten * c
+        rays += dr.select(trace, 1, 0)
+        b = refiner.bound(node, active)
+        key, val, mgv, count = push(key, val, mgv, count, b, node, c, active & (b > 0))
+    cut = dr.select(active, len(f.roots), 0) + dr.zeros(mi.UInt32, n)
+
+    def should_refine(key, count, cut, L):
+        top = key.read(dr.zeros(mi.UInt32, n), count > 0)
+        return active & (count > 0) & (cut < max_cut) & (top > threshold * (mi.luminance(L) + base_y))
+
+    go = should_refine(key, count, cut, L)
+
+    def cond(key, val, mgv, count, cut, L, rays, go):
+        return go
+
+    def body(key, val, mgv, count, cut, L, rays, go):
+        zero = dr.zeros(mi.UInt32, n)
+        node = val.read(zero, go)
+        parent_mgv = mgv.read(zero, go)
+        shared = dr.gather(mi.UInt32, f.shared, node, go)
+        other = dr.gather(mi.UInt32, f.other, node, go)
+        i_parent = dr.gather(mi.Color3f, f.intensity, node, go)
+        i_shared = dr.gather(mi.Color3f, f.intensity, shared, go)
+        i_other = dr.gather(mi.Color3f, f.intensity, other, go)
+
+        mg, ray = refiner.evaluate(other, go)
+        trace = go & dr.any(mg * i_other > 0)
+        other_mgv = dr.select(refiner.visible(ray, trace), mg, 0.0)
+        rays[trace] = rays + 1
+        L[go] = L + i_shared * parent_mgv + i_other * other_mgv - i_parent * parent_mgv
+
+        b_shared = refiner.bound(shared, go)
+        b_other = refiner.bound(other, go)
+        push_s = go & (b_shared > 0)
+        push_o = go & (b_other > 0)
+        # Pop the root and insert the children: the first child to insert takes the root's
+        # place (one sift-down); a second one is pushed (one sift-up); with none, the last
+        # entry takes the root's place.
+        last = count - 1
+        k_last = key.read(last, go)
+        v_last = val.read(last, go)
+        c_last = mgv.read(last, go)
+        none = go & ~push_s & ~push_o
+        count[none] = count - 1
+        k0 = dr.select(push_s, b_shared, dr.select(push_o, b_other, k_last))
+        v0 = dr.select(push_s, shared, dr.select(push_o, other, v_last))
+        c0 = dr.select(push_s, parent_mgv, dr.select(push_o, other_mgv, c_last))
+        key, val, mgv = sift_down(key, val, mgv, count, k0, v0, c0, go & (count > 0))
+        key, val, mgv, count = push(key, val, mgv, count, b_other, other, other_mgv,
+                                    push_s & push_o)
+        cut[go] = cut + 1
+        go = should_refine(key, count, cut, L)
+        return key, val, mgv, count, cut, L, rays, go
+
+    key, val, mgv, count, cut, L, rays, go = dr.while_loop(
+        (key, val, mgv, count, cut, L, rays, go), cond, body, label="lightcuts_refine")
+    # Float rounding of the running sum may leave a tiny negative value.
+    return CutResult(dr.maximum(L, 0.0), cut, rays)

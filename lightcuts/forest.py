@@ -1,0 +1,91 @@
+"""The light trees of all kinds of a light set, as flat Dr.Jit arrays (system.md §2 "Light
+tree"): one tree per light kind present (a kind the scene lacks builds nothing), their nodes
+concatenated so that a node id is global and the refinement kernel needs one gather per field.
+
+Per node: the kind, the representative light (an index into that kind's
+:class:`~lightcuts.lights.PointLights` group), the child that shares the representative and the
+other child (``INVALID`` for leaves), the RGB intensity, the bounding box of the positions
+(directions for directional lights) and, for lights with an axis, the bounding cone. Spot trees
+also carry the largest beam and cutoff angles below each node, which their bound needs.
+"""
+from __future__ import annotations
+
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .lights import Kind, LightSet
+from .tree import build_tree, reduce_up
+
+INVALID = 0xFFFFFFFF
+
+
+class LightForest:
+    def __init__(self, lights: LightSet, representative: str = "random", seed: int = 0):
+        t0 = time.perf_counter()
+        self.lights = lights
+        self.kinds = list(lights.groups)
+        self.trees = {}
+        self.roots: list[int] = []
+        cols = {k: [] for k in ("kind", "rep", "shared", "other", "intensity", "bmin", "bmax",
+                                "axis", "cos", "beam", "cutoff")}
+        offset = 0
+        for kind, group in lights.groups.items():
+            host = group.numpy()
+            axes = host["axis"] if kind.has_axis else None
+            tree = build_tree(host["position"], host["intensity"], axes,
+                              scene_diagonal=lights.scene_diagonal,
+                              representative=representative, seed=seed)
+            self.trees[kind] = tree
+            n = len(tree.left)
+            leaf = tree.left < 0
+            left = np.where(leaf, 0, tree.left).astype(np.int64)
+            right = np.where(leaf, 0, tree.right).astype(np.int64)
+            shared = np.where(tree.rep_child == 0, left, right) + offset
+            other = np.where(tree.rep_child == 0, right, left) + offset
+            cols["kind"].append(np.full(n, int(kind), np.uint32))
+            cols["rep"].append(tree.rep.astype(np.uint32))
+            cols["shared"].append(np.where(leaf, INVALID, shared).astype(np.uint32))
+            cols["other"].append(np.where(leaf, INVALID, other).astype(np.uint32))
+            cols["intensity"].append(tree.intensity)
+            cols["bmin"].append(tree.bbox_min)
+            cols["bmax"].append(tree.bbox_max)
+            if tree.cone_axis is not None:
+                cols["axis"].append(tree.cone_axis)
+                cols["cos"].append(tree.cone_cos)
+            else:
+                cols["axis"].append(np.tile(np.float32([0, 0, 1]), (n, 1)))
+                cols["cos"].append(np.ones(n, np.float32))
+            if kind == Kind.SPOT:
+                beam = np.arccos(np.clip(host["cos_beam"], -1, 1)).astype(np.float32)
+                cols["beam"].append(reduce_up(tree, beam, np.maximum))
+                cols["cutoff"].append(reduce_up(tree, host["cutoff"], np.maximum))
+            else:
+                cols["beam"].append(np.zeros(n, np.float32))
+                cols["cutoff"].append(np.zeros(n, np.float32))
+            self.roots.append(offset + tree.root)
+            offset += n
+        self.n_nodes = offset
+        cat = {k: np.concatenate(v) for k, v in cols.items()}
+        self.kind = mi.UInt32(cat["kind"])
+        self.rep = mi.UInt32(cat["rep"])
+        self.shared = mi.UInt32(cat["shared"])
+        self.other = mi.UInt32(cat["other"])
+        self.intensity = _vec(mi.Color3f, cat["intensity"])
+        self.bmin = _vec(mi.Point3f, cat["bmin"])
+        self.bmax = _vec(mi.Point3f, cat["bmax"])
+        self.axis = _vec(mi.Vector3f, cat["axis"])
+        self.cone_cos = mi.Float(cat["cos"].astype(np.float32))
+        self.has_spot = Kind.SPOT in lights.groups
+        self.beam = mi.Float(cat["beam"].astype(np.float32))
+        self.cutoff = mi.Float(cat["cutoff"].astype(np.float32))
+        dr.eval(self.kind, self.rep, self.shared, self.other, self.intensity, self.bmin,
+                self.bmax, self.axis, self.cone_cos, self.beam, self.cutoff)
+        self.build_seconds = time.perf_counter() - t0
+
+
+def _vec(cls, a):
+    a = np.asarray(a, np.float32)
+    return cls(*(mi.Float(np.ascontiguousarray(a[:, i])) for i in range(3)))

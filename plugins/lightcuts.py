@@ -1,0 +1,117 @@
+"""Lightcuts integrator (``type="lightcuts"``): bounded-error many-light rendering
+(Walter et al. 2005; system.md §2).
+
+Builds one light tree per light kind from the same light set as ``linear`` (same parameters,
+same seed, same lights), then refines a cut per shading point until every cluster's error bound
+is below ``threshold`` × the current estimate, all pixels of a batch in lock-step with their
+shadow rays traced together.
+
+.. pluginparameters::
+
+ * - threshold
+   - |float|
+   - Relative error bound per cluster, in [0, 1] (default: 0.02 — Weber's law: 2% is
+     invisible in most scenes). 0 refines to the exact linear sum (up to ``max_cut``).
+ * - max_cut
+   - |int|
+   - Largest cut per shading point (default: 1000); reached only where the relative
+     criterion cannot be met (dark or shadowed regions).
+ * - threshold_map
+   - |string|
+   - Path of a single-channel EXR of per-pixel thresholds at film resolution; overrides
+     ``threshold`` (default: none).
+ * - representative
+   - |string|
+   - ``random`` (probability I_child / I_parent, unbiased) or ``brightest`` (the brighter
+     child, the crowd framework's choice: no flicker) (default: random).
+ * - clamp
+   - |float|
+   - Cap on a single leaf VPL's contribution as a fraction of the pixel's total, in [0, 1];
+     0 disables (default: 0.01). Only VPLs are clamped.
+ * - area_samples, env_samples, seed, max_depth, hide_emitters, batch_size, progress
+   - 
+   - As for ``linear``.
+ * - stats
+   - |bool|
+   - Add the AOV channels ``cut_size`` and ``shadow_rays``; ``integrator.stats`` then also
+     holds the mean and max cut size (default: false).
+"""
+from __future__ import annotations
+
+import os
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from lightcuts.cut import Refiner, refine
+from lightcuts.forest import LightForest
+from lightcuts.materials import MaterialTable
+from lightcuts.render import ManyLightIntegrator
+
+
+class LightcutsIntegrator(ManyLightIntegrator):
+    PLUGIN = "lightcuts"
+    STATS_AOVS = ("cut_size", "shadow_rays")
+
+    def parse(self, p):
+        super().parse(p)
+        self.threshold = p.float("threshold", 0.02, 0.0, 1.0)
+        self.max_cut = p.int("max_cut", 1000, 1, 1 << 16)
+        self.representative = p.choice("representative", "random", ("random", "brightest"))
+        self.clamp = p.float("clamp", 0.01, 0.0, 1.0)
+        self.threshold_map_path = p.string("threshold_map", "")
+        self._threshold_map = None
+        if self.threshold_map_path:
+            self._threshold_map = load_threshold_map(self.threshold_map_path)
+
+    def prepare_lights(self, scene, lights):
+        self.materials = MaterialTable(scene)
+        self.forest = LightForest(lights, self.representative, self.seed)
+
+    def thresholds(self, sensor_size, pixel):
+        if self._threshold_map is None:
+            return mi.Float(self.threshold)
+        h, w = self._threshold_map.shape
+        if (w, h) != tuple(sensor_size):
+            raise ValueError(f"lightcuts: threshold_map {self.threshold_map_path} is {w}x{h} "
+                             f"but the film is {sensor_size[0]}x{sensor_size[1]}")
+        return dr.gather(mi.Float, mi.Float(self._threshold_map.ravel()), pixel)
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        self._film_size = tuple(int(v) for v in sensor.film().crop_size())
+        return super().render(scene, sensor, seed, spp, develop, evaluate)
+
+    def shade(self, scene, si, bsdf, active, pixel):
+        self.light_set(scene)
+        mat = self.materials.at(si, bsdf, active)
+        refiner = Refiner(scene, self.forest, si, bsdf, mat)
+        base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
+        res = refine(refiner, active, self.thresholds(self._film_size, pixel), self.max_cut, base)
+        return res.L, [mi.Float(res.cut_size), mi.Float(res.shadow_rays)]
+
+    def summarize(self, lights, totals, maxima, n_samples, **times):
+        out = super().summarize(lights, totals, maxima, n_samples, **times)
+        out["mean_cut_size"] = totals["cut_size"] / max(n_samples, 1)
+        out["max_cut_size"] = int(maxima["cut_size"])
+        out["build_seconds"] = self.forest.build_seconds + times.get("build_seconds", 0.0)
+        return out
+
+
+def load_threshold_map(path: str) -> np.ndarray:
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"lightcuts: threshold_map not found: {path}")
+    data = np.array(mi.Bitmap(path), dtype=np.float32)
+    if data.ndim == 3 and data.shape[2] != 1:
+        raise ValueError(f"lightcuts: threshold_map {path} has {data.shape[2]} channels; "
+                         "expected a single-channel EXR")
+    data = data.reshape(data.shape[0], data.shape[1])
+    if not np.all(np.isfinite(data)) or data.min() < 0 or data.max() > 1:
+        raise ValueError(f"lightcuts: threshold_map {path} must hold values in [0, 1]")
+    return data
+
+
+def create(props):
+    return LightcutsIntegrator(props)
