@@ -40,7 +40,9 @@ def write_outputs(film, out: str, png: bool) -> list[str]:
         bitmap.write(out)
         written.append(out)
     if png:
-        rgb = dict(bitmap.split()).get("<root>", bitmap) if bitmap.channel_count() > 3 else bitmap
+        import numpy as np
+
+        rgb = mi.Bitmap(np.ascontiguousarray(np.array(bitmap)[..., :3]))
         preview = rgb.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
         preview.write(root + ".png")
         written.append(root + ".png")
@@ -67,6 +69,10 @@ def cmd_render(args) -> int:
     import lightcuts
 
     scene = load_scene(args.scene, _parse_defines(args.define))
+    if args.stats:
+        if not hasattr(scene.integrator(), "collect_stats"):
+            raise ValueError("--stats needs a lightcuts integrator (linear, lightcuts, ...)")
+        scene.integrator().collect_stats = True
     t = time.perf_counter()
     lightcuts.render(scene, spp=args.spp or 0, seed=args.seed)
     seconds = time.perf_counter() - t
@@ -84,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--spp", type=int, default=0, help="samples per pixel (default: the scene's)")
     r.add_argument("--seed", type=int, default=0, help="sampler seed")
     r.add_argument("--png", action="store_true", help="also write a PNG preview")
+    r.add_argument("--stats", action="store_true",
+                   help="add per-pixel statistics channels (cut_size, shadow_rays) to the EXR")
     r.add_argument("-D", dest="define", action="append", default=[], metavar="KEY=VALUE",
                    help="scene parameter override, like mitsuba -D")
     r.set_defaults(func=cmd_render)

@@ -115,8 +115,10 @@ def _lobe(node, params, prefix: str, weight: np.ndarray, info: BsdfInfo) -> Lobe
         return Lobe()
     if name == "TwoSidedBRDF":
         info.twosided = True
+        # The same BSDF on both sides is traversed once, as brdf_0.
+        sides = 2 if any(k.startswith(f"{prefix}brdf_1.") for k in params.keys()) else 1
         lobes = [_lobe(c, params, f"{prefix}brdf_{i}.", weight, info)
-                 for i, c in enumerate(children[:2])]
+                 for i, c in enumerate(children[:sides])]
         return _merge(lobes, info)
     if name == "BlendBSDF":
         w_hi = _value(params, prefix + "weight", np.max)

@@ -1,0 +1,159 @@
+"""Conservative bounds: for random clusters and shading points, every cluster's error bound is
+at least every member light's M·G·I_cluster (the worst case of the representative estimate), per
+light kind and per BSDF. The member values come from the same code ``linear`` uses
+(Mitsuba's ``bsdf.eval`` and the per-kind geometric term), independent of the bound code."""
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import lightcuts
+from lightcuts.bounds import box_cos_bound
+from lightcuts.cut import Refiner
+from lightcuts.forest import LightForest
+from lightcuts.lights import Kind, LightSet, PointLights
+from lightcuts.materials import MaterialTable
+from lightcuts.shading import material_geometric, sample_light
+
+BSDFS = {
+    "diffuse": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.8, 0.5, 0.2]}},
+    "roughplastic_ggx": {"type": "roughplastic", "distribution": "ggx", "alpha": 0.15},
+    "roughplastic_beckmann": {"type": "roughplastic", "distribution": "beckmann", "alpha": 0.3},
+    "roughconductor_ggx": {"type": "roughconductor", "distribution": "ggx", "alpha": 0.08},
+    "roughconductor_beckmann_aniso": {"type": "roughconductor", "distribution": "beckmann",
+                                      "alpha_u": 0.05, "alpha_v": 0.3},
+    "phong": {"type": "phong", "diffuse_reflectance": {"type": "rgb", "value": [0.4, 0.4, 0.4]},
+              "specular_reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.5]}, "exponent": 40.0},
+    "blend": {"type": "blendbsdf", "weight": 0.4,
+              "a": {"type": "diffuse"},
+              "b": {"type": "roughconductor", "distribution": "ggx", "alpha": 0.2}},
+    "twosided": {"type": "twosided", "a": {"type": "roughplastic", "alpha": 0.1}},
+}
+
+
+def random_lights(kind: Kind, n: int, rng) -> PointLights:
+    if kind == Kind.DIRECTIONAL:
+        d = rng.normal(size=(n, 3)) + np.array([0.0, 1.5, 0.0]) * rng.uniform(0, 1)
+        pos = d / np.linalg.norm(d, axis=1, keepdims=True)
+        return PointLights.from_numpy(kind, pos, rng.uniform(0, 2, (n, 3)))
+    centre = rng.uniform(-0.5, 0.5, 3) + np.array([0.0, rng.uniform(-0.2, 1.0), 0.0])
+    pos = centre + rng.normal(scale=rng.uniform(0.05, 0.6), size=(n, 3))
+    main = rng.normal(size=3)
+    axis = main + rng.normal(scale=rng.uniform(0.05, 2.0), size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    extra = {}
+    if kind == Kind.SPOT:
+        cutoff = rng.uniform(0.2, 1.4, n)
+        extra = {"cos_beam": np.cos(cutoff * rng.uniform(0.2, 1.0, n)), "cutoff": cutoff}
+    return PointLights.from_numpy(kind, pos, rng.uniform(0, 2, (n, 3)), axis, **extra)
+
+
+def plane_scene(bsdf):
+    return lightcuts.load_dict({
+        "type": "scene",
+        "plane": {"type": "rectangle", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90)
+                  .scale(4.0), "bsdf": bsdf}})
+
+
+def shading_points(scene, m: int, rng):
+    """Random points on the plane y=0, seen from random directions (a few from below)."""
+    target = np.column_stack([rng.uniform(-2, 2, m), np.zeros(m), rng.uniform(-2, 2, m)])
+    d = rng.normal(size=(m, 3))
+    d[:, 1] = -np.abs(d[:, 1]) * np.where(rng.uniform(size=m) < 0.9, 1, -1) - 0.05 * np.sign(d[:, 1] + 1e-9)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    origin = target - 3.0 * d
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(origin[:, k].astype(np.float32)) for k in range(3)]),
+                   mi.Vector3f(*[mi.Float(d[:, k].astype(np.float32)) for k in range(3)]))
+    return ray
+
+
+def member_pairs(tree):
+    """(node, leaf) for every node and every light below it."""
+    nodes, leaves = [], []
+    n = tree.n_lights
+    for leaf in range(n):
+        node = leaf
+        while node >= 0:
+            nodes.append(node)
+            leaves.append(leaf)
+            node = tree.parent[node]
+    return np.array(nodes, np.uint32), np.array(leaves, np.uint32)
+
+
+@pytest.mark.parametrize("bsdf", list(BSDFS))
+@pytest.mark.parametrize("kind", [Kind.OMNI, Kind.COSINE, Kind.ORIENTED, Kind.SPOT,
+                                  Kind.DIRECTIONAL], ids=lambda k: k.label)
+def test_bound_covers_every_member(kind, bsdf):
+    rng = np.random.default_rng(hash((int(kind), bsdf)) % 2**32)
+    scene = plane_scene(BSDFS[bsdf])
+    table = MaterialTable(scene)
+    worst = 0.0
+    for trial in range(3):
+        lights = random_lights(kind, 48, rng)
+        ls = LightSet({kind: lights}, ["test"], (np.full(3, -2.0), np.full(3, 2.0)))
+        forest = LightForest(ls, seed=trial)
+        nodes, leaves = member_pairs(forest.trees[kind])
+        m = 128
+        ray = shading_points(scene, m, rng)
+        # lanes: every shading point × every (node, member) pair
+        lane_pt = np.repeat(np.arange(m), len(nodes)).astype(np.uint32)
+        lane_node = np.tile(nodes, m)
+        lane_leaf = np.tile(leaves, m)
+        ray_l = dr.gather(mi.Ray3f, ray, mi.UInt32(lane_pt))
+        si = scene.ray_intersect(ray_l)
+        active = si.is_valid()
+        bsdf_ptr = si.bsdf()
+        mat = table.at(si, bsdf_ptr, active)
+        refiner = Refiner(scene, forest, si, bsdf_ptr, mat)
+        node = mi.UInt32(lane_node)
+        bound = np.array(refiner.bound(node, active))
+        s = sample_light(lights, mi.UInt32(lane_leaf), si, active)
+        mg = material_geometric(bsdf_ptr, mi.BSDFContext(), si, s, active)
+        value = np.array(mi.luminance(mg * dr.gather(mi.Color3f, forest.intensity, node)))
+        inner = np.array(forest.other)[lane_node] != 0xFFFFFFFF
+        assert np.isfinite(value).all() and not np.isnan(bound).any()
+        ok = ~inner | (value <= bound * (1 + 1e-4) + 1e-7)
+        assert ok.all(), (f"{(~ok).sum()} violations, e.g. value {value[~ok][:3]} > "
+                          f"bound {bound[~ok][:3]}")
+        worst = max(worst, float(np.max(np.where(inner & (bound > 0) & np.isfinite(bound),
+                                                 value / np.maximum(bound, 1e-30), 0))))
+    # The bounds are not vacuous: some member gets within a factor 20 of its cluster's bound.
+    assert worst > 0.05
+
+
+def test_box_cosine_bound_against_sampling():
+    rng = np.random.default_rng(1)
+    n = 4000
+    lo = rng.uniform(-1, 1, (n, 3))
+    hi = lo + rng.uniform(0, 1, (n, 3))
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    v = lambda a: mi.Vector3f(*[mi.Float(a[:, k].astype(np.float32)) for k in range(3)])
+    bound = np.array(box_cos_bound(v(axis), v(lo), v(hi)))
+    for _ in range(20):
+        p = lo + rng.uniform(size=(n, 3)) * (hi - lo)
+        cos = (p * axis).sum(1) / np.linalg.norm(p, axis=1)
+        assert np.all(cos <= bound + 1e-5)
+    # Not vacuous: the best corner (a lower bound of the true maximum) is usually close.
+    corners = np.stack([np.where(np.array([i >> k & 1 for k in range(3)]) == 1, hi, lo)
+                        for i in range(8)])
+    best = ((corners * axis).sum(2) / np.linalg.norm(corners, axis=2)).max(0)
+    assert np.median(bound - best) < 0.1
+
+
+def test_half_vector_angle_bound():
+    """The microfacet bound's premise: angle(h, n) ≥ angle(wo, mirror(wi)) / 2."""
+    rng = np.random.default_rng(2)
+    n = np.array([0.0, 0.0, 1.0])
+    wi = rng.normal(size=(20000, 3)); wi[:, 2] = np.abs(wi[:, 2])
+    wo = rng.normal(size=(20000, 3)); wo[:, 2] = np.abs(wo[:, 2])
+    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    h = wi + wo
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    r = 2 * wi[:, 2:3] * n - wi
+    theta_h = np.arccos(np.clip(h[:, 2], -1, 1))
+    delta = np.arccos(np.clip((wo * r).sum(1), -1, 1))
+    assert np.all(theta_h >= delta / 2 - 1e-6)

@@ -1,0 +1,129 @@
+"""The Lightcuts integrator against the exact linear sum over the same light set (issue: The
+Lightcuts integrator)."""
+import pathlib
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import lightcuts
+from scenes import area_rect, objects_on_floor, perspective, point_light, render, scene
+
+SCENES = sorted(p.name for p in (pathlib.Path(__file__).parents[1] / "scenes").glob("*.xml"))
+
+
+def render_file(name, integrator: dict, res=48, spp=1):
+    s = lightcuts.load_file(str(pathlib.Path(__file__).parents[1] / "scenes" / name),
+                            res=res, spp=spp)
+    integ = lightcuts.load_dict(integrator)
+    img = np.array(lightcuts.render(s, integrator=integ))
+    return img, integ
+
+
+def relative_errors(img, ref):
+    """|LC − linear| / linear on luminance, over pixels brighter than 1% of the image mean."""
+    y = lambda a: a[..., :3] @ np.array([0.212671, 0.715160, 0.072169])
+    a, b = y(img), y(ref)
+    lit = b > 0.01 * b.mean()
+    return np.abs(a - b)[lit] / b[lit]
+
+
+@pytest.fixture(scope="module")
+def linear_refs():
+    return {}
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_error_criterion_on_shipped_scenes(name, linear_refs):
+    ref, _ = render_file(name, {"type": "linear"})
+    img, integ = render_file(name, {"type": "lightcuts", "threshold": 0.02, "stats": True})
+    assert np.isfinite(img).all()
+    rel = relative_errors(img, ref)
+    assert (rel < 2 * 0.02).mean() >= 0.99, f"p99 = {np.percentile(rel, 99):.4f}"
+    assert rel.mean() < 0.02
+    stats = integ.stats
+    total = stats["total_lights"]
+    # Lightcuts is the point: far fewer shadow rays than lights.
+    if total > 1000:
+        assert stats["mean_shadow_rays"] < 0.1 * total
+    assert 1 <= stats["mean_cut_size"] <= stats["max_cut_size"] <= 1000
+
+
+@pytest.mark.parametrize("name", ["cornell_box.xml", "point_spot_directional.xml", "envmap.xml"])
+def test_threshold_zero_equals_linear(name):
+    common = {"area_samples": 1024, "env_samples": 1024}
+    ref, lin = render_file(name, {"type": "linear", **common}, res=24)
+    img, lc = render_file(name, {"type": "lightcuts", "threshold": 0.0, "max_cut": 4096, **common},
+                          res=24)
+    np.testing.assert_allclose(img[..., :3], ref[..., :3], rtol=1e-4, atol=1e-5 * ref.max())
+    assert lc.stats["shadow_rays"] == lin.stats["shadow_rays"]
+
+
+def test_same_light_set_as_linear():
+    s = lightcuts.load_file(str(pathlib.Path(__file__).parents[1] / "scenes" / "cornell_box.xml"))
+    lin = lightcuts.load_dict({"type": "linear", "area_samples": 500, "seed": 3})
+    lc = lightcuts.load_dict({"type": "lightcuts", "area_samples": 500, "seed": 3})
+    a = lin.light_set(s).groups
+    b = lc.light_set(s).groups
+    for kind in a:
+        for key, value in a[kind].numpy().items():
+            assert value.tobytes() == b[kind].numpy()[key].tobytes()
+
+
+def test_stats_channels():
+    d = scene({"type": "lightcuts", "stats": True, "area_samples": 4096}, perspective(16, spp=2),
+              light=area_rect(), **objects_on_floor())
+    img, s = render(d)
+    assert img.shape == (16, 16, 5)  # RGB, cut_size, shadow_rays
+    stats = s.integrator().stats
+    cut, rays = img[..., 3], img[..., 4]
+    assert stats["mean_cut_size"] == pytest.approx(cut.mean(), rel=1e-4)
+    assert stats["shadow_rays"] == pytest.approx(rays.sum() * 2, rel=1e-4)
+    # Each refinement traces at most one ray: rays ≤ cut size (one root).
+    assert np.all(rays <= cut + 1e-3)
+    for key in ("lights", "mean_cut_size", "max_cut_size", "mean_shadow_rays", "shadow_rays",
+                "build_seconds", "render_seconds"):
+        assert key in stats
+
+
+def test_threshold_map_gives_smaller_cuts_where_larger(tmp_path):
+    res = 32
+    tmap = np.full((res, res), 0.005, np.float32)
+    tmap[:, res // 2:] = 0.05
+    path = tmp_path / "tmap.exr"
+    mi.Bitmap(tmap[..., None]).write(str(path))
+    img, integ = render_file("cornell_box.xml", {"type": "lightcuts", "stats": True,
+                                                 "threshold_map": str(path)}, res=res)
+    cut = img[..., 3]
+    left, right = cut[:, : res // 2].mean(), cut[:, res // 2:].mean()
+    assert right < 0.6 * left, (left, right)
+    # A map of the wrong size is refused.
+    with pytest.raises(ValueError, match="threshold_map"):
+        render_file("cornell_box.xml", {"type": "lightcuts", "threshold_map": str(path)}, res=16)
+
+
+def test_max_cut_is_respected():
+    img, integ = render_file("cornell_box.xml", {"type": "lightcuts", "stats": True,
+                                                 "threshold": 0.0, "max_cut": 7})
+    assert img[..., 3].max() <= 7
+    assert integ.stats["max_cut_size"] == 7
+
+
+def test_brightest_representative_meets_the_criterion():
+    ref, _ = render_file("many_lights.xml", {"type": "linear"}, res=32)
+    img, _ = render_file("many_lights.xml", {"type": "lightcuts", "representative": "brightest"},
+                         res=32)
+    rel = relative_errors(img, ref)
+    assert rel.mean() < 0.02
+
+
+def test_unbounded_bsdf_is_refused_by_name():
+    d = scene({"type": "lightcuts"}, perspective(8), light=point_light(),
+              **objects_on_floor({"type": "plastic"}))
+    s = lightcuts.load_dict(d)
+    with pytest.raises(ValueError, match="lastic"):
+        lightcuts.render(s)
+    d = scene({"type": "lightcuts"}, perspective(8), light=point_light(),
+              **objects_on_floor({"type": "roughdielectric"}))
+    with pytest.raises(ValueError, match="RoughDielectric"):
+        lightcuts.render(lightcuts.load_dict(d))
