@@ -7,13 +7,17 @@ from __future__ import annotations
 
 import importlib
 
-_MODULES = ("linear", "lightcuts")
+INTEGRATORS = ("linear", "lightcuts")
+BSDFS = ("phong",)
 
 
 def register() -> None:
     import mitsuba as mi
 
-    for name in _MODULES:
+    for name in INTEGRATORS + BSDFS:
         module = importlib.import_module(f"{__name__}.{name}")
         module = importlib.reload(module)  # rebinds the classes to the current variant
-        mi.register_integrator(name, module.create)
+        if name in BSDFS:
+            mi.register_bsdf(name, module.create)
+        else:
+            mi.register_integrator(name, module.create)
