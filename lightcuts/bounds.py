@@ -82,16 +82,15 @@ def geometric_bound(kind: Kind, x, bmin, bmax, cone_axis=None, cone_cos=None,
         return mi.Float(1.0), (bmin, bmax)
     dmin, dmax = bmin - x, bmax - x
     d2 = dist2_to_box(x, bmin, bmax)
-    if atten is None or atten.is_inverse_square:
+    if kind != Kind.VPL or atten is None or atten.is_inverse_square:
         inv = dr.select(d2 > 0, dr.rcp(d2), dr.inf)
     else:
-        inv = dr.rcp(atten.a + atten.b * dr.sqrt(d2) + atten.c * d2)
-        inv = dr.select(dr.isfinite(inv) & (inv >= 0), inv, dr.inf)
+        inv = atten(d2, dr.sqrt(d2))  # decreasing in d: d_min gives the bound
     if kind == Kind.OMNI:
         return inv, (dmin, dmax)
     # Vectors from the lights to x: the box x − [bmin, bmax].
     cos_phi = widen(box_cos_bound(cone_axis, -dmax, -dmin), cone_cos)
-    if kind == Kind.COSINE:
+    if kind in (Kind.COSINE, Kind.VPL):
         g = dr.select(cos_phi > 0, cos_phi * inv, 0.0)
     elif kind == Kind.ORIENTED:
         g = dr.select(cos_phi > 0, inv, 0.0)

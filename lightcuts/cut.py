@@ -24,7 +24,10 @@ from .bounds import geometric_bound
 from .forest import INVALID, LightForest
 from .lights import Kind
 from .materials import MaterialBound
-from .shading import Attenuation, sample_light
+from .shading import Attenuation, clamp_excess, sample_light
+
+#: heap key of a leaf VPL kept in the cut only so that it can be clamped at the end
+CLAMP_KEY = -1.0
 
 
 @dataclasses.dataclass
@@ -91,10 +94,26 @@ class Refiner:
         return active & ~self.scene.ray_test(ray, active)
 
 
-def refine(refiner: Refiner, active, threshold, max_cut: int, base=None) -> CutResult:
+def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
+           clamp: float = 0.0) -> CutResult:
     """Refines every active lane's cut; ``threshold`` is per lane, ``base`` the radiance the
-    lane already has (emission), which counts in the stopping criterion."""
+    lane already has (emission), which counts in the stopping criterion. With ``clamp`` > 0,
+    leaf VPLs stay in the heap (with a key below every bound, so never popped) and after
+    refinement each one's contribution is capped at ``clamp`` × the lane's total."""
     f = refiner.forest
+    clamp_vpls = clamp > 0 and Kind.VPL in f.kinds
+
+    def entry(node, b, c, m):
+        """(key, whether to keep the node in the heap) for a node of the cut."""
+        keep = m & (b > 0)
+        k = b
+        if clamp_vpls:
+            leaf = dr.gather(mi.UInt32, f.other, node, m) == INVALID
+            vpl = dr.gather(mi.UInt32, f.kind, node, m) == int(Kind.VPL)
+            candidate = m & leaf & vpl & dr.any(c > 0)
+            keep |= candidate
+            k = dr.select(candidate, CLAMP_KEY, b)
+        return k, keep
     n = dr.width(active)
     cap = max(max_cut, len(f.roots))
     key = dr.alloc_local(mi.Float, cap)
@@ -171,8 +190,8 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None) -> CutR
         c = dr.select(v, mg, 0.0)
         L += inten * c
         rays += dr.select(trace, 1, 0)
-        b = refiner.bound(node, active)
-        key, val, mgv, count = push(key, val, mgv, count, b, node, c, active & (b > 0))
+        b, keep = entry(node, refiner.bound(node, active), c, active)
+        key, val, mgv, count = push(key, val, mgv, count, b, node, c, keep)
     cut = dr.select(active, len(f.roots), 0) + dr.zeros(mi.UInt32, n)
 
     def should_refine(key, count, cut, L):
@@ -200,10 +219,8 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None) -> CutR
         rays[trace] = rays + 1
         L[go] = L + i_shared * parent_mgv + i_other * other_mgv - i_parent * parent_mgv
 
-        b_shared = refiner.bound(shared, go)
-        b_other = refiner.bound(other, go)
-        push_s = go & (b_shared > 0)
-        push_o = go & (b_other > 0)
+        b_shared, push_s = entry(shared, refiner.bound(shared, go), parent_mgv, go)
+        b_other, push_o = entry(other, refiner.bound(other, go), other_mgv, go)
         # Pop the root and insert the children: the first child to insert takes the root's
         # place (one sift-down); a second one is pushed (one sift-up); with none, the last
         # entry takes the root's place.
@@ -225,5 +242,26 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None) -> CutR
 
     key, val, mgv, count, cut, L, rays, go = dr.while_loop(
         (key, val, mgv, count, cut, L, rays, go), cond, body, label="lightcuts_refine")
+    if clamp_vpls:
+        key, val, mgv, L = _clamp_leaves(f, key, val, mgv, count, L, clamp, active, n)
     # Float rounding of the running sum may leave a tiny negative value.
     return CutResult(dr.maximum(L, 0.0), cut, rays)
+
+
+def _clamp_leaves(f, key, val, mgv, count, L, clamp, active, n):
+    total = mi.Color3f(L)
+
+    def cond(key, val, mgv, i, L):
+        return active & (i < count)
+
+    def body(key, val, mgv, i, L):
+        m = active & (i < count)
+        is_leaf = m & (key.read(i, m) == CLAMP_KEY)
+        node = val.read(i, is_leaf)
+        est = dr.gather(mi.Color3f, f.intensity, node, is_leaf) * mgv.read(i, is_leaf)
+        L[is_leaf] = L - clamp_excess(est, total, clamp)
+        return key, val, mgv, i + 1, L
+
+    key, val, mgv, _, L = dr.while_loop((key, val, mgv, dr.zeros(mi.UInt32, n), L), cond,
+                                        body, label="lightcuts_clamp")
+    return key, val, mgv, L

@@ -29,10 +29,11 @@ class Kind(IntEnum):
     COSINE = 2  # cosine-weighted: area-light samples and VPLs
     SPOT = 3
     DIRECTIONAL = 4
+    VPL = 5  # cosine-weighted, from particle tracing: own tree, attenuation and clamping
 
     @property
     def has_axis(self) -> bool:
-        return self in (Kind.ORIENTED, Kind.COSINE, Kind.SPOT)
+        return self in (Kind.ORIENTED, Kind.COSINE, Kind.SPOT, Kind.VPL)
 
     @property
     def label(self) -> str:

@@ -19,7 +19,10 @@ import mitsuba as mi
 from tqdm import tqdm
 
 from .emitters import light_set_from_scene
+from .lights import Kind, LightSet
 from .params import Params
+from .shading import Attenuation
+from .vpl import generate_vpls
 
 
 class ManyLightIntegrator(mi.SamplingIntegrator):
@@ -50,16 +53,32 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         self.collect_stats = p.bool("stats", False)
         self.batch_size = p.int("batch_size", 1 << 20, 1, 1 << 28)
         self.progress = p.bool("progress", sys.stderr.isatty())
+        # Indirect light as VPLs (instant radiosity).
+        self.vpls = p.int("vpls", 0, 0, 1 << 24)
+        self.vpl_max_depth = p.int("vpl_max_depth", 5, 1, 64)
+        self.indirect_only = p.bool("indirect_only", False)
+        if self.indirect_only and self.vpls == 0:
+            raise ValueError(f"{self.PLUGIN}: indirect_only=true needs vpls > 0")
+        self.clamp = p.float("clamp", 0.01, 0.0, 1.0)
+        coeffs = [p.float(f"atten_{k}", 0.0, 0.0, 1e12) for k in "abc"]
+        self.atten = Attenuation(*coeffs, enabled=any(f"atten_{k}" in p.props for k in "abc"))
         # Mitsuba's SamplingIntegrator reads these itself.
         p.known.update({"samples_per_pass", "timeout"})
 
     # -- light set -------------------------------------------------------------------------
     def light_set(self, scene):
         """The scene's point lights, built once per scene and parameter set."""
-        key = (id(scene), self.area_samples, self.env_samples, self.seed)
+        key = (id(scene), self.area_samples, self.env_samples, self.seed, self.vpls,
+               self.vpl_max_depth, self.indirect_only)
         if self._lights_key != key:
-            self._lights = light_set_from_scene(scene, self.area_samples, self.env_samples,
-                                                self.seed)
+            lights = light_set_from_scene(scene, self.area_samples, self.env_samples, self.seed)
+            if self.vpls:
+                vpls = generate_vpls(scene, self.vpls, self.vpl_max_depth, self.seed)
+                groups = {} if self.indirect_only else dict(lights.groups)
+                if len(vpls):
+                    groups[Kind.VPL] = vpls
+                lights = LightSet(groups, lights.emitters, lights.scene_bbox)
+            self._lights = lights
             self._lights_key = key
             self.prepare_lights(scene, self._lights)
         return self._lights
@@ -166,7 +185,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         ctx = mi.BSDFContext()
         si = scene.ray_intersect(ray)
         emitted = si.emitter(scene).eval(si)
-        L = mi.Color3f(0.0) if self.hide_emitters else emitted
+        L = mi.Color3f(0.0) if self.hide_emitters or self.indirect_only else emitted
         throughput = mi.Color3f(1.0)
         active = mi.Bool(si.is_valid())
 
@@ -187,7 +206,8 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
             bs, w = si.bsdf().sample(ctx, si, sampler.next_1d(m), sampler.next_2d(m), m)
             throughput[m] = throughput * w
             si_next = scene.ray_intersect(si.spawn_ray(si.to_world(bs.wo)), m)
-            L[m] = L + throughput * si_next.emitter(scene).eval(si_next, m)
+            if not self.indirect_only:
+                L[m] = L + throughput * si_next.emitter(scene).eval(si_next, m)
             active[m] = si_next.is_valid() & dr.any(throughput > 0)
             si[m] = si_next
             depth[m] = depth + 1

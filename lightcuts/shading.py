@@ -18,22 +18,23 @@ from .lights import Kind, PointLights
 
 @dataclasses.dataclass
 class Attenuation:
-    """Distance attenuation ``1 / (a + b·d + c·d²)`` applied instead of ``1/d²`` (thesis §4.2.1
-    writes ``1/(1 + a + b·d + c·d²)``; here ``a`` is the full constant term). The default
-    (0, 0, 1) is the physical inverse square law."""
+    """VPL distance attenuation of the crowd framework (thesis §4.2.1):
+    ``G = cos φ / (1 + a + b·d + c·d²)`` when ``enabled``, else the physical ``cos φ / d²``.
+    The constant 1 keeps the term finite at d = 0: no 1/d² spike next to a VPL."""
 
     a: float = 0.0
     b: float = 0.0
-    c: float = 1.0
+    c: float = 0.0
+    enabled: bool = False
 
     @property
     def is_inverse_square(self) -> bool:
-        return self.a == 0.0 and self.b == 0.0 and self.c == 1.0
+        return not self.enabled
 
     def __call__(self, dist2, dist):
         if self.is_inverse_square:
             return dr.rcp(dist2)
-        return dr.rcp(self.a + self.b * dist + self.c * dist2)
+        return dr.rcp(1.0 + self.a + self.b * dist + self.c * dist2)
 
 
 def spot_falloff(cos_phi, cos_beam, cutoff):
@@ -59,15 +60,18 @@ def geometric_term(kind: Kind, cos_light, dist2, dist, atten: Attenuation):
         return inv
     if kind == Kind.ORIENTED:
         return dr.select(cos_light > 0, inv, 0.0)
-    if kind == Kind.COSINE:
+    if kind in (Kind.COSINE, Kind.VPL):
         return dr.maximum(cos_light, 0.0) * inv
     raise ValueError(f"no distance-based geometric term for {kind!r}")
 
 
 def sample_light(lights: PointLights, index, si: mi.SurfaceInteraction3f, active,
                  atten: Attenuation = Attenuation()) -> LightSample:
-    """M-less contribution and shadow ray of light ``index`` (per lane) at ``si``."""
+    """M-less contribution and shadow ray of light ``index`` (per lane) at ``si``.
+    ``atten`` applies to VPLs only; every other kind follows the inverse square law."""
     kind = lights.kind
+    if kind != Kind.VPL:
+        atten = Attenuation()
     p = dr.gather(mi.Point3f, lights.position, index, active)
     intensity = dr.gather(mi.Color3f, lights.intensity, index, active)
     if kind == Kind.DIRECTIONAL:
@@ -100,3 +104,13 @@ def material_geometric(bsdf, ctx, si, sample: LightSample, active) -> mi.Color3f
 def unshadowed(bsdf, ctx, si, sample: LightSample, active) -> mi.Color3f:
     """M·G·I: the light's contribution if it is visible."""
     return material_geometric(bsdf, ctx, si, sample, active) * sample.intensity
+
+
+def clamp_excess(contribution, total, clamp: float):
+    """What VPL clamping removes from one VPL's ``contribution``: the part above
+    ``clamp × total`` (thesis §4.1.4; luminance decides, the colour is kept). Clamping trades
+    the 1/d² spikes of VPLs next to a receiver (noise) for a darkening bias where a few VPLs
+    really dominate (corners, contact regions)."""
+    y = mi.luminance(contribution)
+    cap = clamp * mi.luminance(total)
+    return dr.select(y > cap, contribution * (1.0 - cap / dr.maximum(y, 1e-30)), 0.0)

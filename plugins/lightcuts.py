@@ -57,9 +57,10 @@ class LightcutsIntegrator(ManyLightIntegrator):
     def parse(self, p):
         super().parse(p)
         self.threshold = p.float("threshold", 0.02, 0.0, 1.0)
-        self.max_cut = p.int("max_cut", 1000, 1, 1 << 16)
+        # The per-lane heap lives in local memory (20 bytes an entry): 16384 entries is what
+        # the LLVM backend's thread stacks hold (a larger heap overflows them).
+        self.max_cut = p.int("max_cut", 1000, 1, 16384)
         self.representative = p.choice("representative", "random", ("random", "brightest"))
-        self.clamp = p.float("clamp", 0.01, 0.0, 1.0)
         self.threshold_map_path = p.string("threshold_map", "")
         self._threshold_map = None
         if self.threshold_map_path:
@@ -87,9 +88,10 @@ class LightcutsIntegrator(ManyLightIntegrator):
     def shade(self, scene, si, bsdf, active, pixel):
         self.light_set(scene)
         mat = self.materials.at(si, bsdf, active)
-        refiner = Refiner(scene, self.forest, si, bsdf, mat)
+        refiner = Refiner(scene, self.forest, si, bsdf, mat, self.atten)
         base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
-        res = refine(refiner, active, self.thresholds(self._film_size, pixel), self.max_cut, base)
+        res = refine(refiner, active, self.thresholds(self._film_size, pixel), self.max_cut, base,
+                     self.clamp)
         return res.L, [mi.Float(res.cut_size), mi.Float(res.shadow_rays)]
 
     def summarize(self, lights, totals, maxima, n_samples, **times):

@@ -1,0 +1,111 @@
+"""Instant radiosity: virtual point lights by particle tracing (system.md §1 "VPL generation",
+thesis A.3, 2.2.2).
+
+Light paths start at the scene's emitters: every emitter gets a stratified share of the
+``vpls`` paths proportional to its power (estimated from a pilot batch of Mitsuba's own
+``emitter.sample_ray``, whose weights are power estimates), and its emission rays come from
+``emitter.sample_ray``. A path carries flux Φ (the ray weight over the emitter's path count);
+at every surface hit it deposits a VPL and continues by BSDF sampling (importance transport),
+with Russian roulette after the second bounce, up to ``max_depth`` hits.
+
+A VPL is a cosine-weighted point light: from a surface hit with flux Φ the reflected radiant
+intensity towards ω is Φ·f·cos θ_ω, so a diffuse surface gives ``I = Φ·ρ/π``
+(system.md: "power = G·M·I of the previous vertex", the flux Φ being that G·M·I carried along).
+Non-diffuse surfaces: the VPL keeps only the surface's *diffuse* component (measured through
+Mitsuba with only diffuse lobes enabled, as the material bounds do); the glossy part of the
+reflected light is dropped from the VPL (a bias: glossy-to-anything transport is missing),
+while the path itself still continues through the full BSDF. Purely specular hits deposit
+nothing and the path goes on, so caustic paths feed later VPLs. The same ``seed`` gives the
+same VPLs.
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .lights import Kind, PointLights
+
+PILOT = 4096
+RR_DEPTH = 2  # bounces before Russian roulette starts
+
+
+def _u(rng, n):
+    return mi.Float(rng.random(n, dtype=np.float32) * np.float32(1 - 2**-24))
+
+
+def emitter_powers(scene, rng) -> np.ndarray:
+    """Luminance of each emitter's total emitted power (pilot estimate)."""
+    powers = []
+    for e in scene.emitters():
+        _, w = e.sample_ray(0.0, _u(rng, PILOT), mi.Point2f(_u(rng, PILOT), _u(rng, PILOT)),
+                            mi.Point2f(_u(rng, PILOT), _u(rng, PILOT)))
+        powers.append(max(float(dr.mean(mi.luminance(mi.Color3f(w)))[0]), 0.0))
+    return np.array(powers)
+
+
+def generate_vpls(scene, n_paths: int, max_depth: int = 5, seed: int = 0) -> PointLights:
+    """VPLs of ``n_paths`` light paths (see module doc); kind VPL."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5E1]))
+    emitters = list(scene.emitters())
+    power = emitter_powers(scene, rng)
+    if not power.sum() > 0:
+        raise ValueError("vpls: the scene's emitters emit no power; no VPLs can be traced")
+    cdf = np.cumsum(power) / power.sum()
+    strata = (np.arange(n_paths) + rng.random(n_paths)) / n_paths
+    counts = np.bincount(np.minimum(np.searchsorted(cdf, strata, side="right"), len(cdf) - 1),
+                         minlength=len(cdf))
+    origins, flux = [], []
+    for e, count in zip(emitters, counts):
+        if count == 0:
+            continue
+        ray, w = e.sample_ray(0.0, _u(rng, count), mi.Point2f(_u(rng, count), _u(rng, count)),
+                              mi.Point2f(_u(rng, count), _u(rng, count)))
+        origins.append(ray)
+        flux.append(mi.Color3f(w) / float(count))
+    ray = _concat_rays(origins)
+    phi = mi.Color3f(*(dr.concat([f[c] for f in flux]) if len(flux) > 1 else flux[0][c]
+                       for c in range(3)))
+    n = dr.width(phi)
+    sampler = mi.PCG32(n, initstate=mi.UInt64(rng.integers(0, 2**63, dtype=np.uint64)))
+    active = mi.Bool(True) & dr.any(phi > 0)
+    diffuse_ctx = mi.BSDFContext(mi.TransportMode.Importance, mi.BSDFFlags.DiffuseReflection)
+    ctx = mi.BSDFContext(mi.TransportMode.Importance)
+    pos, axis, inten = [], [], []
+    for depth in range(max_depth):
+        si = scene.ray_intersect(ray, active)
+        active &= si.is_valid()
+        bsdf = si.bsdf()
+        cos_i = mi.Frame3f.cos_theta(si.wi)
+        side = dr.select(cos_i < 0, -1.0, 1.0)
+        kd = bsdf.eval(diffuse_ctx, si, mi.Vector3f(0, 0, side), active)
+        deposit = active & dr.any(kd > 0)
+        idx = dr.compress(deposit)
+        if dr.width(idx):
+            pos.append(dr.gather(mi.Point3f, si.p, idx))
+            axis.append(dr.gather(mi.Vector3f, mi.Vector3f(si.sh_frame.n) * side, idx))
+            inten.append(dr.gather(mi.Color3f, phi * kd, idx))
+        bs, w = bsdf.sample(ctx, si, sampler.next_float32(), 
+                            mi.Point2f(sampler.next_float32(), sampler.next_float32()), active)
+        phi = phi * w
+        active &= dr.any(phi > 0) & dr.all(dr.isfinite(phi))
+        if depth + 1 >= RR_DEPTH:
+            q = dr.minimum(dr.max(w), 0.95)
+            survive = sampler.next_float32() < q
+            phi = dr.select(survive, phi / dr.maximum(q, 1e-6), 0.0)
+            active &= survive
+        ray = si.spawn_ray(si.to_world(bs.wo))
+        dr.eval(phi, active, ray, sampler)
+        if not dr.any(active)[0]:
+            break
+    if not pos:
+        return PointLights.from_numpy(Kind.VPL, np.zeros((0, 3)), np.zeros((0, 3)))
+    host = lambda parts: np.concatenate([np.array(p, np.float32).reshape(3, -1).T for p in parts])
+    return PointLights.from_numpy(Kind.VPL, host(pos), host(inten), host(axis))
+
+
+def _concat_rays(rays):
+    if len(rays) == 1:
+        return mi.Ray3f(rays[0].o, rays[0].d)
+    cat = lambda get: type(get(rays[0]))(*(dr.concat([get(r)[c] for r in rays]) for c in range(3)))
+    return mi.Ray3f(cat(lambda r: r.o), cat(lambda r: r.d))
