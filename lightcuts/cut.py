@@ -24,7 +24,7 @@ from .bounds import geometric_bound
 from .forest import INVALID, LightForest
 from .lights import Kind
 from .materials import MaterialBound
-from .shading import Attenuation, clamp_excess, sample_light
+from .shading import Attenuation, clamp_excess, sample_any
 
 #: heap key of a leaf VPL kept in the cut only so that it can be clamped at the end
 CLAMP_KEY = -1.0
@@ -48,22 +48,10 @@ class Refiner:
 
     def evaluate(self, node, active):
         """M·G of the node's representative (unit intensity) and its shadow ray."""
-        f = self.forest
-        kind = dr.gather(mi.UInt32, f.kind, node, active)
-        rep = dr.gather(mi.UInt32, f.rep, node, active)
-        wo, g, ray = None, None, None
-        for k in f.kinds:
-            m = active & (kind == int(k)) if len(f.kinds) > 1 else active
-            s = sample_light(f.lights.groups[k], rep, self.si, m, self.atten)
-            if wo is None:
-                wo, g, ray = s.wo, s.g, s.ray
-            else:
-                wo = dr.select(m, s.wo, wo)
-                g = dr.select(m, s.g, g)
-                ray = mi.Ray3f(dr.select(m, s.ray.o, ray.o), dr.select(m, s.ray.d, ray.d),
-                               dr.select(m, s.ray.maxt, ray.maxt), ray.time, ray.wavelengths)
-        fval = self.bsdf.eval(self.ctx, self.si, self.si.to_local(wo), active)
-        return dr.select(active, fval * g, 0.0), ray
+        rep = dr.gather(mi.UInt32, self.forest.rep, node, active)
+        s = sample_any(self.forest.lights, rep, self.si, active, self.atten)
+        fval = self.bsdf.eval(self.ctx, self.si, self.si.to_local(s.wo), active)
+        return dr.select(active, fval * s.g, 0.0), s.ray
 
     def bound(self, node, active):
         """Scalar (luminance) error bound of the node's cluster; 0 for leaves."""

@@ -2,8 +2,8 @@
 tree"): one tree per light kind present (a kind the scene lacks builds nothing), their nodes
 concatenated so that a node id is global and the refinement kernel needs one gather per field.
 
-Per node: the kind, the representative light (an index into that kind's
-:class:`~lightcuts.lights.PointLights` group), the child that shares the representative and the
+Per node: the kind, the representative light (a global light index, see
+``LightSet.offsets``), the child that shares the representative and the
 other child (``INVALID`` for leaves), the RGB intensity, the bounding box of the positions
 (directions for directional lights) and, for lights with an axis, the bounding cone. Spot trees
 also carry the largest beam and cutoff angles below each node, which their bound needs.
@@ -32,6 +32,7 @@ class LightForest:
         cols = {k: [] for k in ("kind", "rep", "shared", "other", "intensity", "bmin", "bmax",
                                 "axis", "cos", "beam", "cutoff")}
         offset = 0
+        light_offsets = lights.offsets()
         for kind, group in lights.groups.items():
             host = group.numpy()
             axes = host["axis"] if kind.has_axis else None
@@ -46,7 +47,7 @@ class LightForest:
             shared = np.where(tree.rep_child == 0, left, right) + offset
             other = np.where(tree.rep_child == 0, right, left) + offset
             cols["kind"].append(np.full(n, int(kind), np.uint32))
-            cols["rep"].append(tree.rep.astype(np.uint32))
+            cols["rep"].append((tree.rep + light_offsets[kind]).astype(np.uint32))
             cols["shared"].append(np.where(leaf, INVALID, shared).astype(np.uint32))
             cols["other"].append(np.where(leaf, INVALID, other).astype(np.uint32))
             cols["intensity"].append(tree.intensity)

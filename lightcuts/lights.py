@@ -107,6 +107,14 @@ class LightSet:
     emitters: list[str]  # a label per source emitter ("AreaLight[3]", ...)
     scene_bbox: tuple[np.ndarray, np.ndarray]
 
+    def offsets(self) -> dict[Kind, int]:
+        """Global light index of each group's first light (groups in order)."""
+        out, at = {}, 0
+        for kind, group in self.groups.items():
+            out[kind] = at
+            at += len(group)
+        return out
+
     def counts(self) -> dict[str, int]:
         return {k.label: len(g) for k, g in self.groups.items()}
 

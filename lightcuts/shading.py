@@ -13,7 +13,7 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
-from .lights import Kind, PointLights
+from .lights import Kind, LightSet, PointLights
 
 
 @dataclasses.dataclass
@@ -93,6 +93,24 @@ def sample_light(lights: PointLights, index, si: mi.SurfaceInteraction3f, active
     # rather than an infinity.
     g = dr.select(dist2 > 0, g, 0.0)
     return LightSample(wo, g, intensity, si.spawn_ray_to(p))
+
+
+def sample_any(lights: LightSet, index, si, active, atten: Attenuation = Attenuation()):
+    """:func:`sample_light` for a *global* light index (see ``LightSet.offsets``): each lane
+    evaluates its light's kind; only the kinds of the set are traced into the kernel."""
+    offsets = lights.offsets()
+    out = None
+    for kind, group in lights.groups.items():
+        m = active & (index >= offsets[kind]) & (index < offsets[kind] + len(group))
+        s = sample_light(group, index - offsets[kind], si, m, atten)
+        if out is None:
+            out = s
+            continue
+        ray = mi.Ray3f(dr.select(m, s.ray.o, out.ray.o), dr.select(m, s.ray.d, out.ray.d),
+                       dr.select(m, s.ray.maxt, out.ray.maxt), out.ray.time, out.ray.wavelengths)
+        out = LightSample(dr.select(m, s.wo, out.wo), dr.select(m, s.g, out.g),
+                          dr.select(m, s.intensity, out.intensity), ray)
+    return out
 
 
 def material_geometric(bsdf, ctx, si, sample: LightSample, active) -> mi.Color3f:

@@ -62,12 +62,15 @@ def generate_vpls(scene, n_paths: int, max_depth: int = 5, seed: int = 0) -> Poi
         ray, w = e.sample_ray(0.0, _u(rng, count), mi.Point2f(_u(rng, count), _u(rng, count)),
                               mi.Point2f(_u(rng, count), _u(rng, count)))
         origins.append(ray)
-        flux.append(mi.Color3f(w) / float(count))
+        # A uniform emitter's weight comes back as a single value: widen it to the paths.
+        flux.append(mi.Color3f(w) / float(count) + dr.zeros(mi.Color3f, int(count)))
     ray = _concat_rays(origins)
     phi = mi.Color3f(*(dr.concat([f[c] for f in flux]) if len(flux) > 1 else flux[0][c]
                        for c in range(3)))
-    n = dr.width(phi)
-    sampler = mi.PCG32(n, initstate=mi.UInt64(rng.integers(0, 2**63, dtype=np.uint64)))
+    n = int(counts.sum())
+    # One stream per path: a shared stream would make every path take the same decisions.
+    sampler = mi.PCG32(n, initstate=mi.UInt64(rng.integers(0, 2**63, dtype=np.uint64)),
+                       initseq=dr.arange(mi.UInt64, n))
     active = mi.Bool(True) & dr.any(phi > 0)
     diffuse_ctx = mi.BSDFContext(mi.TransportMode.Importance, mi.BSDFFlags.DiffuseReflection)
     ctx = mi.BSDFContext(mi.TransportMode.Importance)

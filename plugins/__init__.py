@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-INTEGRATORS = ("linear", "lightcuts")
+INTEGRATORS = ("linear", "lightcuts", "ward")
 BSDFS = ("phong",)
 
 

@@ -33,52 +33,16 @@ light set, and the reference every approximation in this package is measured aga
 """
 from __future__ import annotations
 
-import drjit as dr
-import mitsuba as mi
-
-from lightcuts.lights import Kind
+from lightcuts.exhaustive import linear
 from lightcuts.render import ManyLightIntegrator
-from lightcuts.shading import clamp_excess, sample_light, unshadowed
 
 
 class LinearIntegrator(ManyLightIntegrator):
     PLUGIN = "linear"
 
     def shade(self, scene, si, bsdf, active, pixel):
-        ctx = mi.BSDFContext()
-        groups = self.light_set(scene).groups
-
-        def each_light(group, L, rays, total=None):
-            """Σ over the group of M·G·V·I; with ``total``, instead subtract the clamped excess
-            of each light whose unshadowed contribution exceeds clamp × total."""
-            n = len(group)
-
-            def cond(i, L, rays):
-                return active & (i < n)
-
-            def body(i, L, rays):
-                m = active & (i < n)
-                s = sample_light(group, i, si, m, self.atten)
-                c = unshadowed(bsdf, ctx, si, s, m)
-                if total is not None:
-                    c = clamp_excess(c, total, self.clamp)
-                trace = m & dr.any(c > 0)
-                visible = trace & ~scene.ray_test(s.ray, trace)
-                L[visible] = L + (c if total is None else -c)
-                rays[trace] = rays + 1
-                return i + 1, L, rays
-
-            i = dr.zeros(mi.UInt32, dr.width(active))
-            _, L, rays = dr.while_loop((i, L, rays), cond, body,
-                                       label=f"linear_{group.kind.label}")
-            return L, rays
-
-        L, rays = mi.Color3f(0.0), mi.Float(0.0)
-        for group in groups.values():
-            L, rays = each_light(group, L, rays)
-        if self.clamp > 0 and Kind.VPL in groups:
-            L, rays = each_light(groups[Kind.VPL], L, rays, total=mi.Color3f(L))
-        return dr.maximum(L, 0.0), [rays]
+        L, rays = linear(scene, si, bsdf, self.light_set(scene), active, self.atten, self.clamp)
+        return L, [rays]
 
 
 def create(props):
