@@ -81,6 +81,17 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    from . import compare
+
+    print(compare.header())
+    compare.compare(args.scene, args.out, _parse_defines(args.define), vpls=args.vpls,
+                    lights=args.lights, ref_spp=args.ref_spp, repeats=args.repeats,
+                    spp=args.spp)
+    print(f"written: {args.out}/results.csv, results.json, error_vs_time.png")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="lightcuts", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -95,6 +106,16 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("-D", dest="define", action="append", default=[], metavar="KEY=VALUE",
                    help="scene parameter override, like mitsuba -D")
     r.set_defaults(func=cmd_render)
+    c = sub.add_parser("compare", help="error against run time: path, linear, ward, lightcuts")
+    c.add_argument("scene")
+    c.add_argument("--out", default="compare_out", help="output folder (reference cached there)")
+    c.add_argument("--vpls", type=int, default=0, help="light paths for VPLs (0: direct only)")
+    c.add_argument("--lights", type=int, default=16384, help="area_samples / env_samples")
+    c.add_argument("--ref-spp", type=int, default=4096, help="reference path tracer spp")
+    c.add_argument("--repeats", type=int, default=3, help="timed runs per configuration")
+    c.add_argument("--spp", type=int, default=0, help="spp of linear/ward/lightcuts")
+    c.add_argument("-D", dest="define", action="append", default=[], metavar="KEY=VALUE")
+    c.set_defaults(func=cmd_compare)
     args = parser.parse_args(argv)
     try:
         return args.func(args)
