@@ -65,12 +65,33 @@ def validate_counts(area_samples: int, env_samples: int) -> None:
             raise ValueError(f"{key}={v!r}: must be an integer in [1, {1 << 26}]")
 
 
+def ordered_emitters(scene: mi.Scene) -> list:
+    """The scene's emitters in an order that depends on the scene only: Mitsuba's own order
+    can change from one process to the next (parallel loading), and the sample allocation and
+    random draws follow the order, so it is what makes a seed reproducible across runs."""
+    def key(e):
+        params = mi.traverse(e)
+        parts = [e.class_name()]
+        if e.get_shape() is not None:
+            bb = e.get_shape().bbox()
+            parts += list(np.array(bb.min, np.float64).ravel()) + \
+                list(np.array(bb.max, np.float64).ravel())
+        for name in ("position", "to_world"):
+            if name in params:
+                v = params[name]
+                parts += list(np.array(v.matrix if hasattr(v, "matrix") else v,
+                                       np.float64).ravel())
+        return tuple(round(float(p), 6) if not isinstance(p, str) else p for p in parts)
+
+    return sorted(scene.emitters(), key=key)
+
+
 def light_set_from_scene(scene: mi.Scene, area_samples: int = 16384, env_samples: int = 16384,
                          seed: int = 0) -> LightSet:
     """The point-light set of ``scene`` (see module doc)."""
     validate_counts(area_samples, env_samples)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x1C]))
-    emitters = list(scene.emitters())
+    emitters = ordered_emitters(scene)
     if not emitters:
         raise ValueError("the scene has no emitters: nothing to light it with")
 

@@ -23,7 +23,8 @@ INVALID = 0xFFFFFFFF
 
 
 class LightForest:
-    def __init__(self, lights: LightSet, representative: str = "random", seed: int = 0):
+    def __init__(self, lights: LightSet, representative: str = "random", seed: int = 0,
+                 method: str = "ploc"):
         t0 = time.perf_counter()
         self.lights = lights
         self.kinds = list(lights.groups)
@@ -38,7 +39,7 @@ class LightForest:
             axes = host["axis"] if kind.has_axis else None
             tree = build_tree(host["position"], host["intensity"], axes,
                               scene_diagonal=lights.scene_diagonal,
-                              representative=representative, seed=seed)
+                              representative=representative, seed=seed, method=method)
             self.trees[kind] = tree
             n = len(tree.left)
             leaf = tree.left < 0

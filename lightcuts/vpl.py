@@ -24,6 +24,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .emitters import ordered_emitters
 from .lights import Kind, PointLights
 
 PILOT = 4096
@@ -37,7 +38,7 @@ def _u(rng, n):
 def emitter_powers(scene, rng) -> np.ndarray:
     """Luminance of each emitter's total emitted power (pilot estimate)."""
     powers = []
-    for e in scene.emitters():
+    for e in ordered_emitters(scene):
         _, w = e.sample_ray(0.0, _u(rng, PILOT), mi.Point2f(_u(rng, PILOT), _u(rng, PILOT)),
                             mi.Point2f(_u(rng, PILOT), _u(rng, PILOT)))
         powers.append(max(float(dr.mean(mi.luminance(mi.Color3f(w)))[0]), 0.0))
@@ -47,7 +48,7 @@ def emitter_powers(scene, rng) -> np.ndarray:
 def generate_vpls(scene, n_paths: int, max_depth: int = 5, seed: int = 0) -> PointLights:
     """VPLs of ``n_paths`` light paths (see module doc); kind VPL."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5E1]))
-    emitters = list(scene.emitters())
+    emitters = ordered_emitters(scene)
     power = emitter_powers(scene, rng)
     if not power.sum() > 0:
         raise ValueError("vpls: the scene's emitters emit no power; no VPLs can be traced")

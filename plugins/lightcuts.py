@@ -98,7 +98,6 @@ class LightcutsIntegrator(ManyLightIntegrator):
         out = super().summarize(lights, totals, maxima, n_samples, **times)
         out["mean_cut_size"] = totals["cut_size"] / max(n_samples, 1)
         out["max_cut_size"] = int(maxima["cut_size"])
-        out["build_seconds"] = self.forest.build_seconds + times.get("build_seconds", 0.0)
         return out
 
 

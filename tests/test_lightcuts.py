@@ -127,3 +127,19 @@ def test_unbounded_bsdf_is_refused_by_name():
               **objects_on_floor({"type": "roughdielectric"}))
     with pytest.raises(ValueError, match="RoughDielectric"):
         lightcuts.render(lightcuts.load_dict(d))
+
+
+def test_fast_tree_cuts_are_as_small_as_the_exact_greedy_trees():
+    """The issue's tree-quality criterion on real cuts: PLOC trees give mean cut sizes within
+    10% of the exact greedy build's (2000 area lights, Cornell box)."""
+    from lightcuts.forest import LightForest
+
+    s = lightcuts.load_file(str(pathlib.Path(__file__).parents[1] / "scenes" / "cornell_box.xml"),
+                            res=32, spp=1)
+    sizes = {}
+    for method in ("ploc", "greedy"):
+        integ = lightcuts.load_dict({"type": "lightcuts", "area_samples": 2000, "stats": True})
+        integ.forest = LightForest(integ.light_set(s), method=method)
+        lightcuts.render(s, integrator=integ)
+        sizes[method] = integ.stats["mean_cut_size"]
+    assert abs(sizes["ploc"] / sizes["greedy"] - 1) < 0.10, sizes

@@ -1,12 +1,13 @@
 """Point-light sets built from Mitsuba emitters (issue: Foundation, "Point-light sets")."""
 import math
+import pathlib
 
 import mitsuba as mi
 import numpy as np
 import pytest
 
 import lightcuts
-from lightcuts.emitters import light_set_from_scene, sphere_directions
+from lightcuts.emitters import light_set_from_scene, ordered_emitters, sphere_directions
 from lightcuts.lights import Kind
 from scenes import (T, area_rect, bitmap_texture, diffuse, directional_light, envmap,
                     envmap_integral, point_light, smooth_envmap, spot_light)
@@ -68,10 +69,11 @@ def test_area_light_power_matches_emitters(n):
     np.testing.assert_allclose(power, analytic_area_power(s), rtol=0.01)
     # Samples are on the emitters and the axes are unit normals.
     np.testing.assert_allclose(np.linalg.norm(g["axis"], axis=1), 1.0, rtol=1e-5)
-    # Each emitter's share follows its area (stratified: off by at most one sample).
-    areas = np.array([float(e.get_shape().surface_area()[0]) for e in s.emitters()])
+    # Each emitter's share follows its area (jittered strata: the partial strata at both ends
+    # of its interval put it less than two samples off).
+    areas = np.array([float(e.get_shape().surface_area()[0]) for e in ordered_emitters(s)])
     counts = np.bincount(g["emitter"], minlength=4)
-    assert np.all(np.abs(counts - n * areas / areas.sum()) <= 1.0 + 1e-9)
+    assert np.all(np.abs(counts - n * areas / areas.sum()) < 2.0)
 
 
 def test_textured_area_light_keeps_its_texture():
@@ -143,3 +145,18 @@ def test_bad_counts_name_the_parameter(key, value):
         lightcuts.load_dict({"type": "linear", key: value})
     with pytest.raises(ValueError, match=key):
         light_set_from_scene(area_scene(), **{key: value})
+
+
+def test_light_set_is_the_same_in_another_process(tmp_path):
+    """Reproducible across processes, not only within one (Mitsuba's emitter order is not)."""
+    import subprocess
+    import sys
+
+    scene = str(pathlib.Path(__file__).parents[1] / "scenes" / "many_lights.xml")
+    code = ("import hashlib, lightcuts, mitsuba as mi; from lightcuts.emitters import "
+            "light_set_from_scene; s = mi.load_file(%r); g = light_set_from_scene(s, 2000)"
+            ".groups; print(hashlib.sha1(b''.join(v.tobytes() for k in g for v in "
+            "g[k].numpy().values())).hexdigest())" % scene)
+    runs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           check=True).stdout.strip() for _ in range(3)}
+    assert len(runs) == 1
