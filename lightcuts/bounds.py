@@ -31,9 +31,10 @@ def dist2_to_box(x, bmin, bmax):
 def box_cos_bound(axis, bmin, bmax):
     """Upper bound of cos(axis, p) over every point p of the box (vectors from the origin).
 
-    Exact enough to be tight, always ≥ the true maximum (within float rounding, which the
-    caller absorbs by a relative slack); 1 when the box contains the origin."""
-    frame = mi.Frame3f(axis)
+    Tight, and never below the true maximum (a relative slack covers the rounding of the
+    rotation); 1 when the box contains the origin. ``axis`` may be a ``Frame3f`` around the
+    axis, which a caller with a fixed axis (the shading normal) builds once."""
+    frame = axis if isinstance(axis, mi.Frame3f) else mi.Frame3f(axis)
     c = 0.5 * (bmin + bmax)
     e = 0.5 * (bmax - bmin)
     cl = frame.to_local(mi.Vector3f(c))

@@ -59,9 +59,11 @@ class Refiner:
         inner = active & (dr.gather(mi.UInt32, f.other, node, active) != INVALID)
         bmin = dr.gather(mi.Point3f, f.bmin, node, inner)
         bmax = dr.gather(mi.Point3f, f.bmax, node, inner)
-        kind = dr.gather(mi.UInt32, f.kind, node, inner)
-        axis = dr.gather(mi.Vector3f, f.axis, node, inner)
-        cone = dr.gather(mi.Float, f.cone_cos, node, inner)
+        kind = dr.gather(mi.UInt32, f.kind, node, inner) if len(f.kinds) > 1 else None
+        axis = cone = None
+        if any(k.has_axis for k in f.kinds):
+            axis = dr.gather(mi.Vector3f, f.axis, node, inner)
+            cone = dr.gather(mi.Float, f.cone_cos, node, inner)
         beam = dr.gather(mi.Float, f.beam, node, inner) if f.has_spot else None
         cutoff = dr.gather(mi.Float, f.cutoff, node, inner) if f.has_spot else None
         g, dmin, dmax = None, None, None

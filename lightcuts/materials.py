@@ -206,23 +206,25 @@ class MaterialTable:
         ctx = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.DiffuseReflection)
         kd = bsdf.eval(ctx, si, mi.Vector3f(0, 0, sign), lit)
         kind = dr.select(lit, dr.gather(mi.UInt32, self.kind, idx, active), NONE)
+        r = 2.0 * dr.dot(n, wi) * n - wi
         return MaterialBound(
-            n=n, kd=dr.select(lit, kd, 0.0), kind=kind,
+            n=mi.Frame3f(n), kd=dr.select(lit, kd, 0.0), kind=kind,
             ks=dr.gather(mi.Color3f, self.ks, idx, active),
             alpha_u=dr.gather(mi.Float, self.alpha_u, idx, active),
             alpha_v=dr.gather(mi.Float, self.alpha_v, idx, active),
-            r=2.0 * dr.dot(n, wi) * n - wi, cos_i=dr.maximum(cos_i, 1e-4), kinds=self.kinds)
+            r=mi.Frame3f(r) if self.kinds - {NONE} else None, cos_i=dr.maximum(cos_i, 1e-4),
+            kinds=self.kinds)
 
 
 @dataclasses.dataclass
 class MaterialBound:
-    n: mi.Vector3f
+    n: mi.Frame3f  # around the (side-corrected) shading normal, built once per lane
     kd: mi.Color3f
     kind: mi.UInt32
     ks: mi.Color3f
     alpha_u: mi.Float
     alpha_v: mi.Float
-    r: mi.Vector3f
+    r: mi.Frame3f | None  # around the mirror direction (scenes with glossy lobes)
     cos_i: mi.Float
     kinds: set  # glossy kinds present in the scene (trace-time specialisation)
 
