@@ -31,6 +31,9 @@ from .scene import load_file, load_dict, render
 PATH_SPP = (1, 4, 16, 64, 256)
 WARD_THRESHOLDS = (0.02, 0.08)
 LC_THRESHOLDS = (0.005, 0.01, 0.02, 0.04, 0.08)
+#: extra sample counts for lightcuts at 2%: many-light methods have an error floor set by
+#: pixel sampling (edges, visible emitters), which more camera samples lower
+LC_SPP = (16,)
 
 
 @dataclasses.dataclass
@@ -105,7 +108,7 @@ def reference(scene_path: str, scene, defines: dict, out: pathlib.Path, spp: int
 
 def configurations(vpls: int, lights: int, vpl_max_depth: int, path_depth: int,
                    path_spp=PATH_SPP, ward_thresholds=WARD_THRESHOLDS,
-                   lc_thresholds=LC_THRESHOLDS):
+                   lc_thresholds=LC_THRESHOLDS, lc_spp=LC_SPP):
     common = {"area_samples": lights, "env_samples": lights}
     if vpls:
         common.update(vpls=vpls, vpl_max_depth=vpl_max_depth)
@@ -117,6 +120,9 @@ def configurations(vpls: int, lights: int, vpl_max_depth: int, path_depth: int,
     for t in lc_thresholds:
         yield "lightcuts", f"threshold={t}", {"type": "lightcuts", "threshold": t,
                                               "stats": True, **common}, None
+    if lc_spp:
+        yield "lightcuts", "threshold=0.02", {"type": "lightcuts", "threshold": 0.02,
+                                              "stats": True, **common}, lc_spp
 
 
 def compare(scene_path: str, out: str, defines: dict | None = None, vpls: int = 0,
@@ -135,10 +141,11 @@ def compare(scene_path: str, out: str, defines: dict | None = None, vpls: int = 
     for kind, param, integrator, spp_sweep in configurations(vpls, lights, vpl_max_depth,
                                                             path_depth, **sweeps):
         for s in (spp_sweep or (spp,)):
-            label = f"{kind} {param if spp_sweep is None else f'spp={s}'}".strip()
+            swept = f"spp={s}" if kind == "path" else f"{param} spp={s}"
+            label = f"{kind} {param if spp_sweep is None else swept}".strip()
             img, integ, sec, compile_s = _timed_renders(scene, integrator, s, repeats)
             st = getattr(integ, "stats", {}) or {}
-            row = Row(label, kind, param if spp_sweep is None else f"spp={s}", sec, compile_s,
+            row = Row(label, kind, param if spp_sweep is None else swept, sec, compile_s,
                       st.get("mean_shadow_rays"), st.get("mean_cut_size"), rel_mse(img, ref),
                       mean_rel_error(img, ref), flip_error(img, ref))
             rows.append(row)
@@ -150,12 +157,12 @@ def compare(scene_path: str, out: str, defines: dict | None = None, vpls: int = 
 
 def _format_row(r: Row) -> str:
     rays = "" if r.shadow_rays_per_sample is None else f"{r.shadow_rays_per_sample:10.1f}"
-    return (f"{r.label:28s} {r.seconds:8.3f} s {r.compile_seconds:6.2f} s {rays:>10s} "
+    return (f"{r.label:34s} {r.seconds:8.3f} s {r.compile_seconds:6.2f} s {rays:>10s} "
             f"{r.rel_mse:10.2e} {r.mean_rel_error:8.4f} {r.flip:7.4f}")
 
 
 def header() -> str:
-    return (f"{'configuration':28s} {'time':>10s} {'compile':>8s} {'rays/spl':>10s} "
+    return (f"{'configuration':34s} {'time':>10s} {'compile':>8s} {'rays/spl':>10s} "
             f"{'relMSE':>10s} {'mean rel':>8s} {'FLIP':>7s}")
 
 
@@ -182,8 +189,8 @@ def _write(out: pathlib.Path, rows, images, ref, scene_path):
         if pts:
             ax.loglog([p[0] for p in pts], [p[1] for p in pts], marker=marker, label=kind)
             for x, y, p in pts:
-                ax.annotate(p.split("=")[-1], (x, y), fontsize=7, xytext=(3, 3),
-                            textcoords="offset points")
+                ax.annotate(p.replace("threshold=", "").replace("spp=", "×"), (x, y),
+                            fontsize=7, xytext=(3, 3), textcoords="offset points")
     ax.set_xlabel("wall time (s, warm, median)")
     ax.set_ylabel("relMSE against the path-traced reference")
     ax.set_title(pathlib.Path(scene_path).stem)

@@ -22,6 +22,7 @@ import mitsuba as mi
 
 from .bounds import geometric_bound
 from .forest import INVALID, LightForest
+from .heap import Heap
 from .lights import Kind
 from .materials import MaterialBound
 from .shading import Attenuation, clamp_excess, sample_any
@@ -104,71 +105,14 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
             keep |= candidate
             k = dr.select(candidate, CLAMP_KEY, b)
         return k, keep
+
     n = dr.width(active)
-    cap = max(max_cut, len(f.roots))
-    key = dr.alloc_local(mi.Float, cap)
-    val = dr.alloc_local(mi.UInt32, cap)
-    mgv = dr.alloc_local(mi.Color3f, cap)
-    # Per-lane counters start as full-width arrays: a width-1 literal index would trigger the
-    # Dr.Jit 1.5 Local-array bug (every lane would use the largest lane's index).
+    # The cut's nodes by error bound; the payload is the representative's M·G·V.
+    heap = Heap.alloc(max(max_cut, len(f.roots)), lambda k1, v1, k2, v2: k1 > k2)
     count = dr.zeros(mi.UInt32, n)
     L = dr.zeros(mi.Color3f, n)
     rays = dr.zeros(mi.UInt32, n)
     base_y = mi.Float(0.0) if base is None else mi.luminance(base)
-
-    def push(key, val, mgv, count, k, v, c, m):
-        """Sift-up insertion of (k, v, c) where ``m``."""
-        i = dr.select(m, count, 0)
-
-        def cond(key, val, mgv, i, go):
-            return go
-
-        def body(key, val, mgv, i, go):
-            parent = (i - 1) >> 1
-            pk = key.read(parent, go)
-            move = go & (pk < k)
-            key.write(pk, i, move)
-            val.write(val.read(parent, move), i, move)
-            mgv.write(mgv.read(parent, move), i, move)
-            i = dr.select(move, parent, i)
-            return key, val, mgv, i, move & (i > 0)
-
-        key, val, mgv, i, _ = dr.while_loop((key, val, mgv, i, m & (i > 0)), cond, body,
-                                            label="heap_push")
-        key.write(k, i, m)
-        val.write(v, i, m)
-        mgv.write(c, i, m)
-        return key, val, mgv, dr.select(m, count + 1, count)
-
-    def sift_down(key, val, mgv, count, k, v, c, m):
-        """Places (k, v, c) at the root (whose old entry was removed) and restores the heap."""
-        i = dr.zeros(mi.UInt32, n)
-
-        def cond(key, val, mgv, i, go):
-            return go
-
-        def body(key, val, mgv, i, go):
-            l = 2 * i + 1
-            r = l + 1
-            has_l = go & (l < count)
-            has_r = go & (r < count)
-            kl = key.read(l, has_l)
-            kr = key.read(r, has_r)
-            j = dr.select(has_r & (kr > kl), r, l)
-            kj = dr.select(has_r & (kr > kl), kr, kl)
-            move = has_l & (kj > k)
-            key.write(kj, i, move)
-            val.write(val.read(j, move), i, move)
-            mgv.write(mgv.read(j, move), i, move)
-            i = dr.select(move, j, i)
-            return key, val, mgv, i, move
-
-        key, val, mgv, i, _ = dr.while_loop((key, val, mgv, i, m), cond, body,
-                                            label="heap_sift_down")
-        key.write(k, i, m)
-        val.write(v, i, m)
-        mgv.write(c, i, m)
-        return key, val, mgv
 
     # The cut starts as the roots of all trees.
     for root in f.roots:
@@ -176,33 +120,34 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         mg, ray = refiner.evaluate(node, active)
         inten = dr.gather(mi.Color3f, f.intensity, node, active)
         trace = active & dr.any(mg * inten > 0)
-        v = refiner.visible(ray, trace)
-        c = dr.select(v, mg, 0.0)
+        c = dr.select(refiner.visible(ray, trace), mg, 0.0)
         L += inten * c
         rays += dr.select(trace, 1, 0)
         b, keep = entry(node, refiner.bound(node, active), c, active)
-        key, val, mgv, count = push(key, val, mgv, count, b, node, c, keep)
+        heap = heap.sift_up((b, node, c), count, keep)
+        count = dr.select(keep, count + 1, count)
     cut = dr.select(active, len(f.roots), 0) + dr.zeros(mi.UInt32, n)
+    zero = dr.zeros(mi.UInt32, n)
 
     def should_refine(key, count, cut, L):
-        top = key.read(dr.zeros(mi.UInt32, n), count > 0)
-        return active & (count > 0) & (cut < max_cut) & (top > threshold * (mi.luminance(L) + base_y))
+        top = key.read(zero, count > 0)
+        return active & (count > 0) & (cut < max_cut) & \
+            (top > threshold * (mi.luminance(L) + base_y))
 
-    go = should_refine(key, count, cut, L)
-
-    def cond(key, val, mgv, count, cut, L, rays, go):
+    def cond(key, val, pay, count, cut, L, rays, go):
         return go
 
-    def body(key, val, mgv, count, cut, L, rays, go):
-        zero = dr.zeros(mi.UInt32, n)
+    def body(key, val, pay, count, cut, L, rays, go):
+        h = heap.with_locals(key, val, pay)
         node = val.read(zero, go)
-        parent_mgv = mgv.read(zero, go)
+        parent_mgv = pay.read(zero, go)
         shared = dr.gather(mi.UInt32, f.shared, node, go)
         other = dr.gather(mi.UInt32, f.other, node, go)
         i_parent = dr.gather(mi.Color3f, f.intensity, node, go)
         i_shared = dr.gather(mi.Color3f, f.intensity, shared, go)
         i_other = dr.gather(mi.Color3f, f.intensity, other, go)
 
+        # The shared child keeps the parent's M·G·V; only the other child traces a ray.
         mg, ray = refiner.evaluate(other, go)
         trace = go & dr.any(mg * i_other > 0)
         other_mgv = dr.select(refiner.visible(ray, trace), mg, 0.0)
@@ -214,26 +159,23 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         # Pop the root and insert the children: the first child to insert takes the root's
         # place (one sift-down); a second one is pushed (one sift-up); with none, the last
         # entry takes the root's place.
-        last = count - 1
-        k_last = key.read(last, go)
-        v_last = val.read(last, go)
-        c_last = mgv.read(last, go)
+        last = h.read(count - 1, go)
         none = go & ~push_s & ~push_o
         count[none] = count - 1
-        k0 = dr.select(push_s, b_shared, dr.select(push_o, b_other, k_last))
-        v0 = dr.select(push_s, shared, dr.select(push_o, other, v_last))
-        c0 = dr.select(push_s, parent_mgv, dr.select(push_o, other_mgv, c_last))
-        key, val, mgv = sift_down(key, val, mgv, count, k0, v0, c0, go & (count > 0))
-        key, val, mgv, count = push(key, val, mgv, count, b_other, other, other_mgv,
-                                    push_s & push_o)
+        first = tuple(dr.select(push_s, a, dr.select(push_o, b, z)) for a, b, z in
+                      zip((b_shared, shared, parent_mgv), (b_other, other, other_mgv), last))
+        h = h.sift_down(first, count, go & (count > 0))
+        both = push_s & push_o
+        h = h.sift_up((b_other, other, other_mgv), count, both)
+        count[both] = count + 1
         cut[go] = cut + 1
-        go = should_refine(key, count, cut, L)
-        return key, val, mgv, count, cut, L, rays, go
+        return (*h.locals(), count, cut, L, rays, should_refine(h.key, count, cut, L))
 
-    key, val, mgv, count, cut, L, rays, go = dr.while_loop(
-        (key, val, mgv, count, cut, L, rays, go), cond, body, label="lightcuts_refine")
+    key, val, pay, count, cut, L, rays, _ = dr.while_loop(
+        (*heap.locals(), count, cut, L, rays, should_refine(heap.key, count, cut, L)), cond,
+        body, label="lightcuts_refine")
     if clamp_vpls:
-        key, val, mgv, L = _clamp_leaves(f, key, val, mgv, count, L, clamp, active, n)
+        L = _clamp_leaves(f, key, val, pay, count, L, clamp, active, n)
     # Float rounding of the running sum may leave a tiny negative value.
     return CutResult(dr.maximum(L, 0.0), cut, rays)
 
@@ -254,4 +196,4 @@ def _clamp_leaves(f, key, val, mgv, count, L, clamp, active, n):
 
     key, val, mgv, _, L = dr.while_loop((key, val, mgv, dr.zeros(mi.UInt32, n), L), cond,
                                         body, label="lightcuts_clamp")
-    return key, val, mgv, L
+    return L

@@ -18,6 +18,7 @@ import drjit as dr
 import mitsuba as mi
 from tqdm import tqdm
 
+from . import memory
 from .emitters import light_set_from_scene
 from .lights import Kind, LightSet
 from .params import Params
@@ -66,11 +67,25 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         p.known.update({"samples_per_pass", "timeout"})
 
     # -- light set -------------------------------------------------------------------------
+    def _key(self, scene):
+        return (id(scene), self.area_samples, self.env_samples, self.seed, self.vpls,
+                self.vpl_max_depth, self.indirect_only)
+
+    def use_lights(self, scene, lights: LightSet) -> None:
+        """Renders ``scene`` with exactly ``lights`` instead of the set built from its
+        emitters (experiments, tests); the scene's emitters still show when visible."""
+        if not len(lights):
+            raise ValueError(f"{self.PLUGIN}: the light set is empty")
+        memory.check_lights(len(lights), self.PLUGIN)
+        self._lights, self._lights_key = lights, self._key(scene)
+        self.prepare_lights(scene, lights)
+
     def light_set(self, scene):
         """The scene's point lights, built once per scene and parameter set."""
-        key = (id(scene), self.area_samples, self.env_samples, self.seed, self.vpls,
-               self.vpl_max_depth, self.indirect_only)
+        key = self._key(scene)
         if self._lights_key != key:
+            memory.check_lights(self.area_samples + self.env_samples + 3 * self.vpls,
+                                self.PLUGIN)
             lights = light_set_from_scene(scene, self.area_samples, self.env_samples, self.seed)
             if self.vpls:
                 vpls = generate_vpls(scene, self.vpls, self.vpl_max_depth, self.seed)
@@ -123,7 +138,8 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
 
         size = film.crop_size()
         n_pixels = int(size[0]) * int(size[1])
-        pixels_per_batch = max(1, self.batch_size // spp)
+        self.batch_used = memory.fit_batch(self.batch_size, spp)
+        pixels_per_batch = max(1, self.batch_used // spp)
         starts = range(0, n_pixels, pixels_per_batch)
         totals = {name: 0.0 for name in self.STATS_AOVS}
         maxima = {name: 0.0 for name in self.STATS_AOVS}

@@ -17,6 +17,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .exhaustive import clamp_vpls
+from .heap import Heap
 from .lights import LightSet
 from .shading import Attenuation, sample_any, sample_light, unshadowed
 
@@ -30,75 +31,22 @@ def ward(scene, si, bsdf, lights: LightSet, active, threshold: float, v_est: flo
          atten: Attenuation, clamp: float):
     ctx = mi.BSDFContext()
     n = dr.width(active)
-    pot = dr.alloc_local(mi.Float, k)
-    idx = dr.alloc_local(mi.UInt32, k)
-    col = dr.alloc_local(mi.Color3f, k)
+    zero = dr.zeros(mi.UInt32, n)
+    # A min-heap of the k largest potentials (key: luminance, value: light, payload: M·G·I).
+    heap = Heap.alloc(k, lambda p1, i1, p2, i2: _greater(p2, i2, p1, i1))
     size = dr.zeros(mi.UInt32, n)
     total = dr.zeros(mi.Color3f, n)  # Σ L* over every light (colour)
-
-    def sift_down(pot, idx, col, p, j, c, limit, m):
-        """Min-heap sift-down of (p, j, c) from the root within [0, limit)."""
-        at = dr.zeros(mi.UInt32, n)
-
-        def cond(pot, idx, col, at, go):
-            return go
-
-        def body(pot, idx, col, at, go):
-            l = 2 * at + 1
-            r = l + 1
-            has_l = go & (l < limit)
-            has_r = go & (r < limit)
-            pl, il = pot.read(l, has_l), idx.read(l, has_l)
-            pr, ir = pot.read(r, has_r), idx.read(r, has_r)
-            right = has_r & _greater(pl, il, pr, ir)  # the smaller child is on the right
-            cp, ci = dr.select(right, pr, pl), dr.select(right, ir, il)
-            cj = dr.select(right, r, l)
-            move = has_l & _greater(p, j, cp, ci)
-            pot.write(cp, at, move)
-            idx.write(ci, at, move)
-            col.write(col.read(cj, move), at, move)
-            at = dr.select(move, cj, at)
-            return pot, idx, col, at, move
-
-        pot, idx, col, at, _ = dr.while_loop((pot, idx, col, at, m), cond, body,
-                                             label="ward_sift_down")
-        pot.write(p, at, m)
-        idx.write(j, at, m)
-        col.write(c, at, m)
-        return pot, idx, col
-
-    def sift_up(pot, idx, col, p, j, c, size, m):
-        at = dr.select(m, size, 0)
-
-        def cond(pot, idx, col, at, go):
-            return go
-
-        def body(pot, idx, col, at, go):
-            parent = (at - 1) >> 1
-            pp, pi = pot.read(parent, go), idx.read(parent, go)
-            move = go & _greater(pp, pi, p, j)
-            pot.write(pp, at, move)
-            idx.write(pi, at, move)
-            col.write(col.read(parent, move), at, move)
-            at = dr.select(move, parent, at)
-            return pot, idx, col, at, move & (at > 0)
-
-        pot, idx, col, at, _ = dr.while_loop((pot, idx, col, at, m & (at > 0)), cond, body,
-                                             label="ward_sift_up")
-        pot.write(p, at, m)
-        idx.write(j, at, m)
-        col.write(c, at, m)
-        return pot, idx, col
 
     # Pass 1: potentials of every light; keep the k largest.
     offsets = lights.offsets()
     for kind, group in lights.groups.items():
         count, off = len(group), offsets[kind]
 
-        def cond(pot, idx, col, size, total, i):
+        def cond(key, val, pay, size, total, i):
             return active & (i < count)
 
-        def body(pot, idx, col, size, total, i):
+        def body(key, val, pay, size, total, i):
+            h = heap.with_locals(key, val, pay)
             m = active & (i < count)
             s = sample_light(group, i, si, m, atten)
             c = unshadowed(bsdf, ctx, si, s, m)
@@ -107,37 +55,35 @@ def ward(scene, si, bsdf, lights: LightSet, active, threshold: float, v_est: flo
             total[m] = total + c
             positive = m & (p > 0)
             grow = positive & (size < k)
-            pot, idx, col = sift_up(pot, idx, col, p, j, c, size, grow)
+            h = h.sift_up((p, j, c), size, grow)
             size[grow] = size + 1
-            root_p = pot.read(dr.zeros(mi.UInt32, n), positive & ~grow)
-            root_i = idx.read(dr.zeros(mi.UInt32, n), positive & ~grow)
-            replace = positive & ~grow & _greater(p, j, root_p, root_i)
-            pot, idx, col = sift_down(pot, idx, col, p, j, c, size, replace)
-            return pot, idx, col, size, total, i + 1
+            replace = positive & ~grow & _greater(p, j, key.read(zero, positive & ~grow),
+                                                  val.read(zero, positive & ~grow))
+            h = h.sift_down((p, j, c), size, replace)
+            return (*h.locals(), size, total, i + 1)
 
-        pot, idx, col, size, total, _ = dr.while_loop(
-            (pot, idx, col, size, total, dr.zeros(mi.UInt32, n)), cond, body,
+        *locals_, size, total, _ = dr.while_loop(
+            (*heap.locals(), size, total, dr.zeros(mi.UInt32, n)), cond, body,
             label=f"ward_potentials_{kind.label}")
+        heap = heap.with_locals(*locals_)
 
     # Heap-sort the kept entries into decreasing order: repeatedly move the minimum to the end.
-    def sort_cond(pot, idx, col, end):
+    def sort_cond(key, val, pay, end):
         return active & (end > 0)
 
-    def sort_body(pot, idx, col, end):
+    def sort_body(key, val, pay, end):
+        h = heap.with_locals(key, val, pay)
         m = active & (end > 0)
-        zero = dr.zeros(mi.UInt32, n)
-        p_end, i_end, c_end = pot.read(end, m), idx.read(end, m), col.read(end, m)
-        p0, i0, c0 = pot.read(zero, m), idx.read(zero, m), col.read(zero, m)
-        pot.write(p0, end, m)
-        idx.write(i0, end, m)
-        col.write(c0, end, m)
-        pot, idx, col = sift_down(pot, idx, col, p_end, i_end, c_end, end, m)
-        return pot, idx, col, end - 1
+        last, smallest = h.read(end, m), h.read(zero, m)
+        h.write(smallest, end, m)
+        h = h.sift_down(last, end, m)
+        return (*h.locals(), end - 1)
 
-    pot, idx, col, _ = dr.while_loop((pot, idx, col, dr.select(size > 0, size - 1, 0)),
-                                     sort_cond, sort_body, label="ward_sort")
-    smallest_p = pot.read(dr.select(size > 0, size - 1, 0), size > 0)
-    smallest_i = idx.read(dr.select(size > 0, size - 1, 0), size > 0)
+    *locals_, _ = dr.while_loop((*heap.locals(), dr.select(size > 0, size - 1, 0)),
+                                sort_cond, sort_body, label="ward_sort")
+    heap = heap.with_locals(*locals_)
+    tail = dr.select(size > 0, size - 1, 0)
+    smallest_p, smallest_i, _ = heap.read(tail, size > 0)
     overflow = size == k  # lights smaller than the kept ones may exist
 
     # Pass 2: test in decreasing order until the untested potential is below threshold × L.
@@ -148,21 +94,21 @@ def ward(scene, si, bsdf, lights: LightSet, active, threshold: float, v_est: flo
     def unmet(L, tested):
         return mi.luminance(total - tested) > threshold * mi.luminance(L)
 
-    def t_cond(pot, idx, col, L, tested, rays, j):
+    def t_cond(key, val, pay, L, tested, rays, j):
         return active & (j < size) & unmet(L, tested)
 
-    def t_body(pot, idx, col, L, tested, rays, j):
+    def t_body(key, val, pay, L, tested, rays, j):
         m = active & (j < size) & unmet(L, tested)
-        c = col.read(j, m)
-        s = sample_any(lights, idx.read(j, m), si, m, atten)
+        c = pay.read(j, m)
+        s = sample_any(lights, val.read(j, m), si, m, atten)
         visible = m & ~scene.ray_test(s.ray, m)
         L[visible] = L + c
         tested[m] = tested + c
         rays[m] = rays + 1
-        return pot, idx, col, L, tested, rays, j + 1
+        return key, val, pay, L, tested, rays, j + 1
 
-    pot, idx, col, L, tested, rays, _ = dr.while_loop(
-        (pot, idx, col, L, tested, rays, dr.zeros(mi.UInt32, n)), t_cond, t_body,
+    *_, L, tested, rays, _ = dr.while_loop(
+        (*heap.locals(), L, tested, rays, dr.zeros(mi.UInt32, n)), t_cond, t_body,
         label="ward_test_sorted")
 
     # Pass 3 (rare): lights below the kept ones, in index order, same stopping rule.

@@ -10,7 +10,7 @@ shadow rays traced together.
 
  * - threshold
    - |float|
-   - Relative error bound per cluster, in [0, 1] (default: 0.02 — Weber's law: 2% is
+   - Relative error bound per cluster, ≥ 0 (default: 0.02 — Weber's law: 2% is
      invisible in most scenes). 0 refines to the exact linear sum (up to ``max_cut``).
  * - max_cut
    - |int|
@@ -26,10 +26,12 @@ shadow rays traced together.
      child, the crowd framework's choice: no flicker) (default: random).
  * - clamp
    - |float|
-   - Cap on a single leaf VPL's contribution as a fraction of the pixel's total, in [0, 1];
-     0 disables (default: 0.01). Only VPLs are clamped.
- * - area_samples, env_samples, seed, max_depth, hide_emitters, batch_size, progress
-   - 
+   - Cap on a single *leaf* VPL's contribution as a fraction of the pixel's total, in
+     [0, 1], applied after the cut is final (clusters are handled by refinement); 0 disables
+     (default: 0.01).
+ * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, atten_a, atten_b,
+     atten_c, max_depth, hide_emitters, batch_size, progress
+   -
    - As for ``linear``.
  * - stats
    - |bool|
@@ -56,7 +58,7 @@ class LightcutsIntegrator(ManyLightIntegrator):
 
     def parse(self, p):
         super().parse(p)
-        self.threshold = p.float("threshold", 0.02, 0.0, 1.0)
+        self.threshold = p.float("threshold", 0.02, 0.0)
         # The per-lane heap lives in local memory (20 bytes an entry): 16384 entries is what
         # the LLVM backend's thread stacks hold (a larger heap overflows them).
         self.max_cut = p.int("max_cut", 1000, 1, 16384)

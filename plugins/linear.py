@@ -29,7 +29,27 @@ light set, and the reference every approximation in this package is measured aga
    - Samples (pixels × spp) per kernel launch; bounds memory (default: 2^20).
  * - progress
    - |bool|
-   - Show a progress bar on renders that take more than a few seconds (default: true).
+   - Show a progress bar on renders that take more than a few seconds (default: true when
+     standard error is a terminal).
+ * - vpls
+   - |int|
+   - Light paths traced from the emitters for indirect light as VPLs (instant radiosity);
+     0 = direct light only (default: 0).
+ * - vpl_max_depth
+   - |int|
+   - Surface hits per light path, each depositing a VPL (default: 5).
+ * - indirect_only
+   - |bool|
+   - Render only the VPLs' contribution, no direct light or emission (default: false).
+ * - clamp
+   - |float|
+   - Cap on one VPL's contribution as a fraction of the pixel's total, in [0, 1]; 0 disables
+     (default: 0.01). Trades the 1/d² spikes of nearby VPLs (noise) for a darkening bias
+     where a few VPLs dominate (corners).
+ * - atten_a, atten_b, atten_c
+   - |float|
+   - VPL distance attenuation G = cos φ / (1 + a + b·d + c·d²) (thesis §4.2.1) when any is
+     given; otherwise the physical cos φ / d² (default: unset).
 """
 from __future__ import annotations
 

@@ -9,7 +9,7 @@ threshold 0 it equals ``linear``.
 
  * - threshold
    - |float|
-   - Relative bound on the untested potential, in [0, 1] (default: 0.02).
+   - Relative bound on the untested potential, ≥ 0 (default: 0.02).
  * - visibility_estimate
    - |float|
    - Visibility assumed for the untested lights, in [0, 1] (default: 0.5).
@@ -33,7 +33,7 @@ class WardIntegrator(ManyLightIntegrator):
 
     def parse(self, p):
         super().parse(p)
-        self.threshold = p.float("threshold", 0.02, 0.0, 1.0)
+        self.threshold = p.float("threshold", 0.02, 0.0)
         self.visibility_estimate = p.float("visibility_estimate", 0.5, 0.0, 1.0)
         self.sorted_lights = p.int("sorted_lights", 512, 1, 8192)
 
