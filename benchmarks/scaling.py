@@ -10,7 +10,8 @@ Configurations (the light count is the integrators' ``area_samples`` / ``env_sam
 - AL  -- area lights: scenes/many_lights.xml (32 small area emitters)
 - ALT -- textured area light: scenes/textured_light.xml (one large textured emitter)
 - EM  -- environment map: scenes/envmap.xml (HDR sky + sun)
-- GI  -- indirect light from VPLs: NOT IMPLEMENTED YET (hook in CONFIGS below, a later issue)
+- GI  -- indirect light only, from VPLs: scenes/cornell_box.xml; the count is the number of
+         light paths (``vpls``; each deposits ~2.2 VPLs, so 100k paths ≈ 220k VPLs)
 
 Method. Per configuration, count and integrator: one integrator instance, one warm-up render
 (light set + light tree build + kernel tracing/compilation; reported as ``setup``), then
@@ -61,10 +62,11 @@ class Config:
     scene: str  # file in scenes/
     count_param: str  # integrator parameter that sets the number of point lights
     description: str
-    implemented: bool = True
+    extra: tuple = ()  # further integrator parameters, as (name, value) pairs
 
     def integrator(self, kind: str, count: int, args) -> dict:
-        d = {"type": kind, self.count_param: int(count), "stats": True, "progress": False}
+        d = {"type": kind, self.count_param: int(count), "stats": True, "progress": False,
+             **dict(self.extra)}
         if kind == "lightcuts":
             d.update(threshold=args.threshold, max_cut=args.max_cut)
         return d
@@ -75,15 +77,10 @@ CONFIGS = {
     "ALT": Config("ALT", "textured_light.xml", "area_samples",
                   "textured area light (textured_light.xml)"),
     "EM": Config("EM", "envmap.xml", "env_samples", "environment map (envmap.xml)"),
-    # ---- GI HOOK (not implemented; VPLs are a later issue) ---------------------------------
-    # Indirect illumination from virtual point lights: once the integrators can make VPLs,
-    # fill in the scene and the parameter that sets the VPL count (e.g. "vpl_count") and set
-    # implemented=True; the rest of the benchmark needs no change.
-    "GI": Config("GI", "cornell_box.xml", "vpl_count", "indirect light from VPLs (TODO)",
-                 implemented=False),
-    # ------------------------------------------------------------------------------------------
+    "GI": Config("GI", "cornell_box.xml", "vpls", "indirect light from VPLs (cornell_box.xml)",
+                 extra=(("indirect_only", True),)),
 }
-DEFAULT_CONFIGS = "AL,ALT,EM"
+DEFAULT_CONFIGS = "AL,ALT,EM,GI"
 
 
 def parse_counts(s: str) -> list[int]:
@@ -287,9 +284,6 @@ def main(argv=None):
         name = name.strip().upper()
         if name not in CONFIGS:
             ap.error(f"unknown config {name!r} (known: {', '.join(CONFIGS)})")
-        if not CONFIGS[name].implemented:
-            print(f"{name}: {CONFIGS[name].description}: not implemented yet -- skipped")
-            continue
         configs.append(CONFIGS[name])
 
     cpu = platform.processor() or platform.machine()

@@ -78,8 +78,15 @@ class Refiner:
                 g, dmin, dmax = dr.select(m, gk, g), dr.select(m, lo, dmin), dr.select(m, hi, dmax)
         mi_ = self.mat.bound(dmin, dmax) * dr.gather(mi.Color3f, f.intensity, node, inner)
         y = mi.luminance(mi_)
+        # Lights that share one position and one axis have one M·G·V: the representative's
+        # estimate of such a cluster is exact, its error bound 0 (spots may differ in angles).
+        exact = dr.all(bmin == bmax)
+        if cone is not None:
+            exact &= cone >= 1.0
+        if f.has_spot:
+            exact &= kind != int(Kind.SPOT) if kind is not None else False
         # inf · 0 must read as 0 (nothing to refine), never NaN.
-        return dr.select(inner & (y > 0) & (g > 0), y * g, 0.0)
+        return dr.select(inner & ~exact & (y > 0) & (g > 0), y * g, 0.0)
 
     def visible(self, ray, active):
         return active & ~self.scene.ray_test(ray, active)

@@ -51,6 +51,8 @@ class PointLights:
     emitter: mi.UInt32  # index into LightSet.emitters
     cos_beam: mi.Float | None = None  # SPOT only
     cutoff: mi.Float | None = None  # SPOT only
+    #: scene size setting the shadow rays' self-intersection offset (see shading.shadow_ray)
+    scene_scale: float = 1.0
 
     def __len__(self) -> int:
         return dr.width(self.intensity)
@@ -106,6 +108,10 @@ class LightSet:
     groups: dict[Kind, PointLights]
     emitters: list[str]  # a label per source emitter ("AreaLight[3]", ...)
     scene_bbox: tuple[np.ndarray, np.ndarray]
+
+    def __post_init__(self):
+        for g in self.groups.values():
+            g.scene_scale = max(self.scene_diagonal, 1e-30)
 
     def offsets(self) -> dict[Kind, int]:
         """Global light index of each group's first light (groups in order)."""

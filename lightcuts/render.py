@@ -37,6 +37,10 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
     STATS_AOVS: tuple[str, ...] = ("shadow_rays",)
 
     def __init__(self, props):
+        # Mitsuba's constructor reads these itself and fails with a bare type error.
+        if "hide_emitters" in props and not isinstance(props.get("hide_emitters"), bool):
+            raise ValueError(f"{self.PLUGIN}: parameter 'hide_emitters' = "
+                             f"{props.get('hide_emitters')!r} is invalid; allowed: true or false")
         super().__init__(props)
         p = Params(props, self.PLUGIN)
         self.parse(p)
@@ -65,6 +69,9 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         self.atten = Attenuation(*coeffs, enabled=any(f"atten_{k}" in p.props for k in "abc"))
         # Mitsuba's SamplingIntegrator reads these itself.
         p.known.update({"samples_per_pass", "timeout"})
+
+    def to_string(self) -> str:
+        return f"{type(self).__name__}[plugin={self.PLUGIN}]"
 
     # -- light set -------------------------------------------------------------------------
     def _key(self, scene):

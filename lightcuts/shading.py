@@ -76,7 +76,8 @@ def sample_light(lights: PointLights, index, si: mi.SurfaceInteraction3f, active
     intensity = dr.gather(mi.Color3f, lights.intensity, index, active)
     if kind == Kind.DIRECTIONAL:
         wo = mi.Vector3f(p)
-        return LightSample(wo, mi.Float(1.0), intensity, si.spawn_ray(wo))
+        return LightSample(wo, mi.Float(1.0), intensity,
+                           shadow_ray(si, wo, None, lights.scene_scale))
     axis = dr.gather(mi.Vector3f, lights.axis, index, active)
     d = p - si.p
     dist2 = dr.squared_norm(d)
@@ -92,7 +93,23 @@ def sample_light(lights: PointLights, index, si: mi.SurfaceInteraction3f, active
     # A light exactly at the shading point has no defined direction: it contributes nothing
     # rather than an infinity.
     g = dr.select(dist2 > 0, g, 0.0)
-    return LightSample(wo, g, intensity, si.spawn_ray_to(p))
+    return LightSample(wo, g, intensity, shadow_ray(si, wo, p, lights.scene_scale))
+
+
+def shadow_ray(si, wo, target, scene_scale: float) -> mi.Ray3f:
+    """Shadow ray from ``si`` towards ``target`` (or along ``wo`` to infinity when None).
+
+    Mitsuba's ``spawn_ray`` offsets the origin by ``RayEpsilon · (1 + max|p|)``: near the
+    origin that is an absolute 1e-4, larger than a whole scene of size 1e-4, and shadow rays
+    would start past the occluders. The offset here is ``RayEpsilon · (max|p| + min(1,
+    scene size / 5))``: Mitsuba's for scenes of size ≥ 5, relative to the scene below."""
+    floor = min(1.0, 0.2 * scene_scale)
+    eps = mi.math.RayEpsilon * (dr.max(dr.abs(mi.Vector3f(si.p))) + floor)
+    n = mi.Vector3f(si.n)
+    o = si.p + n * dr.mulsign(eps, dr.dot(n, wo))
+    if target is None:
+        return mi.Ray3f(o, wo, dr.largest(mi.Float), si.time, si.wavelengths)
+    return mi.Ray3f(o, target - o, 1.0 - mi.math.ShadowEpsilon, si.time, si.wavelengths)
 
 
 def sample_any(lights: LightSet, index, si, active, atten: Attenuation = Attenuation()):
