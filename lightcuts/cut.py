@@ -97,12 +97,16 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
     """Refines every active lane's cut; ``threshold`` is per lane, ``base`` the radiance the
     lane already has (emission), which counts in the stopping criterion. With ``clamp`` > 0,
     leaf VPLs stay in the heap (with a key below every bound, so never popped) and after
-    refinement each one's contribution is capped at ``clamp`` × the lane's total."""
+    refinement each one's contribution is capped at ``clamp`` × the lane's total.
+
+    With clamping, the stopping criterion compares against the total *after* clamping the
+    largest leaf VPL: a 1/d² spike would otherwise inflate ``L_current`` a hundredfold and let
+    clusters through whose error is large against the clamped pixel."""
     f = refiner.forest
     clamp_vpls = clamp > 0 and Kind.VPL in f.kinds
 
-    def entry(node, b, c, m):
-        """(key, whether to keep the node in the heap) for a node of the cut."""
+    def entry(node, b, c, inten, m, spike):
+        """(key, whether to keep the node in the heap, updated largest leaf-VPL luminance)."""
         keep = m & (b > 0)
         k = b
         if clamp_vpls:
@@ -111,7 +115,8 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
             candidate = m & leaf & vpl & dr.any(c > 0)
             keep |= candidate
             k = dr.select(candidate, CLAMP_KEY, b)
-        return k, keep
+            spike = dr.select(candidate, dr.maximum(spike, mi.luminance(inten * c)), spike)
+        return k, keep, spike
 
     n = dr.width(active)
     # The cut's nodes by error bound; the payload is the representative's M·G·V.
@@ -119,6 +124,7 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
     count = dr.zeros(mi.UInt32, n)
     L = dr.zeros(mi.Color3f, n)
     rays = dr.zeros(mi.UInt32, n)
+    spike = dr.zeros(mi.Float, n)
     base_y = mi.Float(0.0) if base is None else mi.luminance(base)
 
     # The cut starts as the roots of all trees.
@@ -130,21 +136,23 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         c = dr.select(refiner.visible(ray, trace), mg, 0.0)
         L += inten * c
         rays += dr.select(trace, 1, 0)
-        b, keep = entry(node, refiner.bound(node, active), c, active)
+        b, keep, spike = entry(node, refiner.bound(node, active), c, inten, active, spike)
         heap = heap.sift_up((b, node, c), count, keep)
         count = dr.select(keep, count + 1, count)
     cut = dr.select(active, len(f.roots), 0) + dr.zeros(mi.UInt32, n)
     zero = dr.zeros(mi.UInt32, n)
 
-    def should_refine(key, count, cut, L):
+    def should_refine(key, count, cut, L, spike):
         top = key.read(zero, count > 0)
-        return active & (count > 0) & (cut < max_cut) & \
-            (top > threshold * (mi.luminance(L) + base_y))
+        total = mi.luminance(L) + base_y
+        if clamp_vpls:
+            total -= dr.maximum(spike - clamp * total, 0.0)
+        return active & (count > 0) & (cut < max_cut) & (top > threshold * total)
 
-    def cond(key, val, pay, count, cut, L, rays, go):
+    def cond(key, val, pay, count, cut, L, rays, spike, go):
         return go
 
-    def body(key, val, pay, count, cut, L, rays, go):
+    def body(key, val, pay, count, cut, L, rays, spike, go):
         h = heap.with_locals(key, val, pay)
         node = val.read(zero, go)
         parent_mgv = pay.read(zero, go)
@@ -161,8 +169,10 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         rays[trace] = rays + 1
         L[go] = L + i_shared * parent_mgv + i_other * other_mgv - i_parent * parent_mgv
 
-        b_shared, push_s = entry(shared, refiner.bound(shared, go), parent_mgv, go)
-        b_other, push_o = entry(other, refiner.bound(other, go), other_mgv, go)
+        b_shared, push_s, spike = entry(shared, refiner.bound(shared, go), parent_mgv, i_shared,
+                                        go, spike)
+        b_other, push_o, spike = entry(other, refiner.bound(other, go), other_mgv, i_other, go,
+                                       spike)
         # Pop the root and insert the children: the first child to insert takes the root's
         # place (one sift-down); a second one is pushed (one sift-up); with none, the last
         # entry takes the root's place.
@@ -176,11 +186,12 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         h = h.sift_up((b_other, other, other_mgv), count, both)
         count[both] = count + 1
         cut[go] = cut + 1
-        return (*h.locals(), count, cut, L, rays, should_refine(h.key, count, cut, L))
+        return (*h.locals(), count, cut, L, rays, spike,
+                should_refine(h.key, count, cut, L, spike))
 
-    key, val, pay, count, cut, L, rays, _ = dr.while_loop(
-        (*heap.locals(), count, cut, L, rays, should_refine(heap.key, count, cut, L)), cond,
-        body, label="lightcuts_refine")
+    key, val, pay, count, cut, L, rays, _, _ = dr.while_loop(
+        (*heap.locals(), count, cut, L, rays, spike,
+         should_refine(heap.key, count, cut, L, spike)), cond, body, label="lightcuts_refine")
     if clamp_vpls:
         L = _clamp_leaves(f, key, val, pay, count, L, clamp, active, n)
     # Float rounding of the running sum may leave a tiny negative value.

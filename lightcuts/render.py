@@ -56,7 +56,8 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         self.hide_emitters = p.bool("hide_emitters", False)
         self.max_depth = p.int("max_depth", 8, 1, 64)
         self.collect_stats = p.bool("stats", False)
-        self.batch_size = p.int("batch_size", 1 << 20, 1, 1 << 28)
+        # 2^18 measured: within 3% of 2^20 per sample, 40% less memory (batch_size.py).
+        self.batch_size = p.int("batch_size", 1 << 18, 1, 1 << 28)
         self.progress = p.bool("progress", sys.stderr.isatty())
         # Indirect light as VPLs (instant radiosity).
         self.vpls = p.int("vpls", 0, 0, 1 << 24)

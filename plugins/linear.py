@@ -26,7 +26,8 @@ light set, and the reference every approximation in this package is measured aga
    - Add the AOV channel ``shadow_rays`` and fill ``integrator.stats`` (default: false).
  * - batch_size
    - |int|
-   - Samples (pixels × spp) per kernel launch; bounds memory (default: 2^20).
+   - Samples (pixels × spp) per kernel launch; bounds memory, ~230 bytes a sample (default:
+     2^18, chosen by benchmarks/batch_size.py).
  * - progress
    - |bool|
    - Show a progress bar on renders that take more than a few seconds (default: true when
