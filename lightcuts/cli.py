@@ -87,7 +87,7 @@ def cmd_compare(args) -> int:
     print(compare.header())
     compare.compare(args.scene, args.out, _parse_defines(args.define), vpls=args.vpls,
                     lights=args.lights, ref_spp=args.ref_spp, repeats=args.repeats,
-                    spp=args.spp)
+                    spp=args.spp, lc_lights=[int(v) for v in args.lc_lights.split(",") if v])
     print(f"written: {args.out}/results.csv, results.json, error_vs_time.png")
     return 0
 
@@ -114,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--ref-spp", type=int, default=4096, help="reference path tracer spp")
     c.add_argument("--repeats", type=int, default=3, help="timed runs per configuration")
     c.add_argument("--spp", type=int, default=0, help="spp of linear/ward/lightcuts")
+    c.add_argument("--lc-lights", default="", metavar="N,N,...",
+                   help="also lightcuts at 2%% with these light counts")
     c.add_argument("-D", dest="define", action="append", default=[], metavar="KEY=VALUE")
     c.set_defaults(func=cmd_compare)
     args = parser.parse_args(argv)

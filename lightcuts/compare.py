@@ -108,7 +108,7 @@ def reference(scene_path: str, scene, defines: dict, out: pathlib.Path, spp: int
 
 def configurations(vpls: int, lights: int, vpl_max_depth: int, path_depth: int,
                    path_spp=PATH_SPP, ward_thresholds=WARD_THRESHOLDS,
-                   lc_thresholds=LC_THRESHOLDS, lc_spp=LC_SPP):
+                   lc_thresholds=LC_THRESHOLDS, lc_spp=LC_SPP, lc_lights=()):
     common = {"area_samples": lights, "env_samples": lights}
     if vpls:
         common.update(vpls=vpls, vpl_max_depth=vpl_max_depth)
@@ -123,6 +123,10 @@ def configurations(vpls: int, lights: int, vpl_max_depth: int, path_depth: int,
     if lc_spp:
         yield "lightcuts", "threshold=0.02", {"type": "lightcuts", "threshold": 0.02,
                                               "stats": True, **common}, lc_spp
+    for count in lc_lights:  # the discretisation: more point lights, same threshold
+        yield "lightcuts", f"threshold=0.02 lights={count}", {
+            "type": "lightcuts", "threshold": 0.02, "stats": True,
+            **{**common, "area_samples": count, "env_samples": count}}, None
 
 
 def compare(scene_path: str, out: str, defines: dict | None = None, vpls: int = 0,

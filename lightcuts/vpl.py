@@ -15,8 +15,10 @@ Non-diffuse surfaces: the VPL keeps only the surface's *diffuse* component (meas
 Mitsuba with only diffuse lobes enabled, as the material bounds do); the glossy part of the
 reflected light is dropped from the VPL (a bias: glossy-to-anything transport is missing),
 while the path itself still continues through the full BSDF. Purely specular hits deposit
-nothing and the path goes on, so caustic paths feed later VPLs. The same ``seed`` gives the
-same VPLs.
+nothing and the path goes on, so caustic paths feed later VPLs. Measured (one-bounce indirect
+light of a small room against Mitsuba's path tracer, 20k paths, no clamping): diffuse floor
+−3% (discretisation), ``roughplastic`` floor −6% (its glossy coat dropped), fully glossy
+``roughconductor`` floor −57% (no VPLs on it at all). The same ``seed`` gives the same VPLs.
 """
 from __future__ import annotations
 
