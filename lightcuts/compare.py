@@ -154,12 +154,12 @@ def compare(scene_path: str, out: str, defines: dict | None = None, vpls: int = 
                       mean_rel_error(img, ref), flip_error(img, ref))
             rows.append(row)
             images[label] = img
-            log(_format_row(row))
+            log(format_row(row))
     _write(out_dir, rows, images, ref, scene_path)
     return rows
 
 
-def _format_row(r: Row) -> str:
+def format_row(r: Row) -> str:
     rays = "" if r.shadow_rays_per_sample is None else f"{r.shadow_rays_per_sample:10.1f}"
     return (f"{r.label:34s} {r.seconds:8.3f} s {r.compile_seconds:6.2f} s {rays:>10s} "
             f"{r.rel_mse:10.2e} {r.mean_rel_error:8.4f} {r.flip:7.4f}")

@@ -66,34 +66,33 @@ class LightcutsIntegrator(ManyLightIntegrator):
         self.threshold_map_path = p.string("threshold_map", "")
         self._threshold_map = None
         if self.threshold_map_path:
-            self._threshold_map = load_threshold_map(self.threshold_map_path)
+            data = load_threshold_map(self.threshold_map_path)
+            self._threshold_map = (data.shape, mi.Float(data.ravel()))
 
     def prepare_lights(self, scene, lights):
         self.materials = MaterialTable(scene)
         self.forest = LightForest(lights, self.representative, self.seed)
 
-    def thresholds(self, sensor_size, pixel):
+    def thresholds(self, pixel):
         if self._threshold_map is None:
             return mi.Float(self.threshold)
-        h, w = self._threshold_map.shape
-        if (w, h) != tuple(sensor_size):
-            raise ValueError(f"lightcuts: threshold_map {self.threshold_map_path} is {w}x{h} "
-                             f"but the film is {sensor_size[0]}x{sensor_size[1]}")
-        return dr.gather(mi.Float, mi.Float(self._threshold_map.ravel()), pixel)
+        return dr.gather(mi.Float, self._threshold_map[1], pixel)
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
-        self._film_size = tuple(int(v) for v in sensor.film().crop_size())
+        if self._threshold_map is not None:
+            (h, w), size = self._threshold_map[0], sensor.film().crop_size()
+            if (w, h) != (int(size[0]), int(size[1])):
+                raise ValueError(f"lightcuts: threshold_map {self.threshold_map_path} is "
+                                 f"{w}x{h} but the film is {size[0]}x{size[1]}")
         return super().render(scene, sensor, seed, spp, develop, evaluate)
 
     def shade(self, scene, si, bsdf, active, pixel):
-        self.light_set(scene)
         mat = self.materials.at(si, bsdf, active)
         refiner = Refiner(scene, self.forest, si, bsdf, mat, self.atten)
         base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
-        res = refine(refiner, active, self.thresholds(self._film_size, pixel), self.max_cut, base,
-                     self.clamp)
+        res = refine(refiner, active, self.thresholds(pixel), self.max_cut, base, self.clamp)
         return res.L, [mi.Float(res.cut_size), mi.Float(res.shadow_rays)]
 
     def summarize(self, lights, totals, maxima, n_samples, **times):
@@ -111,8 +110,8 @@ def load_threshold_map(path: str) -> np.ndarray:
         raise ValueError(f"lightcuts: threshold_map {path} has {data.shape[2]} channels; "
                          "expected a single-channel EXR")
     data = data.reshape(data.shape[0], data.shape[1])
-    if not np.all(np.isfinite(data)) or data.min() < 0 or data.max() > 1:
-        raise ValueError(f"lightcuts: threshold_map {path} must hold values in [0, 1]")
+    if not np.all(np.isfinite(data)) or data.min() < 0:
+        raise ValueError(f"lightcuts: threshold_map {path} must hold finite values >= 0")
     return data
 
 
