@@ -61,7 +61,8 @@ def shading_points(scene, m: int, rng):
     """Random points on the plane y=0, seen from random directions (a few from below)."""
     target = np.column_stack([rng.uniform(-2, 2, m), np.zeros(m), rng.uniform(-2, 2, m)])
     d = rng.normal(size=(m, 3))
-    d[:, 1] = -np.abs(d[:, 1]) * np.where(rng.uniform(size=m) < 0.9, 1, -1) - 0.05 * np.sign(d[:, 1] + 1e-9)
+    from_above = rng.uniform(size=m) < 0.9
+    d[:, 1] = np.where(from_above, -1.0, 1.0) * (np.abs(d[:, 1]) + 0.05)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     origin = target - 3.0 * d
     ray = mi.Ray3f(mi.Point3f(*[mi.Float(origin[:, k].astype(np.float32)) for k in range(3)]),
