@@ -20,6 +20,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .lights import Kind
+from .shading import INVERSE_SQUARE
 
 
 def dist2_to_box(x, bmin, bmax):
@@ -83,10 +84,8 @@ def geometric_bound(kind: Kind, x, bmin, bmax, cone_axis=None, cone_cos=None,
         return mi.Float(1.0), (bmin, bmax)
     dmin, dmax = bmin - x, bmax - x
     d2 = dist2_to_box(x, bmin, bmax)
-    if kind != Kind.VPL or atten is None or atten.is_inverse_square:
-        inv = dr.select(d2 > 0, dr.rcp(d2), dr.inf)
-    else:
-        inv = atten(d2, dr.sqrt(d2))  # decreasing in d: d_min gives the bound
+    # Every attenuation decreases with d, so d_min gives the bound.
+    inv = (atten or INVERSE_SQUARE).for_kind(kind)(d2, dr.sqrt(d2))
     if kind == Kind.OMNI:
         return inv, (dmin, dmax)
     # Vectors from the lights to x: the box x − [bmin, bmax].

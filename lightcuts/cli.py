@@ -22,12 +22,6 @@ def _parse_defines(items: list[str]) -> dict[str, str]:
     return out
 
 
-def load_scene(path: str, defines: dict[str, str]):
-    import lightcuts
-
-    return lightcuts.load_file(path, **defines)
-
-
 def write_outputs(film, out: str, png: bool) -> list[str]:
     import mitsuba as mi
 
@@ -68,7 +62,7 @@ def summary(scene, seconds: float) -> str:
 def cmd_render(args) -> int:
     import lightcuts
 
-    scene = load_scene(args.scene, _parse_defines(args.define))
+    scene = lightcuts.load_file(args.scene, **_parse_defines(args.define))
     if args.stats:
         if not hasattr(scene.integrator(), "collect_stats"):
             raise ValueError("--stats needs a lightcuts integrator (linear, lightcuts, ...)")

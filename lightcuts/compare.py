@@ -4,7 +4,9 @@
 sample counts, ``linear``, ``ward`` at a few thresholds and ``lightcuts`` at thresholds
 0.5 %–8 %, and measures each against a high-spp path-traced reference: wall time (median of
 ``repeats`` runs after one warm-up run, whose extra time is reported as compile time), shadow
-rays, relMSE, mean relative error and FLIP (``flip-evaluator``). It writes ``results.csv``,
+rays, relMSE, mean relative error and FLIP (``flip-evaluator``). Every run loads a fresh
+integrator, so a time is the whole frame from a loaded scene — light set, VPLs and trees
+included; only the kernels are warm. It writes ``results.csv``,
 ``results.json``, a log-log plot of error against time and per-pixel images (lightcuts' cut
 size and relative error).
 

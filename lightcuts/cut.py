@@ -69,12 +69,12 @@ class Refiner:
         cutoff = dr.gather(mi.Float, f.cutoff, node, inner) if f.has_spot else None
         g, dmin, dmax = None, None, None
         for k in f.kinds:
-            m = kind == int(k)
             gk, (lo, hi) = geometric_bound(k, self.si.p, bmin, bmax, axis, cone, beam, cutoff,
                                            self.atten)
             if g is None:
                 g, dmin, dmax = gk, lo, hi
             else:
+                m = kind == int(k)
                 g, dmin, dmax = dr.select(m, gk, g), dr.select(m, lo, dmin), dr.select(m, hi, dmax)
         mi_ = self.mat.bound(dmin, dmax) * dr.gather(mi.Color3f, f.intensity, node, inner)
         y = mi.luminance(mi_)

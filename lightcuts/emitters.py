@@ -59,10 +59,14 @@ def _check_finite(name: str, values: np.ndarray) -> None:
                          "infinite or negative radiance; fix the emitter's data")
 
 
+#: largest area_samples / env_samples (the integrators' parameters share the bound)
+MAX_SAMPLES = 1 << 26
+
+
 def validate_counts(area_samples: int, env_samples: int) -> None:
     for key, v in (("area_samples", area_samples), ("env_samples", env_samples)):
-        if not isinstance(v, (int, np.integer)) or v < 1 or v > 1 << 26:
-            raise ValueError(f"{key}={v!r}: must be an integer in [1, {1 << 26}]")
+        if not isinstance(v, (int, np.integer)) or v < 1 or v > MAX_SAMPLES:
+            raise ValueError(f"{key}={v!r}: must be an integer in [1, {MAX_SAMPLES}]")
 
 
 def ordered_emitters(scene: mi.Scene) -> list:

@@ -19,7 +19,7 @@ import mitsuba as mi
 from tqdm import tqdm
 
 from . import memory
-from .emitters import light_set_from_scene
+from .emitters import MAX_SAMPLES, light_set_from_scene
 from .lights import Kind, LightSet
 from .params import Params
 from .shading import Attenuation
@@ -50,8 +50,8 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         self._lights = None
 
     def parse(self, p: Params) -> None:
-        self.area_samples = p.int("area_samples", 16384, 1, 1 << 26)
-        self.env_samples = p.int("env_samples", 16384, 1, 1 << 26)
+        self.area_samples = p.int("area_samples", 16384, 1, MAX_SAMPLES)
+        self.env_samples = p.int("env_samples", 16384, 1, MAX_SAMPLES)
         self.seed = p.int("seed", 0, 0, 2**32 - 1)
         self.hide_emitters = p.bool("hide_emitters", False)
         self.max_depth = p.int("max_depth", 8, 1, 64)

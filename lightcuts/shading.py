@@ -31,10 +31,18 @@ class Attenuation:
     def is_inverse_square(self) -> bool:
         return not self.enabled
 
+    def for_kind(self, kind: Kind) -> "Attenuation":
+        """The attenuation lights of ``kind`` follow: this one for VPLs, 1/d² for the rest."""
+        return self if kind == Kind.VPL else INVERSE_SQUARE
+
     def __call__(self, dist2, dist):
+        """The distance term; +inf at d = 0 for the inverse square law."""
         if self.is_inverse_square:
-            return dr.rcp(dist2)
+            return dr.select(dist2 > 0, dr.rcp(dist2), dr.inf)
         return dr.rcp(1.0 + self.a + self.b * dist + self.c * dist2)
+
+
+INVERSE_SQUARE = Attenuation()
 
 
 def spot_falloff(cos_phi, cos_beam, cutoff):
@@ -70,8 +78,7 @@ def sample_light(lights: PointLights, index, si: mi.SurfaceInteraction3f, active
     """M-less contribution and shadow ray of light ``index`` (per lane) at ``si``.
     ``atten`` applies to VPLs only; every other kind follows the inverse square law."""
     kind = lights.kind
-    if kind != Kind.VPL:
-        atten = Attenuation()
+    atten = atten.for_kind(kind)
     p = dr.gather(mi.Point3f, lights.position, index, active)
     intensity = dr.gather(mi.Color3f, lights.intensity, index, active)
     if kind == Kind.DIRECTIONAL:
