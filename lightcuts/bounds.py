@@ -90,7 +90,7 @@ def geometric_bound(kind: Kind, x, bmin, bmax, cone_axis=None, cone_cos=None,
         return inv, (dmin, dmax)
     # Vectors from the lights to x: the box x − [bmin, bmax].
     cos_phi = widen(box_cos_bound(cone_axis, -dmax, -dmin), cone_cos)
-    if kind in (Kind.COSINE, Kind.VPL):
+    if kind.is_cosine_weighted:
         g = dr.select(cos_phi > 0, cos_phi * inv, 0.0)
     elif kind == Kind.ORIENTED:
         g = dr.select(cos_phi > 0, inv, 0.0)

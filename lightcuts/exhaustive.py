@@ -43,9 +43,10 @@ def sum_group(scene, si, bsdf, group, active, L, rays, atten: Attenuation, clamp
 
 def clamp_vpls(scene, si, bsdf, lights: LightSet, active, L, rays, atten, clamp: float):
     """VPL clamping against the lane's total ``L`` (a no-op without VPLs or with clamp 0)."""
-    if clamp > 0 and Kind.VPL in lights.groups:
-        L, rays = sum_group(scene, si, bsdf, lights.groups[Kind.VPL], active, L, rays, atten,
-                            clamp_total=mi.Color3f(L), clamp=clamp)
+    total = mi.Color3f(L)  # every VPL group is clamped against the same, unclamped total
+    for group in (g for k, g in lights.groups.items() if k.is_vpl and clamp > 0):
+        L, rays = sum_group(scene, si, bsdf, group, active, L, rays, atten,
+                            clamp_total=total, clamp=clamp)
     return dr.maximum(L, 0.0), rays
 
 

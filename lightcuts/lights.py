@@ -30,10 +30,21 @@ class Kind(IntEnum):
     SPOT = 3
     DIRECTIONAL = 4
     VPL = 5  # cosine-weighted, from particle tracing: own tree, attenuation and clamping
+    #: VPLs on moving geometry (crowd framework, system.md §1): a tree and an attenuation of
+    #: their own, so that the static VPLs' bounds stay tight
+    VPL_DYNAMIC = 6
 
     @property
     def has_axis(self) -> bool:
-        return self in (Kind.ORIENTED, Kind.COSINE, Kind.SPOT, Kind.VPL)
+        return self in (Kind.ORIENTED, Kind.COSINE, Kind.SPOT, Kind.VPL, Kind.VPL_DYNAMIC)
+
+    @property
+    def is_vpl(self) -> bool:
+        return self in (Kind.VPL, Kind.VPL_DYNAMIC)
+
+    @property
+    def is_cosine_weighted(self) -> bool:
+        return self in (Kind.COSINE, Kind.VPL, Kind.VPL_DYNAMIC)
 
     @property
     def label(self) -> str:

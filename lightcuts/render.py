@@ -67,7 +67,11 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
             raise ValueError(f"{self.PLUGIN}: indirect_only=true needs vpls > 0")
         self.clamp = p.float("clamp", 0.01, 0.0, 1.0)
         coeffs = [p.float(f"atten_{k}", 0.0, 0.0, 1e12) for k in "abc"]
-        self.atten = Attenuation(*coeffs, enabled=any(f"atten_{k}" in p.props for k in "abc"))
+        dynamic = [p.float(f"atten_dynamic_{k}", 0.0, 0.0, 1e12) for k in "abc"]
+        dynamic_set = any(f"atten_dynamic_{k}" in p.props for k in "abc")
+        self.atten = Attenuation(*coeffs, enabled=any(f"atten_{k}" in p.props for k in "abc"),
+                                 dynamic=Attenuation(*dynamic, enabled=True) if dynamic_set
+                                 else None)
         # Mitsuba's SamplingIntegrator reads these itself.
         p.known.update({"samples_per_pass", "timeout"})
 

@@ -25,13 +25,16 @@ def _unwrap(e: Exception) -> Exception:
     return cause if isinstance(cause, Exception) else e
 
 
-def load_file(path: str, **params):
+def load_file(path: str, *, optimize: bool = True, **params):
     """``mi.load_file`` with a FileNotFoundError for a missing file and the plugins' own
-    ValueErrors for bad parameters. ``params`` are the XML ``$name`` substitutions."""
+    ValueErrors for bad parameters. ``params`` are the XML ``$name`` substitutions;
+    ``optimize=False`` keeps every shape as written (Mitsuba otherwise merges shapes that
+    share a BSDF, and their ids are lost)."""
     if not os.path.isfile(path):
         raise FileNotFoundError(f"scene file not found: {path}")
     try:
-        return mi.load_file(path, parallel=False, **{k: str(v) for k, v in params.items()})
+        return mi.load_file(path, parallel=False, optimize=optimize,
+                            **{k: str(v) for k, v in params.items()})
     except RuntimeError as e:
         raise _unwrap(e) from None
 

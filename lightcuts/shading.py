@@ -26,14 +26,19 @@ class Attenuation:
     b: float = 0.0
     c: float = 0.0
     enabled: bool = False
+    #: the law of VPLs on moving geometry (Kind.VPL_DYNAMIC); None: the same as this one
+    dynamic: "Attenuation | None" = None
 
     @property
     def is_inverse_square(self) -> bool:
         return not self.enabled
 
     def for_kind(self, kind: Kind) -> "Attenuation":
-        """The attenuation lights of ``kind`` follow: this one for VPLs, 1/d² for the rest."""
-        return self if kind == Kind.VPL else INVERSE_SQUARE
+        """The attenuation lights of ``kind`` follow: this one for VPLs (``dynamic`` for VPLs
+        on moving geometry), 1/d² for the rest."""
+        if kind == Kind.VPL_DYNAMIC and self.dynamic is not None:
+            return self.dynamic
+        return self if kind.is_vpl else INVERSE_SQUARE
 
     def __call__(self, dist2, dist):
         """The distance term; +inf at d = 0 for the inverse square law."""
@@ -68,7 +73,7 @@ def geometric_term(kind: Kind, cos_light, dist2, dist, atten: Attenuation):
         return inv
     if kind == Kind.ORIENTED:
         return dr.select(cos_light > 0, inv, 0.0)
-    if kind in (Kind.COSINE, Kind.VPL):
+    if kind.is_cosine_weighted:
         return dr.maximum(cos_light, 0.0) * inv
     raise ValueError(f"no distance-based geometric term for {kind!r}")
 

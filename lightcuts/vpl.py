@@ -49,6 +49,23 @@ def emitter_powers(scene, rng) -> np.ndarray:
 
 def generate_vpls(scene, n_paths: int, max_depth: int = 5, seed: int = 0) -> PointLights:
     """VPLs of ``n_paths`` light paths (see module doc); kind VPL."""
+    return generate_vpl_groups(scene, n_paths, max_depth, seed)[Kind.VPL]
+
+
+def generate_vpl_groups(scene, n_paths: int, max_depth: int = 5, seed: int = 0,
+                        dynamic_shapes=(), skip_dynamic_first_hit: bool = False):
+    """VPLs of ``n_paths`` light paths, split by where they landed: ``{Kind.VPL: on static
+    geometry, Kind.VPL_DYNAMIC: on ``dynamic_shapes``}`` (system.md §1: two trees). With
+    ``skip_dynamic_first_hit``, a path whose first hit is a dynamic shape ends there without a
+    VPL: the caller represents that light (direct light arriving on moving geometry) by
+    VPLs of its own (the crowd framework's stable candidates)."""
+    ray, phi, sampler = emission_paths(scene, n_paths, seed)
+    return trace_paths(scene, ray, phi, sampler, max_depth, dynamic_shapes,
+                       skip_dynamic_first_hit)
+
+
+def emission_paths(scene, n_paths: int, seed: int):
+    """The first rays of ``n_paths`` light paths, their flux and one random stream per path."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5E1]))
     emitters = ordered_emitters(scene)
     power = emitter_powers(scene, rng)
@@ -71,31 +88,51 @@ def generate_vpls(scene, n_paths: int, max_depth: int = 5, seed: int = 0) -> Poi
     phi = mi.Color3f(*(dr.concat([f[c] for f in flux]) if len(flux) > 1 else flux[0][c]
                        for c in range(3)))
     n = int(counts.sum())
-    # One stream per path: a shared stream would make every path take the same decisions.
-    sampler = mi.PCG32(n, initstate=mi.UInt64(rng.integers(0, 2**63, dtype=np.uint64)),
-                       initseq=dr.arange(mi.UInt64, n))
+    return ray, phi, path_streams(n, rng)
+
+
+def path_streams(n: int, rng) -> mi.PCG32:
+    """One random stream per path: a shared stream would make every path take the same
+    decisions."""
+    return mi.PCG32(n, initstate=mi.UInt64(rng.integers(0, 2**63, dtype=np.uint64)),
+                    initseq=dr.arange(mi.UInt64, n))
+
+
+def trace_paths(scene, ray, phi, sampler, max_depth: int, dynamic_shapes=(),
+                skip_dynamic_first_hit: bool = False, bounces_before: int = 0):
+    """Follows light paths (rays ``ray`` carrying flux ``phi``) for up to ``max_depth`` hits,
+    depositing a VPL at every hit with a diffuse component (see module doc). Returns
+    ``{Kind.VPL: ..., Kind.VPL_DYNAMIC: ...}`` (the latter on ``dynamic_shapes``).
+    ``bounces_before`` counts bounces a path already made elsewhere (Russian roulette)."""
     active = mi.Bool(True) & dr.any(phi > 0)
     diffuse_ctx = mi.BSDFContext(mi.TransportMode.Importance, mi.BSDFFlags.DiffuseReflection)
     ctx = mi.BSDFContext(mi.TransportMode.Importance)
-    pos, axis, inten = [], [], []
+    found = {Kind.VPL: ([], [], []), Kind.VPL_DYNAMIC: ([], [], [])}
     for depth in range(max_depth):
         si = scene.ray_intersect(ray, active)
         active &= si.is_valid()
+        dynamic = mi.Bool(False)
+        for shape in dynamic_shapes:
+            dynamic |= si.shape == mi.ShapePtr(shape)
+        if depth == 0 and skip_dynamic_first_hit:
+            active &= ~dynamic
         bsdf = si.bsdf()
         cos_i = mi.Frame3f.cos_theta(si.wi)
         side = dr.select(cos_i < 0, -1.0, 1.0)
         kd = bsdf.eval(diffuse_ctx, si, mi.Vector3f(0, 0, side), active)
         deposit = active & dr.any(kd > 0)
-        idx = dr.compress(deposit)
-        if dr.width(idx):
-            pos.append(dr.gather(mi.Point3f, si.p, idx))
-            axis.append(dr.gather(mi.Vector3f, mi.Vector3f(si.sh_frame.n) * side, idx))
-            inten.append(dr.gather(mi.Color3f, phi * kd, idx))
-        bs, w = bsdf.sample(ctx, si, sampler.next_float32(), 
+        for kind, where in ((Kind.VPL, deposit & ~dynamic), (Kind.VPL_DYNAMIC, deposit & dynamic)):
+            idx = dr.compress(where)
+            if dr.width(idx):
+                pos, axis, inten = found[kind]
+                pos.append(dr.gather(mi.Point3f, si.p, idx))
+                axis.append(dr.gather(mi.Vector3f, mi.Vector3f(si.sh_frame.n) * side, idx))
+                inten.append(dr.gather(mi.Color3f, phi * kd, idx))
+        bs, w = bsdf.sample(ctx, si, sampler.next_float32(),
                             mi.Point2f(sampler.next_float32(), sampler.next_float32()), active)
         phi = phi * w
         active &= dr.any(phi > 0) & dr.all(dr.isfinite(phi))
-        if depth + 1 >= RR_DEPTH:
+        if depth + bounces_before + 1 >= RR_DEPTH:
             q = dr.minimum(dr.max(w), 0.95)
             survive = sampler.next_float32() < q
             phi = dr.select(survive, phi / dr.maximum(q, 1e-6), 0.0)
@@ -104,10 +141,14 @@ def generate_vpls(scene, n_paths: int, max_depth: int = 5, seed: int = 0) -> Poi
         dr.eval(phi, active, ray, sampler)
         if not dr.any(active)[0]:
             break
+    return {kind: _lights(kind, *parts) for kind, parts in found.items()}
+
+
+def _lights(kind, pos, axis, inten) -> PointLights:
     if not pos:
-        return PointLights.from_numpy(Kind.VPL, np.zeros((0, 3)), np.zeros((0, 3)))
+        return PointLights.from_numpy(kind, np.zeros((0, 3)), np.zeros((0, 3)))
     host = lambda parts: np.concatenate([np.array(p, np.float32).reshape(3, -1).T for p in parts])
-    return PointLights.from_numpy(Kind.VPL, host(pos), host(inten), host(axis))
+    return PointLights.from_numpy(kind, host(pos), host(inten), host(axis))
 
 
 def _concat_rays(rays):

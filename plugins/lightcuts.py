@@ -19,7 +19,8 @@ shadow rays traced together.
  * - threshold_map
    - |string|
    - Path of a single-channel EXR of per-pixel thresholds at film resolution; overrides
-     ``threshold`` (default: none).
+     ``threshold`` (default: none). From Python, ``integrator.set_threshold_map(array)``
+     sets an in-memory map (the crowd framework's feeler-ray map).
  * - representative
    - |string|
    - ``random`` (probability I_child / I_parent, unbiased) or ``brightest`` (the brighter
@@ -30,7 +31,7 @@ shadow rays traced together.
      [0, 1], applied after the cut is final (clusters are handled by refinement); 0 disables
      (default: 0.01).
  * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, atten_a, atten_b,
-     atten_c, max_depth, hide_emitters, batch_size, progress
+     atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, batch_size, progress
    -
    - As for ``linear``.
  * - stats
@@ -66,8 +67,25 @@ class LightcutsIntegrator(ManyLightIntegrator):
         self.threshold_map_path = p.string("threshold_map", "")
         self._threshold_map = None
         if self.threshold_map_path:
-            data = load_threshold_map(self.threshold_map_path)
-            self._threshold_map = (data.shape, mi.Float(data.ravel()))
+            self.set_threshold_map(load_threshold_map(self.threshold_map_path),
+                                   f"threshold_map {self.threshold_map_path}")
+
+    def set_threshold_map(self, data, name: str = "threshold_map (in memory)") -> None:
+        """Per-pixel thresholds for the next renders: an (H, W) array at film resolution
+        (row-major, like the film), or None for the uniform ``threshold``."""
+        if data is None:
+            self._threshold_map = None
+            return
+        data = np.asarray(data, np.float32)
+        if data.ndim == 3 and data.shape[2] == 1:
+            data = data[..., 0]
+        if data.ndim != 2:
+            raise ValueError(f"lightcuts: {name} must be an (H, W) array; got shape "
+                             f"{data.shape}")
+        if not np.all(np.isfinite(data)) or data.min() < 0:
+            raise ValueError(f"lightcuts: {name} must hold finite values >= 0")
+        self._threshold_map_name = name
+        self._threshold_map = (data.shape, mi.Float(np.ascontiguousarray(data).ravel()))
 
     def prepare_lights(self, scene, lights):
         self.materials = MaterialTable(scene)
@@ -84,7 +102,7 @@ class LightcutsIntegrator(ManyLightIntegrator):
         if self._threshold_map is not None:
             (h, w), size = self._threshold_map[0], sensor.film().crop_size()
             if (w, h) != (int(size[0]), int(size[1])):
-                raise ValueError(f"lightcuts: threshold_map {self.threshold_map_path} is "
+                raise ValueError(f"lightcuts: {self._threshold_map_name} is "
                                  f"{w}x{h} but the film is {size[0]}x{size[1]}")
         return super().render(scene, sensor, seed, spp, develop, evaluate)
 
@@ -109,10 +127,7 @@ def load_threshold_map(path: str) -> np.ndarray:
     if data.ndim == 3 and data.shape[2] != 1:
         raise ValueError(f"lightcuts: threshold_map {path} has {data.shape[2]} channels; "
                          "expected a single-channel EXR")
-    data = data.reshape(data.shape[0], data.shape[1])
-    if not np.all(np.isfinite(data)) or data.min() < 0:
-        raise ValueError(f"lightcuts: threshold_map {path} must hold finite values >= 0")
-    return data
+    return data.reshape(data.shape[0], data.shape[1])
 
 
 def create(props):

@@ -51,6 +51,10 @@ light set, and the reference every approximation in this package is measured aga
    - |float|
    - VPL distance attenuation G = cos φ / (1 + a + b·d + c·d²) (thesis §4.2.1) when any is
      given; otherwise the physical cos φ / d² (default: unset).
+ * - atten_dynamic_a, atten_dynamic_b, atten_dynamic_c
+   - |float|
+   - The same for VPLs on moving geometry (kind ``vpl_dynamic``, crowd framework: own tree,
+     own law) when any is given; otherwise they follow ``atten_*`` (default: unset).
 """
 from __future__ import annotations
 

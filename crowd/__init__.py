@@ -1,0 +1,7 @@
+"""crowd: the crowd-animation framework built on the lightcuts engine (system.md §1).
+
+Animated crowds of agents in a static Mitsuba scene, rendered frame by frame with global
+illumination: direct light and indirect light (VPLs on static and on moving geometry, two light
+trees) with Lightcuts, a per-pixel perceptual threshold map from feeler rays, temporally stable
+VPLs, and morphological antialiasing. The engine (``lightcuts``) never imports this package.
+"""

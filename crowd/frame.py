@@ -1,0 +1,188 @@
+"""The per-frame crowd pipeline (system.md §1): every stage a function of its own, driven by
+:class:`FrameRenderer`.
+
+1. ``geometry``: the agents are posed for the frame (crowd.motion → crowd.scene);
+2. ``direct``: Lightcuts over the point lights of the scene's emitters (built once: the emitters
+   do not move), uniform ``threshold``;
+3. ``vpls``: VPLs for indirect light — on static geometry and on the agents, with the stable
+   candidate scheme (crowd.stable_vpl) or per-frame random particle tracing;
+4. ``map``: the feeler-ray threshold map (crowd.threshold);
+5. ``indirect``: Lightcuts over two light trees, static VPLs and agents' VPLs, each with its own
+   attenuation, refined per pixel to the map's threshold; brightest representatives in the
+   stable scheme;
+6. ``mlaa``: morphological antialiasing of the final image (lightcuts.mlaa).
+
+A frame is a pure function of the config and the frame number: the pixel sampler's seed is
+derived from both, the stable VPLs' random numbers from the config's seed alone.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+import lightcuts
+from lightcuts.emitters import light_set_from_scene
+from lightcuts.lights import Kind, LightSet
+from lightcuts.scene import load_dict
+
+from .config import CrowdConfig
+from .motion import MotionParams, simulate
+from .scene import CrowdScene
+from .stable_vpl import Candidates, frame_vpls
+from .threshold import ThresholdMap, threshold_map
+
+LAYERS = ("direct", "indirect", "threshold", "cut_size", "shadow_rays")
+
+
+@dataclasses.dataclass
+class FrameResult:
+    frame: int
+    #: final RGB (direct + indirect, after MLAA when enabled), (H, W, 3) float32
+    rgb: np.ndarray
+    #: named layers: "direct", "indirect" (H, W, 3); "threshold", "cut_size", "shadow_rays"
+    #: (H, W) float32 (cut size and shadow rays per pixel of both passes together)
+    layers: dict[str, np.ndarray]
+    #: seconds per stage ("geometry", "direct", "vpls", "map", "indirect", "mlaa") and counts
+    #: ("vpls_static", "vpls_dynamic", "mean_cut_size", "shadow_rays_per_pixel")
+    stats: dict[str, float]
+
+
+def frame_seed(seed: int, frame: int) -> int:
+    """The pixel sampler's seed of a frame (distinct per frame, fixed per config)."""
+    return int(mi.sample_tea_32(seed, frame + 1)[0])
+
+
+def _integrator(config: CrowdConfig, **extra):
+    props = {"type": "lightcuts", "max_cut": config.max_cut, "stats": True, "progress": False,
+             "area_samples": config.area_samples, "env_samples": config.env_samples,
+             "seed": config.seed, "clamp": config.clamp}
+    props.update(extra)
+    return load_dict(props)
+
+
+class FrameRenderer:
+    """Holds one loaded crowd scene (one per process); ``render(frame)`` is a pure function of
+    the config and the frame number."""
+
+    def __init__(self, config: CrowdConfig):
+        self.config = c = config.validate()
+        self.crowd = CrowdScene(c)
+        self.scene = self.crowd.scene
+        self.motion = MotionParams(random_weight=c.random_weight, separation=c.separation,
+                                   alignment=c.alignment, cohesion=c.cohesion,
+                                   neighbours=c.neighbours, max_speed=c.max_speed,
+                                   dt=1.0 / c.fps)
+        self.trajectory = simulate(c.agents, self.crowd.region, self.crowd.radius, self.motion,
+                                   c.seed, c.frames)
+        self.direct = _integrator(c, threshold=c.threshold)
+        self.direct_lights = light_set_from_scene(self.scene, c.area_samples, c.env_samples,
+                                                  c.seed)
+        self.direct.use_lights(self.scene, self.direct_lights)
+        a, d = c.atten_static, c.atten_dynamic
+        self.indirect = _integrator(
+            c, threshold=c.t_min if c.threshold_map else c.threshold, hide_emitters=True,
+            representative="brightest" if c.stable else "random",
+            atten_a=a[0], atten_b=a[1], atten_c=a[2],
+            atten_dynamic_a=d[0], atten_dynamic_b=d[1], atten_dynamic_c=d[2])
+        # Emission seen through specular chains belongs to the direct layer.
+        self.indirect.indirect_only = True
+        self.candidates = Candidates.on(self.crowd.agent, c.candidates, c.seed) \
+            if c.stable else None
+
+    def pose(self, frame: int):
+        t = self.trajectory
+        return t.position[frame], t.heading[frame]
+
+    def render(self, frame: int) -> FrameResult:
+        c = self.config
+        if not 0 <= frame < c.frames:
+            raise ValueError(f"crowd: frame {frame} is outside [0, {c.frames - 1}]")
+        seconds = {}
+        clock = time.perf_counter
+
+        t = clock()
+        self.crowd.pose(*self.pose(frame))
+        seconds["geometry"] = clock() - t
+
+        t = clock()
+        seed = frame_seed(c.seed, frame)
+        direct, direct_stats = self._render(self.direct, seed)
+        seconds["direct"] = clock() - t
+
+        t = clock()
+        vpls = self.vpls(frame)
+        seconds["vpls"] = clock() - t
+
+        t = clock()
+        tmap = self.threshold_map(frame)
+        seconds["map"] = clock() - t
+
+        t = clock()
+        indirect, indirect_stats = self.render_indirect(vpls, tmap.threshold, seed)
+        seconds["indirect"] = clock() - t
+
+        t = clock()
+        rgb = direct + indirect
+        if c.mlaa:
+            from lightcuts.mlaa import mlaa
+
+            rgb = mlaa(rgb)
+        seconds["mlaa"] = clock() - t
+
+        n_pixels = c.width * c.height * c.spp
+        cut = direct_stats[..., 0] + indirect_stats[..., 0]
+        rays = direct_stats[..., 1] + indirect_stats[..., 1]
+        stats = {**seconds, "vpls_static": len(vpls[Kind.VPL]),
+                 "vpls_dynamic": len(vpls[Kind.VPL_DYNAMIC]),
+                 "mean_cut_size": float(cut.sum() / n_pixels),
+                 "shadow_rays_per_pixel": float(rays.sum() / (c.width * c.height))}
+        layers = {"direct": direct, "indirect": indirect, "threshold": tmap.threshold,
+                  "cut_size": cut.astype(np.float32), "shadow_rays": rays.astype(np.float32)}
+        return FrameResult(frame, rgb.astype(np.float32), layers, stats)
+
+    # -- stages ------------------------------------------------------------------------------
+    def vpls(self, frame: int) -> dict:
+        """Stage 3: the frame's VPLs by kind (static / on agents)."""
+        c = self.config
+        seed = c.seed if c.stable else frame_seed(c.seed, frame) ^ 0x9E3779B9
+        return frame_vpls(self.scene, self.crowd.agents_shape, self.direct_lights,
+                          self.candidates, self.pose(frame), self.crowd.radius,
+                          self.crowd.region.y, c.vpls, c.vpl_max_depth, seed)
+
+    def threshold_map(self, frame: int) -> ThresholdMap:
+        """Stage 4: the per-pixel thresholds of the indirect pass (agents posed for ``frame``)."""
+        c = self.config
+        if not c.threshold_map:
+            shape = (c.height, c.width)
+            zeros = np.zeros(shape, np.float32)
+            return ThresholdMap(np.full(shape, c.threshold, np.float32), zeros, zeros, zeros)
+        return threshold_map(self.scene, self.scene.sensors()[0], self.crowd.agents_shape,
+                             self.crowd.faces_per_agent, self.trajectory.velocity[frame],
+                             self.motion.speed_limits(self.crowd.region)[1],
+                             feelers=c.feelers,
+                             d_max=c.feeler_reach(self.crowd.radius), w_depth=c.w_depth,
+                             w_motion=c.w_motion, t_min=c.t_min, t_max=c.t_max)
+
+    def render_indirect(self, vpls: dict, thresholds: np.ndarray | None, seed: int,
+                        integrator=None):
+        """Stage 5: indirect light from ``vpls`` (black where there are none)."""
+        integrator = integrator or self.indirect
+        groups = {k: g for k, g in vpls.items() if len(g)}
+        c = self.config
+        if not groups:
+            return np.zeros((c.height, c.width, 3), np.float32), \
+                np.zeros((c.height, c.width, 2), np.float32)
+        lights = LightSet(groups, self.direct_lights.emitters, self.direct_lights.scene_bbox)
+        integrator.use_lights(self.scene, lights)
+        if hasattr(integrator, "set_threshold_map"):
+            integrator.set_threshold_map(thresholds)
+        return self._render(integrator, seed)
+
+    def _render(self, integrator, seed: int):
+        img = np.array(lightcuts.render(self.scene, integrator=integrator, seed=seed,
+                                        spp=self.config.spp), np.float32)
+        return img[..., :3], img[..., 3:5] * self.config.spp

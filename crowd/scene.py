@@ -1,0 +1,187 @@
+"""Crowd scenes: N agents in a static Mitsuba scene (system.md §1, thesis ch. 2).
+
+The environment is any Mitsuba XML scene (the built-in one is ``scenes/crowd_box.xml``, the
+thesis' Cornell box); the agent is any OBJ/PLY mesh (the built-in one a cube), scaled so that
+its footprint radius is the motion model's agent radius and standing on the region's floor.
+All agents are one Mitsuba mesh (``crowd_agents``): triangle ``t`` belongs to agent
+``t // faces_per_agent``. A frame moves them by writing that mesh's vertex positions through
+``mi.traverse`` — one parameter, one acceleration-structure update per frame, never a scene
+reload (``benchmarks/crowd.py`` measures this against one instance per agent).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+import lightcuts
+from lightcuts.scene import load_dict
+
+from .config import CrowdConfig
+from .motion import Region
+
+BUILTIN_SCENE = os.path.join(os.path.dirname(__file__), os.pardir, "scenes", "crowd_box.xml")
+AGENTS_ID = "crowd_agents"
+#: diffuse reflectance of the agents (one material for the whole crowd)
+AGENT_ALBEDO = (0.75, 0.55, 0.3)
+
+
+@dataclasses.dataclass
+class AgentMesh:
+    """One agent in its local frame: footprint centred on the y axis, standing on y = 0,
+    footprint radius 1 (scaled per crowd)."""
+
+    vertices: np.ndarray  # (V, 3) float64
+    faces: np.ndarray  # (F, 3) int64
+
+    @classmethod
+    def cube(cls, height: float = 1.6) -> "AgentMesh":
+        """A box of footprint radius 1 (half-width 1/√2) and ``height`` (times the radius):
+        four vertices per face, so that every face keeps its own flat normal."""
+        verts, faces = [], []
+        for axis in range(3):
+            for sign in (-1.0, 1.0):
+                u, w = [a for a in range(3) if a != axis]
+                for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+                    p = np.zeros(3)
+                    p[axis], p[u], p[w] = sign, a, b
+                    verts.append(p)
+                base = len(verts) - 4
+                faces += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
+        v, f = np.array(verts), np.array(faces, np.int64)
+        # Wind every triangle so that its normal points away from the centre.
+        n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        inward = np.einsum("ij,ij->i", n, v[f].mean(1)) < 0
+        f[inward] = f[inward][:, ::-1]
+        v = v * [1 / np.sqrt(2.0), 0.5 * height, 1 / np.sqrt(2.0)] + [0, 0.5 * height, 0]
+        return cls(v, f)
+
+    @classmethod
+    def load(cls, path: str) -> "AgentMesh":
+        """An OBJ or PLY file through Mitsuba's own loaders, normalised (see class doc)."""
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"crowd: agent mesh not found: {path}")
+        ext = os.path.splitext(path)[1].lower()
+        if ext not in (".obj", ".ply"):
+            raise ValueError(f"crowd: agent mesh {path}: unsupported format {ext!r}; "
+                             "allowed: .obj, .ply")
+        try:
+            mesh = load_dict({"type": ext[1:], "filename": os.path.abspath(path)})
+        except RuntimeError as e:
+            raise ValueError(f"crowd: agent mesh {path} could not be read: {e}") from None
+        p = mi.traverse(mesh)
+        v = np.array(p["vertex_positions"], np.float64).reshape(-1, 3)
+        f = np.array(p["faces"], np.int64).reshape(-1, 3)
+        return cls(v, f).normalised(path)
+
+    def normalised(self, name: str = "agent mesh") -> "AgentMesh":
+        v, f = self.vertices, self.faces
+        if len(f) == 0 or len(v) == 0:
+            raise ValueError(f"crowd: {name} has no faces")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"crowd: {name} has non-finite vertex positions")
+        area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]),
+                                    axis=1)
+        if not area.sum() > 0:
+            raise ValueError(f"crowd: {name} has no faces of non-zero area")
+        centre = 0.5 * (v.min(0) + v.max(0))
+        v = v - [centre[0], v[:, 1].min(), centre[2]]
+        radius = np.sqrt(v[:, 0] ** 2 + v[:, 2] ** 2).max()
+        if not radius > 0:
+            raise ValueError(f"crowd: {name} has no horizontal extent")
+        return AgentMesh(v / radius, f)
+
+
+def agent_transforms(position, heading, radius, floor_y):
+    """(N, 3, 3) rotations (about +y by the heading) times ``radius``, and (N, 3) offsets."""
+    c, s = np.cos(heading), np.sin(heading)
+    n = len(heading)
+    rot = np.zeros((n, 3, 3))
+    # Local +z (the agent's front) turns to (sin h, 0, cos h): heading = atan2(vx, vz).
+    rot[:, 0, 0], rot[:, 0, 2] = c, s
+    rot[:, 1, 1] = 1.0
+    rot[:, 2, 0], rot[:, 2, 2] = -s, c
+    offset = np.stack([position[:, 0], np.full(n, floor_y), position[:, 1]], -1)
+    return rot * radius, offset
+
+
+class CrowdScene:
+    """The environment plus the agents' mesh, loaded once; :meth:`pose` moves the agents."""
+
+    def __init__(self, config: CrowdConfig):
+        self.config = config
+        path = config.scene or BUILTIN_SCENE
+        base = lightcuts.load_file(path, optimize=False)
+        if not base.sensors():
+            raise ValueError(f"crowd: scene {path} has no sensor")
+        self.region = find_region(base, config.region, path)
+        w, d = self.region.size
+        self.radius = config.radius_for(w * d)
+        self.agent = AgentMesh.load(config.agent_mesh) if config.agent_mesh else AgentMesh.cube()
+        n, nv, nf = config.agents, len(self.agent.vertices), len(self.agent.faces)
+        self.faces_per_agent = nf
+        mesh = mi.Mesh(AGENTS_ID, n * nv, n * nf)
+        params = mi.traverse(mesh)
+        faces = self.agent.faces[None] + (np.arange(n) * nv)[:, None, None]
+        params["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
+        params.update()
+        content = {"type": "scene", "sensor": self._sensor(base.sensors()[0]),
+                   AGENTS_ID: mesh}
+        for i, shape in enumerate(base.shapes()):
+            content[f"shape_{i}"] = shape
+        for i, emitter in enumerate(base.emitters()):
+            if emitter.get_shape() is None:
+                content[f"emitter_{i}"] = emitter
+        mesh.set_bsdf(mi.load_dict({"type": "diffuse", "reflectance": {
+            "type": "rgb", "value": list(AGENT_ALBEDO)}}))
+        self.scene = mi.load_dict(content, parallel=False, optimize=False)
+        self.agents_shape = next(s for s in self.scene.shapes() if s.id() == AGENTS_ID)
+        self.params = mi.traverse(self.scene)
+        self._key = f"{AGENTS_ID}.vertex_positions"
+
+    def _sensor(self, sensor):
+        p = mi.traverse(sensor)
+        if "x_fov" not in p:
+            raise ValueError(f"crowd: the scene's sensor is a {sensor.class_name()}; the crowd "
+                             "renderer needs a perspective camera")
+        c = self.config
+        return {"type": "perspective", "fov": float(p["x_fov"][0]), "fov_axis": "x",
+                "to_world": mi.ScalarTransform4f(np.array(p["to_world"].matrix)[..., 0]),
+                "sampler": {"type": "independent", "sample_count": c.spp},
+                "film": {"type": "hdrfilm", "width": c.width, "height": c.height,
+                         "rfilter": {"type": "box"}, "pixel_format": "rgb"}}
+
+    def vertices(self, position, heading) -> np.ndarray:
+        """World vertex positions (N·V, 3) of the agents at these poses."""
+        rot, offset = agent_transforms(position, heading, self.radius, self.region.y)
+        v = np.einsum("nij,vj->nvi", rot, self.agent.vertices) + offset[:, None, :]
+        return v.reshape(-1, 3)
+
+    def pose(self, position, heading) -> None:
+        """Moves the agents (one vertex upload, one acceleration-structure update)."""
+        v = self.vertices(position, heading).astype(np.float32)
+        self.params[self._key] = mi.Float(v.ravel())
+        self.params.update()
+
+    def agent_of(self, prim_index):
+        """Agent index of a triangle of the agents' mesh."""
+        return prim_index // self.faces_per_agent
+
+
+def find_region(scene, shape_id: str | None, path: str) -> Region:
+    """The floor region: the bounding box of shape ``shape_id`` (default "floor") in x and z;
+    the floor height is the top of that box."""
+    ids = [s.id() for s in scene.shapes()]
+    name = shape_id or "floor"
+    if name not in ids:
+        hint = "" if shape_id else " (name the agents' floor with --region SHAPE_ID)"
+        raise ValueError(f"crowd: region: scene {path} has no shape with id {name!r}{hint}; "
+                         f"its shape ids: {', '.join(repr(i) for i in ids if i) or 'none'}")
+    box = scene.shapes()[ids.index(name)].bbox()
+    lo, hi = np.array(box.min), np.array(box.max)
+    if not (hi[0] > lo[0] and hi[2] > lo[2]):
+        raise ValueError(f"crowd: region {name!r} has no extent on the floor (x-z plane)")
+    return Region(float(lo[0]), float(hi[0]), float(lo[2]), float(hi[2]), float(hi[1]))

@@ -1,0 +1,184 @@
+"""Temporally stable VPLs on moving agents (system.md §1 "VPL generation for animation",
+thesis 2.2.2, 4.2.1).
+
+Each face group of the agent mesh carries a fixed set of *candidate* VPL positions in the
+agent's local frame (:class:`Candidates`). Every frame, direct light that reaches the agents is
+represented by VPLs at those candidates, whose positions move rigidly with their agent instead
+of jumping from frame to frame:
+
+- each candidate is assigned, once for the whole animation, one point light of the direct light
+  set (drawn ∝ luminance of its intensity with a fixed random number per candidate);
+- if the candidate's face points towards its light and the light reaches it unoccluded (the
+  thesis' particle "aimed at the candidate"), a VPL is placed at the candidate carrying the
+  flux that the candidate's share of the face area receives, divided by the light's
+  probability: ``Φ = I·G·cos θ · A_share / p``, reflected as ``Φ·ρ/π`` (diffuse);
+- if it is occluded, the light along that ray lands on whatever is hit first: static geometry
+  gets its VPLs from ordinary particle tracing and other agents from their own candidates, so
+  the particle is dropped rather than deposited at the first hit (the thesis' "else at the
+  first hit" would count that flux twice here);
+- ordinary light paths whose *first* hit is an agent end there without a VPL (their flux is
+  what the candidates represent); their later hits deposit VPLs as usual, on static geometry
+  (kind VPL) or on agents (kind VPL_DYNAMIC);
+- each candidate VPL continues as a light path of its own (cosine-sampled, with a fixed random
+  stream per candidate), so light reflected off agents reaches the rest of the scene.
+
+Face groups: triangles are binned by the dominant axis of their normal (±x, ±y, ±z: six
+groups, the six faces of the built-in cube); a group holds ``candidates`` points drawn
+area-uniformly over its triangles (stratified, fixed seed). A mesh with thousands of faces thus
+gets 6 × ``candidates`` candidates, whatever its face count.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from lightcuts.lights import Kind, LightSet, PointLights
+from lightcuts.shading import sample_any
+from lightcuts.vpl import generate_vpl_groups, path_streams, trace_paths
+
+from .scene import AgentMesh, agent_transforms
+
+_STREAM_CANDIDATES, _STREAM_LIGHTS, _STREAM_PATHS = 11, 12, 13
+
+
+@dataclasses.dataclass
+class Candidates:
+    """Candidate VPL positions of one agent, in its local frame (footprint radius 1)."""
+
+    position: np.ndarray  # (C, 3)
+    normal: np.ndarray  # (C, 3) unit, outwards
+    area: np.ndarray  # (C,) share of the face group's area (at radius 1)
+
+    @classmethod
+    def on(cls, agent: AgentMesh, per_group: int, seed: int = 0) -> "Candidates":
+        v, f = agent.vertices, agent.faces
+        a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        cross = np.cross(b - a, c - a)
+        area = 0.5 * np.linalg.norm(cross, axis=1)
+        keep = area > 0
+        a, b, c, cross, area = a[keep], b[keep], c[keep], cross[keep], area[keep]
+        normal = cross / np.linalg.norm(cross, axis=1, keepdims=True)
+        axis = np.argmax(np.abs(normal), axis=1)
+        group = 2 * axis + (normal[np.arange(len(normal)), axis] > 0)
+        rng = np.random.default_rng(np.random.SeedSequence([seed, _STREAM_CANDIDATES]))
+        pos, nrm, share = [], [], []
+        for g in np.unique(group):
+            idx = np.flatnonzero(group == g)
+            cdf = np.cumsum(area[idx]) / area[idx].sum()
+            u = (np.arange(per_group) + rng.random(per_group)) / per_group
+            t = idx[np.minimum(np.searchsorted(cdf, u, side="right"), len(idx) - 1)]
+            r1, r2 = np.sqrt(rng.random(per_group)), rng.random(per_group)
+            p = (1 - r1)[:, None] * a[t] + (r1 * (1 - r2))[:, None] * b[t] + \
+                (r1 * r2)[:, None] * c[t]
+            pos.append(p)
+            nrm.append(normal[t])
+            share.append(np.full(per_group, area[idx].sum() / per_group))
+        return cls(np.concatenate(pos), np.concatenate(nrm), np.concatenate(share))
+
+    def __len__(self) -> int:
+        return len(self.area)
+
+    def world(self, position, heading, radius, floor_y):
+        """Candidates of every agent at these poses: positions, normals (N·C, 3), areas."""
+        rot, offset = agent_transforms(position, heading, radius, floor_y)
+        p = np.einsum("nij,cj->nci", rot, self.position) + offset[:, None, :]
+        n = np.einsum("nij,cj->nci", rot, self.normal) / radius
+        area = np.broadcast_to(self.area * radius ** 2, (len(heading), len(self)))
+        return p.reshape(-1, 3), n.reshape(-1, 3), area.reshape(-1)
+
+
+def _light_choice(lights: LightSet, count: int, seed: int):
+    """A light per candidate (global light index) ∝ luminance, and its probability; fixed for
+    the animation (the same seed gives the same choice every frame)."""
+    y = np.concatenate([np.array(mi.luminance(g.intensity), np.float64)
+                        for g in lights.groups.values()])
+    y = np.maximum(y, 0.0)
+    if not y.sum() > 0:
+        raise ValueError("crowd: the direct light set emits nothing; no VPLs can be placed")
+    cdf = np.cumsum(y) / y.sum()
+    rng = np.random.default_rng(np.random.SeedSequence([seed, _STREAM_LIGHTS]))
+    idx = np.minimum(np.searchsorted(cdf, rng.random(count), side="right"), len(y) - 1)
+    return idx.astype(np.uint32), y[idx] / y.sum()
+
+
+def candidate_vpls(scene, agents_shape, direct: LightSet, cand_p, cand_n, cand_area,
+                   seed: int, max_depth: int, radius: float):
+    """VPLs of the candidates (see module doc) and of their continued light paths:
+    ``{Kind.VPL: ..., Kind.VPL_DYNAMIC: ...}``."""
+    n = len(cand_area)
+    index, prob = _light_choice(direct, n, seed)
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.p = mi.Point3f(*(mi.Float(np.ascontiguousarray(cand_p[:, i], np.float32))
+                        for i in range(3)))
+    normal = mi.Normal3f(*(mi.Float(np.ascontiguousarray(cand_n[:, i], np.float32))
+                           for i in range(3)))
+    si.n = normal
+    si.sh_frame = mi.Frame3f(normal)
+    active = mi.Bool(True) & (dr.zeros(mi.Float, n) == 0)
+    s = sample_any(direct, mi.UInt32(index), si, active)
+    cos_face = dr.dot(mi.Vector3f(normal), s.wo)
+    flux = s.intensity * s.g * dr.maximum(cos_face, 0.0) * \
+        mi.Float(np.asarray(cand_area / prob, np.float32))
+    lit = (cos_face > 0) & dr.any(flux > 0)
+    lit &= ~scene.ray_test(s.ray, lit)
+    # The agents' albedo at the candidate, through their own BSDF (textures included).
+    eps = 1e-3 * radius
+    probe = mi.Ray3f(si.p + mi.Vector3f(normal) * eps, -mi.Vector3f(normal), 2 * eps)
+    hit = scene.ray_intersect(probe, lit)
+    ctx = mi.BSDFContext(mi.TransportMode.Importance, mi.BSDFFlags.DiffuseReflection)
+    on_agent = lit & hit.is_valid() & (hit.shape == mi.ShapePtr(agents_shape))
+    hit.wi = mi.Vector3f(0, 0, 1)
+    albedo = hit.bsdf().eval(ctx, hit, mi.Vector3f(0, 0, 1), on_agent) * dr.pi
+    albedo = dr.select(on_agent, albedo, 0.0)
+    # Reflected radiant intensity of a cosine-weighted VPL: I = Φ·ρ/π.
+    inten = flux * albedo / dr.pi
+    keep = dr.compress(on_agent & dr.any(inten > 0))
+    host = lambda x: np.array(dr.gather(type(x), x, keep), np.float32).reshape(3, -1).T
+    out = {Kind.VPL_DYNAMIC: [PointLights.from_numpy(Kind.VPL_DYNAMIC, host(si.p), host(inten),
+                                                     host(mi.Vector3f(normal)))],
+           Kind.VPL: []}
+    if max_depth > 1 and dr.width(keep):
+        # Continue each VPL's light path from the candidate: cosine-sampled, weight ρ.
+        m = dr.width(keep)
+        rng = np.random.default_rng(np.random.SeedSequence([seed, _STREAM_PATHS]))
+        sampler = path_streams(m, rng)
+        frame = mi.Frame3f(dr.gather(mi.Vector3f, mi.Vector3f(normal), keep))
+        d = frame.to_world(mi.warp.square_to_cosine_hemisphere(
+            mi.Point2f(sampler.next_float32(), sampler.next_float32())))
+        o = dr.gather(mi.Point3f, si.p, keep)
+        ray = mi.Ray3f(o + frame.n * eps, d)
+        phi = dr.gather(mi.Color3f, flux * albedo, keep)
+        more = trace_paths(scene, ray, phi, sampler, max_depth - 1, (agents_shape,),
+                           bounces_before=1)
+        for kind in out:
+            out[kind].append(more[kind])
+    return {k: _concat(k, v) for k, v in out.items()}
+
+
+def _concat(kind, groups):
+    groups = [g for g in groups if len(g)]
+    if not groups:
+        return PointLights.from_numpy(kind, np.zeros((0, 3)), np.zeros((0, 3)))
+    return groups[0] if len(groups) == 1 else PointLights.concat(groups)
+
+
+def frame_vpls(scene, agents_shape, direct: LightSet, candidates: Candidates | None,
+               pose, radius, floor_y, n_paths: int, max_depth: int, seed: int):
+    """The frame's VPLs ``{Kind.VPL: static, Kind.VPL_DYNAMIC: on agents}``.
+
+    With ``candidates`` (stable scheme, module doc) the light paths use ``seed`` every frame;
+    without, ordinary particle tracing: pass a per-frame ``seed`` for per-frame random VPLs."""
+    dyn = (agents_shape,)
+    if candidates is None:
+        return generate_vpl_groups(scene, n_paths, max_depth, seed, dyn) if n_paths else \
+            {Kind.VPL: _concat(Kind.VPL, []), Kind.VPL_DYNAMIC: _concat(Kind.VPL_DYNAMIC, [])}
+    cand = candidates.world(*pose, radius, floor_y)
+    out = candidate_vpls(scene, agents_shape, direct, *cand, seed, max_depth, radius)
+    if n_paths:
+        paths = generate_vpl_groups(scene, n_paths, max_depth, seed, dyn,
+                                    skip_dynamic_first_hit=True)
+        out = {k: _concat(k, [paths[k], out[k]]) for k in out}
+    return out

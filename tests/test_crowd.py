@@ -1,0 +1,202 @@
+"""The crowd framework's per-frame stages: scene and agents, candidate VPLs, threshold map,
+the frame pipeline (crowd/)."""
+import dataclasses
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from crowd.config import CrowdConfig
+from crowd.frame import FrameRenderer
+from crowd.scene import AgentMesh, CrowdScene
+from crowd.stable_vpl import Candidates, candidate_vpls
+from crowd.threshold import feeler_directions, reduce_feelers
+from lightcuts.emitters import light_set_from_scene
+from lightcuts.lights import Kind
+from lightcuts.vpl import generate_vpl_groups
+
+TINY = CrowdConfig(agents=12, width=32, height=32, frames=3, vpls=500, area_samples=256,
+                   mlaa=False)
+
+
+def flux(lights):
+    return float(np.array(mi.luminance(lights.intensity)).sum())
+
+
+# -- agents and geometry -------------------------------------------------------------------
+def test_cube_agent_is_closed_and_outward():
+    a = AgentMesh.cube()
+    v, f = a.vertices, a.faces
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    centre = v.mean(0)
+    assert np.all(np.einsum("ij,ij->i", n, v[f].mean(1) - centre) > 0)
+    assert np.isclose(np.sqrt(v[:, 0] ** 2 + v[:, 2] ** 2).max(), 1.0)
+    assert np.isclose(v[:, 1].min(), 0.0)
+
+
+def test_posed_agents_are_hit_where_they_stand():
+    crowd = CrowdScene(TINY)
+    pos = np.array([[-0.5 + 0.1 * i, 0.3 * (i % 3) - 0.3] for i in range(12)])
+    heading = np.linspace(0, 3, 12)
+    crowd.pose(pos, heading)
+    # A ray straight down onto each agent's centre hits that agent's top.
+    o = mi.Point3f(mi.Float(pos[:, 0]), mi.Float(np.full(12, 0.5)), mi.Float(pos[:, 1]))
+    si = crowd.scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(0, -1, 0)))
+    assert np.all(np.array(si.shape == mi.ShapePtr(crowd.agents_shape)))
+    assert np.array_equal(np.array(crowd.agent_of(si.prim_index)), np.arange(12))
+    top = crowd.region.y + 1.6 * crowd.radius
+    assert np.allclose(np.array(si.p.y), top, atol=1e-5)
+
+
+def test_agent_mesh_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="agent_mesh not found"):
+        CrowdConfig(agent_mesh=str(tmp_path / "none.obj")).validate()
+    empty = tmp_path / "empty.obj"
+    empty.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    with pytest.raises(ValueError, match="empty.obj"):
+        AgentMesh.load(str(empty))
+    flat = AgentMesh(np.zeros((3, 3)), np.array([[0, 1, 2]]))
+    with pytest.raises(ValueError, match="non-zero area"):
+        flat.normalised()
+
+
+def test_user_mesh_agent(tmp_path):
+    # A tetrahedron written as OBJ: loaded through Mitsuba, normalised, posed.
+    path = tmp_path / "tet.obj"
+    path.write_text("v 0 0 0\nv 2 0 0\nv 0 0 2\nv 0 3 0\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n")
+    config = dataclasses.replace(TINY, agent_mesh=str(path))
+    crowd = CrowdScene(config)
+    assert crowd.faces_per_agent == 4
+    v = crowd.agent.vertices
+    assert np.isclose(np.sqrt(v[:, 0] ** 2 + v[:, 2] ** 2).max(), 1.0)
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"t_min": 0.1, "t_max": 0.05}, "t_min"), ({"separation": -1.0}, "separation"),
+    ({"random_weight": 1.5}, "random_weight"), ({"region": "nowhere"}, "region"),
+    ({"agents": 2000, "agent_radius": 0.1}, "room"), ({"w_motion": -1.0}, "w_motion")])
+def test_bad_input_is_refused_before_any_frame(change, match):
+    with pytest.raises(ValueError, match=match):
+        FrameRenderer(dataclasses.replace(TINY, **change))
+
+
+# -- candidate VPLs ------------------------------------------------------------------------
+def test_candidates_lie_on_the_agent_and_share_its_area():
+    agent = AgentMesh.cube()
+    c = Candidates.on(agent, 5, seed=3)
+    assert len(c) == 6 * 5
+    v, f = agent.vertices, agent.faces
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]),
+                                axis=1).sum()
+    assert np.isclose(c.area.sum(), area)
+    # On the box's surface: some coordinate at its extreme, normal along that axis.
+    lo, hi = v.min(0), v.max(0)
+    on_face = np.isclose(c.position, lo) | np.isclose(c.position, hi)
+    assert np.all(on_face.any(1))
+    assert np.allclose(np.abs(c.normal).max(1), 1.0)
+    assert np.array_equal(Candidates.on(agent, 5, seed=3).position, c.position)
+
+
+def test_candidate_flux_matches_particle_tracing():
+    """Direct light arriving on the agents, reflected (one bounce): the candidates' VPLs carry
+    the same total power as ordinary particle tracing's first-hit VPLs on the agents (an
+    independent estimator: Mitsuba's emitter.sample_ray)."""
+    config = dataclasses.replace(TINY, agents=30)
+    r = FrameRenderer(config)
+    r.crowd.pose(*r.pose(0))
+    direct = light_set_from_scene(r.scene, 4096, 4096, 0)
+    cand = Candidates.on(r.crowd.agent, 16, 0).world(*r.pose(0), r.crowd.radius,
+                                                     r.crowd.region.y)
+    ours = candidate_vpls(r.scene, r.crowd.agents_shape, direct, *cand, seed=0, max_depth=1,
+                          radius=r.crowd.radius)
+    ref = generate_vpl_groups(r.scene, 400_000, 1, 7, (r.crowd.agents_shape,))
+    assert len(ours[Kind.VPL]) == 0
+    assert flux(ours[Kind.VPL_DYNAMIC]) == pytest.approx(flux(ref[Kind.VPL_DYNAMIC]), rel=0.05)
+    # Skipping the agents' first hits removes exactly that part of ordinary tracing.
+    skip = generate_vpl_groups(r.scene, 400_000, 1, 7, (r.crowd.agents_shape,),
+                               skip_dynamic_first_hit=True)
+    assert len(skip[Kind.VPL_DYNAMIC]) == 0
+    assert flux(skip[Kind.VPL]) == pytest.approx(flux(ref[Kind.VPL]), rel=1e-6)
+
+
+def test_stable_vpls_move_rigidly_with_their_agents():
+    r = FrameRenderer(dataclasses.replace(TINY, vpls=0, vpl_max_depth=1))
+    local = []
+    for frame in (0, 1):
+        r.crowd.pose(*r.pose(frame))
+        v = r.vpls(frame)[Kind.VPL_DYNAMIC].numpy()
+        pos, heading = r.pose(frame)
+        cand, _, _ = r.candidates.world(pos, heading, r.crowd.radius, r.crowd.region.y)
+        # Every VPL sits exactly on a candidate of this frame.
+        d = np.linalg.norm(v["position"][:, None] - cand[None], axis=2).min(1)
+        assert d.max() < 1e-5
+        local.append(len(v["position"]))
+    assert local[0] > 0
+
+
+# -- threshold map -------------------------------------------------------------------------
+def brute_force_map(agents, dist, own, velocity, max_speed, d_max, wd, wm, t_min, t_max):
+    out = []
+    for a_row, d_row, o in zip(agents, dist, own):
+        nearest = {}
+        for a, d in zip(a_row, d_row):
+            if a >= 0 and (a not in nearest or d < nearest[a]):
+                nearest[a] = d
+        w = {a: 1 - min(d, d_max) / d_max for a, d in nearest.items()}
+        depth = sum(w.values()) / len(a_row)
+        v0 = velocity[o] if o >= 0 else np.zeros(2)
+        ws = sum(w.values())
+        motion = sum(w[a] * np.linalg.norm(velocity[a] - v0) for a in w) / ws / (2 * max_speed) \
+            if ws > 0 else 0.0
+        out.append(t_min + (t_max - t_min) * min(max(wd * depth + wm * motion, 0), 1))
+    return np.array(out)
+
+
+def test_feeler_reduction_matches_brute_force():
+    rng = np.random.default_rng(5)
+    p, k, n = 400, 13, 6
+    agents = np.where(rng.random((p, k)) < 0.4, rng.integers(0, n, (p, k)), -1)
+    dist = np.where(agents >= 0, rng.random((p, k)) * 0.6, np.inf)
+    own = np.where(rng.random(p) < 0.3, rng.integers(0, n, p), -1)
+    vel = rng.normal(size=(n, 2)) * 0.2
+    args = (vel, 0.35, 0.5, 1.3, 0.8, 0.01, 0.06)
+    got = reduce_feelers(agents, dist, own, *args, np.ones(p, bool), (20, 20))
+    want = brute_force_map(agents, dist, own, *args)
+    assert np.allclose(got.threshold.ravel(), want, atol=1e-6)
+    assert got.threshold.min() >= 0.01 and got.threshold.max() <= 0.06
+
+
+def test_feeler_directions_cover_the_hemisphere():
+    d = feeler_directions(13)
+    assert np.allclose(np.linalg.norm(d, axis=1), 1.0) and np.all(d[:, 2] > 0)
+    # Cosine-weighted: the mean of cos θ is 2/3 for the exact distribution.
+    assert d[:, 2].mean() == pytest.approx(2 / 3, abs=0.03)
+
+
+def test_map_is_coarser_in_the_crowd_and_t_min_elsewhere():
+    r = FrameRenderer(dataclasses.replace(TINY, agents=30, width=48, height=48))
+    r.crowd.pose(*r.pose(0))
+    m = r.threshold_map(0)
+    assert m.threshold.min() == pytest.approx(0.01)
+    assert m.threshold.max() > 0.02
+    # Without the terms' weights the map is t_min wherever a surface is seen.
+    r0 = FrameRenderer(dataclasses.replace(TINY, w_depth=0.0, w_motion=0.0))
+    r0.crowd.pose(*r0.pose(0))
+    m0 = r0.threshold_map(0)
+    assert set(np.unique(m0.threshold)) <= {np.float32(0.01), np.float32(0.06)}
+
+
+# -- the frame -----------------------------------------------------------------------------
+def test_frame_is_a_pure_function_of_config_and_frame():
+    a = FrameRenderer(TINY)
+    f2 = a.render(2)
+    f0 = a.render(0)
+    b = FrameRenderer(TINY)
+    assert np.array_equal(b.render(0).rgb, f0.rgb)
+    assert np.array_equal(b.render(2).rgb, f2.rgb)
+    assert not np.array_equal(f0.rgb, f2.rgb)
+    assert set(f0.layers) == {"direct", "indirect", "threshold", "cut_size", "shadow_rays"}
+    assert np.all(np.isfinite(f0.rgb)) and f0.layers["indirect"].mean() > 0
+    assert np.allclose(f0.rgb, f0.layers["direct"] + f0.layers["indirect"])
+    assert f0.stats["vpls_static"] > 0 and f0.stats["vpls_dynamic"] > 0
