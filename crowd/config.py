@@ -41,7 +41,8 @@ class CrowdConfig:
     alignment: float = 1.0
     cohesion: float = 0.5
     neighbours: int = 6
-    max_speed: float = 0.35
+    #: units per second; None: crowd.motion's default for the region and agent size
+    max_speed: float | None = None
     # lighting
     area_samples: int = 4096
     env_samples: int = 4096
@@ -57,8 +58,10 @@ class CrowdConfig:
     clamp: float = 0.01
     # threshold map (feeler rays)
     threshold_map: bool = True
-    t_min: float = 0.01
-    t_max: float = 0.06
+    #: the indirect pass's thresholds: t_min where nothing hides errors (the uniform 2% of
+    #: Lightcuts), up to t_max deep inside a moving crowd
+    t_min: float = 0.02
+    t_max: float = 0.08
     feelers: int = 13
     #: the feelers' reach; None: FEELER_RADII agent radii
     feeler_distance: float | None = None
@@ -90,7 +93,11 @@ class CrowdConfig:
                 isinstance(self.agent_radius, (int, float)) and math.isfinite(self.agent_radius)
                 and self.agent_radius > 0)):
             fail("agent_radius", "a finite number > 0, or none (automatic)")
-        floats = {"fps": (0.0, True), "max_speed": (0.0, True),
+        if self.max_speed is not None and not (isinstance(self.max_speed, (int, float)) and
+                                               math.isfinite(self.max_speed) and
+                                               self.max_speed > 0):
+            fail("max_speed", "a finite number > 0, or none (automatic)")
+        floats = {"fps": (0.0, True),
                   "separation": (0.0, False), "alignment": (0.0, False),
                   "cohesion": (0.0, False), "threshold": (0.0, False),
                   "t_min": (0.0, False), "t_max": (0.0, False),

@@ -12,8 +12,10 @@
    stable scheme;
 6. ``mlaa``: morphological antialiasing of the final image (lightcuts.mlaa).
 
-A frame is a pure function of the config and the frame number: the pixel sampler's seed is
-derived from both, the stable VPLs' random numbers from the config's seed alone.
+A frame is a pure function of the config and the frame number. Pixels are sampled at the
+same sub-pixel positions in every frame (the sampler's seed comes from the config's seed), so
+that a static pixel changes only when its lighting does; the stable VPLs' random numbers come
+from the config's seed alone, the per-frame random VPLs' from the seed and the frame.
 """
 from __future__ import annotations
 
@@ -52,8 +54,13 @@ class FrameResult:
 
 
 def frame_seed(seed: int, frame: int) -> int:
-    """The pixel sampler's seed of a frame (distinct per frame, fixed per config)."""
+    """A seed distinct per frame (the per-frame random VPLs)."""
     return int(mi.sample_tea_32(seed, frame + 1)[0])
+
+
+def pixel_seed(seed: int) -> int:
+    """The pixel sampler's seed: the same in every frame (see module doc)."""
+    return int(mi.sample_tea_32(seed, 0)[0])
 
 
 def _integrator(config: CrowdConfig, **extra):
@@ -109,7 +116,7 @@ class FrameRenderer:
         seconds["geometry"] = clock() - t
 
         t = clock()
-        seed = frame_seed(c.seed, frame)
+        seed = pixel_seed(c.seed)
         direct, direct_stats = self._render(self.direct, seed)
         seconds["direct"] = clock() - t
 
@@ -134,8 +141,8 @@ class FrameRenderer:
         seconds["mlaa"] = clock() - t
 
         n_pixels = c.width * c.height * c.spp
-        cut = direct_stats[..., 0] + indirect_stats[..., 0]
-        rays = direct_stats[..., 1] + indirect_stats[..., 1]
+        cut = direct_stats["cut_size"] + indirect_stats["cut_size"]
+        rays = direct_stats["shadow_rays"] + indirect_stats["shadow_rays"]
         stats = {**seconds, "vpls_static": len(vpls[Kind.VPL]),
                  "vpls_dynamic": len(vpls[Kind.VPL_DYNAMIC]),
                  "mean_cut_size": float(cut.sum() / n_pixels),
@@ -162,7 +169,7 @@ class FrameRenderer:
             return ThresholdMap(np.full(shape, c.threshold, np.float32), zeros, zeros, zeros)
         return threshold_map(self.scene, self.scene.sensors()[0], self.crowd.agents_shape,
                              self.crowd.faces_per_agent, self.trajectory.velocity[frame],
-                             self.motion.speed_limits(self.crowd.region)[1],
+                             self.motion.speed_limits(self.crowd.region, self.crowd.radius)[1],
                              feelers=c.feelers,
                              d_max=c.feeler_reach(self.crowd.radius), w_depth=c.w_depth,
                              w_motion=c.w_motion, t_min=c.t_min, t_max=c.t_max)
@@ -174,8 +181,9 @@ class FrameRenderer:
         groups = {k: g for k, g in vpls.items() if len(g)}
         c = self.config
         if not groups:
+            zero = np.zeros((c.height, c.width), np.float32)
             return np.zeros((c.height, c.width, 3), np.float32), \
-                np.zeros((c.height, c.width, 2), np.float32)
+                {name: zero for name in integrator.STATS_AOVS}
         lights = LightSet(groups, self.direct_lights.emitters, self.direct_lights.scene_bbox)
         integrator.use_lights(self.scene, lights)
         if hasattr(integrator, "set_threshold_map"):
@@ -183,6 +191,9 @@ class FrameRenderer:
         return self._render(integrator, seed)
 
     def _render(self, integrator, seed: int):
+        """RGB and the per-pixel statistics (totals over the pixel's samples) by name."""
         img = np.array(lightcuts.render(self.scene, integrator=integrator, seed=seed,
                                         spp=self.config.spp), np.float32)
-        return img[..., :3], img[..., 3:5] * self.config.spp
+        stats = {name: img[..., 3 + i] * self.config.spp
+                 for i, name in enumerate(integrator.STATS_AOVS)}
+        return img[..., :3], stats

@@ -19,11 +19,15 @@ that motion model, in pure numpy (it never imports Mitsuba):
   always defined.
 * Contacts: after the position step, overlapping pairs are pushed apart (vectorised Jacobi
   position projection over a spatial-hash pair list, a bounded number of iterations) until no
-  pair is closer than ``2r · (1 − OVERLAP_TOLERANCE)``. Only positions are projected: the
-  stored velocity is the steering velocity, which the separation term turns away from contact.
+  pair is closer than ``2r · (1 − OVERLAP_TOLERANCE)``. The stored velocity is then the
+  step's actual displacement / dt (position-based dynamics, speed-limited again), so the
+  velocity and heading a renderer sees are the motion that happened, and an agent stopped by a
+  wall or a jam stops pushing into it.
+* A frame is cut into substeps when ``max_speed · dt`` exceeds half a radius, so no agent
+  tunnels through another.
 
 The k nearest neighbours come from a multi-resolution spatial hash (:func:`k_nearest`): exact,
-memory bounded by chunking, O(N log N) per frame for N = 10,000 agents.
+memory bounded by chunking, about N log N work per frame (no N² distance matrix).
 
 Randomness is ``np.random.default_rng(SeedSequence([seed, stream, ...]))`` with one stream for
 the placement, one for the initial velocities and one per frame, so frame f depends only on
@@ -42,9 +46,11 @@ import numpy as np
 
 # Contacts are resolved until every pair is at least 2r·(1 − OVERLAP_TOLERANCE) apart.
 OVERLAP_TOLERANCE = 1e-3
-# Default max_speed when MotionParams.max_speed is None: this fraction of the region's shorter
-# side per second (a default crowd crosses its floor in about four seconds, at any scale).
+# Default max_speed when MotionParams.max_speed is None: the smaller of DEFAULT_SPEED_FRACTION
+# × the region's shorter side and DEFAULT_SPEED_RADII agent radii, per second (a small crowd
+# crosses its floor in about four seconds; a large one moves at a few body lengths a second).
 DEFAULT_SPEED_FRACTION = 0.25
+DEFAULT_SPEED_RADII = 8.0
 # The placement rule: agents' discs (as squares of side 2r) may cover at most this fraction of
 # the floor, so that the crowd has room to move.
 MAX_PACKING = 0.5
@@ -53,17 +59,22 @@ _STREAM_PLACE, _STREAM_VELOCITY, _STREAM_STEP = 0, 1, 2
 # Separation acts on neighbours closer than PERSONAL_SPACE radii (centre to centre).
 _PERSONAL_SPACE = 4.0
 _WALL_GAIN = 2.0
-_PUSH_TARGET = 1.0 + OVERLAP_TOLERANCE  # project slightly past contact so Jacobi converges from above
+_PUSH_TARGET = 1.0 + OVERLAP_TOLERANCE  # project a little past contact: converges from above
 _CONTACT_SKIN = 0.5                     # pair-list skin, in radii
 _MAX_CONTACT_PASSES, _MAX_CONTACT_ITERATIONS = 8, 32
 _CHUNK_PAIRS = 1 << 20                  # candidate pairs held at once by the spatial hash
 _MAX_HASH_CELLS = 1 << 28               # per axis: keeps the int64 cell keys from overflowing
+_CELL_REFINEMENTS = 4                   # density estimates for the first k-NN cell size
+# A frame is cut into substeps of at most half a radius of motion (no agent tunnels through
+# another); more than _MAX_SUBSTEPS is refused as a max_speed out of range.
+_SUBSTEP_RADII, _MAX_SUBSTEPS = 0.5, 16
 
 
 def _check_real(name: str, value, lo: float, hi: float = math.inf, *, lo_open: bool = False,
                 hi_open: bool = False) -> float:
     """``value`` as a float, or a ValueError naming the parameter, its value and the range."""
-    lo_s, hi_s = ("(" if lo_open else "["), (")" if hi_open or hi == math.inf else "]")
+    lo_s = "(" if lo_open or lo == -math.inf else "["
+    hi_s = ")" if hi_open or hi == math.inf else "]"
     allowed = f"{lo_s}{lo:g}, {hi:g}{hi_s}"
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name} = {value!r}: expected a real number in {allowed}")
@@ -114,9 +125,10 @@ class Region:
 class MotionParams:
     """User parameters of the motion model (see the module docstring for the model).
 
-    ``max_speed`` is in scene units per second; ``None`` means ``DEFAULT_SPEED_FRACTION`` × the
-    region's shorter side per second (:meth:`speed_limits`). ``response_time`` (seconds) sets
-    the steering strength: full steering changes the velocity by ``max_speed`` in that time.
+    ``max_speed`` is in scene units per second; ``None`` means relative to the region and the
+    agents: min(DEFAULT_SPEED_FRACTION × the region's shorter side, DEFAULT_SPEED_RADII ×
+    radius) per second (:meth:`speed_limits`). ``response_time`` (seconds) sets the steering
+    strength: full steering changes the velocity by ``max_speed`` in that time.
     """
 
     random_weight: float = 0.3
@@ -140,11 +152,23 @@ class MotionParams:
         _check_real("response_time", self.response_time, 0.0, lo_open=True)
         _check_real("dt", self.dt, 0.0, lo_open=True)
 
-    def speed_limits(self, region: Region) -> tuple[float, float]:
-        """(minimum, maximum) speed in units per second for agents on ``region``."""
-        v_max = (DEFAULT_SPEED_FRACTION * min(region.size) if self.max_speed is None
-                 else float(self.max_speed))
+    def speed_limits(self, region: Region, radius: float) -> tuple[float, float]:
+        """(minimum, maximum) speed in units per second for agents of ``radius`` on ``region``."""
+        v_max = (min(DEFAULT_SPEED_FRACTION * min(region.size), DEFAULT_SPEED_RADII * radius)
+                 if self.max_speed is None else float(self.max_speed))
         return self.min_speed_ratio * v_max, v_max
+
+    def substeps(self, region: Region, radius: float) -> int:
+        """Steps per frame, so that no agent moves more than half its radius per step."""
+        v_max = self.speed_limits(region, radius)[1]
+        steps = max(1, math.ceil(v_max * self.dt / (_SUBSTEP_RADII * radius)))
+        if steps > _MAX_SUBSTEPS:
+            limit = _MAX_SUBSTEPS * _SUBSTEP_RADII * radius / self.dt
+            raise ValueError(
+                f"max_speed = {v_max:g}: agents of radius {radius:g} may move at most "
+                f"{_MAX_SUBSTEPS * _SUBSTEP_RADII:g} radii per frame of dt = {self.dt:g} s; "
+                f"allowed range is (0, {limit:g}]")
+        return steps
 
 
 @dataclass
@@ -185,7 +209,7 @@ def _check_common(n, region, radius, seed) -> tuple[int, float, int]:
 def _placement_grid(n: int, region: Region, radius: float) -> tuple[int, int]:
     """(columns, rows) of the jittered grid with the largest cells, or a ValueError."""
     width, depth = region.size
-    if n * (2 * radius) ** 2 > MAX_PACKING * width * depth:
+    if n * (2 * radius) ** 2 > MAX_PACKING * width * depth * (1 + 1e-12):  # rounding slack
         raise ValueError(
             f"no room for n = {n} agents of radius = {radius:g} in a {width:g} x {depth:g} "
             f"region: n·(2·radius)² = {n * (2 * radius) ** 2:g} exceeds {MAX_PACKING:g} × the "
@@ -221,12 +245,6 @@ def place_agents(n: int, region: Region, radius: float, seed: int) -> np.ndarray
 
 # --- spatial hash -------------------------------------------------------------------------
 
-def _ragged_arange(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """Concatenation of arange(s, s + c) for every (s, c), without a Python loop."""
-    ends = np.cumsum(counts)
-    return np.arange(ends[-1] if len(ends) else 0) + np.repeat(starts - (ends - counts), counts)
-
-
 class _Hash:
     """Points bucketed in square cells of side h; answers 3 × 3-cell stencil queries."""
 
@@ -244,6 +262,11 @@ class _Hash:
         d = np.arange(-1, 2)
         self.offsets = (d[:, None] * self.width + d[None, :]).ravel()
 
+    def occupancy(self) -> np.ndarray:
+        """How many points share each point's cell."""
+        return (np.searchsorted(self.sorted_key, self.key, side="right")
+                - np.searchsorted(self.sorted_key, self.key, side="left"))
+
     def guard(self, rows: np.ndarray) -> np.ndarray:
         """Distance from each row's point within which its stencil holds every point."""
         t = self.t[rows]
@@ -251,56 +274,82 @@ class _Hash:
         return self.h * np.minimum(t - (g - 1), (g + 2) - t).min(axis=1)
 
     def stencil(self, rows: np.ndarray):
-        """Yields (rows chunk, candidate matrix) over the rows' stencils in bounded chunks.
+        """Yields (rows chunk, candidate matrix) covering the rows' stencils.
 
-        The matrix is (len(chunk), C) point indices, padded with -1; C is the chunk's largest
-        candidate count. Chunks keep len(chunk) · C under _CHUNK_PAIRS (or one row).
+        The 3 cells of a stencil column have consecutive keys, so each row's candidates are 3
+        ranges of the sorted points; the matrix is (len(chunk), 3·M) point indices padded with
+        -1, M the chunk's longest range. Rows go in order of their longest range, so a chunk's
+        rows waste little padding, and a chunk holds at most _CHUNK_PAIRS entries (or one row).
         """
-        keys = self.key[rows][:, None] + self.offsets
-        lo = np.searchsorted(self.sorted_key, keys, side="left")
-        count = np.searchsorted(self.sorted_key, keys, side="right") - lo
-        total = count.sum(axis=1)
+        column = self.key[rows][:, None] + self.offsets[1::3]
+        lo = np.searchsorted(self.sorted_key, column - 1, side="left")
+        count = np.searchsorted(self.sorted_key, column + 1, side="right") - lo
+        longest = count.max(axis=1)
+        by_length = np.argsort(longest, kind="stable")
+        longest = longest[by_length]
+        window = _CHUNK_PAIRS // 3  # no chunk has more rows than this (every row has >= 1)
         a = 0
         while a < len(rows):
-            # the widest row so far bounds the chunk's width, so grow while rows · width fits
-            width = np.maximum.accumulate(total[a:])
-            b = a + max(1, int(np.searchsorted(width * np.arange(1, len(width) + 1),
-                                               _CHUNK_PAIRS, side="right")))
-            yield rows[a:b], self._gather(lo[a:b], count[a:b], total[a:b])
+            ahead = longest[a:a + window]
+            fits = 3 * ahead * np.arange(1, len(ahead) + 1) <= _CHUNK_PAIRS
+            b = a + max(1, int(np.searchsorted(~fits, True)))
+            sel = by_length[a:b]
+            span = np.arange(longest[b - 1])
+            at = lo[sel][:, :, None] + span
+            cand = np.where(span < count[sel][:, :, None],
+                            self.order[np.minimum(at, len(self.order) - 1)], -1)
+            yield rows[sel], cand.reshape(len(sel), -1)
             a = b
 
-    def _gather(self, lo, count, total) -> np.ndarray:
-        flat = self.order[_ragged_arange(lo.ravel(), count.ravel())]
-        rank = np.arange(len(flat)) - np.repeat(np.cumsum(total) - total, total)
-        out = np.full((len(total), int(total.max())), -1, dtype=np.int64)
-        out[np.repeat(np.arange(len(total)), total), rank] = flat
-        return out
+
+def _squared_distances(points, rows, cand) -> np.ndarray:
+    """|points[cand] − points[rows]|² for a (R, C) candidate matrix (per axis: fast gathers)."""
+    x, z = points[:, 0], points[:, 1]
+    return (x[cand] - x[rows][:, None]) ** 2 + (z[cand] - z[rows][:, None]) ** 2
 
 
 def _nearest_in_stencil(grid: _Hash, rows: np.ndarray, k: int):
-    """k nearest other points among each row's stencil: (idx (R, k), ok (R,)).
+    """k nearest other points among each row's stencil: (rows, idx (R, k), ok (R,)).
 
-    ``ok`` marks rows whose answer is exact: k candidates found and the k-th closer than the
-    stencil guard (so no point outside the stencil can be closer).
+    The rows come back reordered. ``ok`` marks rows whose answer is exact: k candidates found
+    and the k-th closer than the stencil guard (so no point outside the stencil is closer).
     """
-    idx = np.zeros((len(rows), k), dtype=np.int64)
-    kth = np.full(len(rows), np.inf)
-    a = 0
+    out_rows, out_idx, out_ok = [], [], []
     for chunk, cand in grid.stencil(rows):
-        b = a + len(chunk)
-        d2 = np.sum((grid.points[cand] - grid.points[chunk][:, None, :]) ** 2, axis=-1)
+        d2 = _squared_distances(grid.points, chunk, cand)
         d2[(cand < 0) | (cand == chunk[:, None])] = np.inf
-        if cand.shape[1] > k:
-            near = np.argpartition(d2, k - 1, axis=1)[:, :k]
-        else:
-            near = np.argsort(d2, axis=1)[:, :k]
-        order = np.argsort(np.take_along_axis(d2, near, axis=1), axis=1, kind="stable")
+        if cand.shape[1] <= k:  # fewer than k others: retried on a coarser grid
+            continue
+        near = np.argpartition(d2, k - 1, axis=1)[:, :k]
+        near_d2 = np.take_along_axis(d2, near, axis=1)
+        order = np.argsort(near_d2, axis=1, kind="stable")
         near = np.take_along_axis(near, order, axis=1)
-        if near.shape[1] == k:
-            idx[a:b] = np.take_along_axis(cand, near, axis=1)
-            kth[a:b] = np.sqrt(np.take_along_axis(d2, near[:, -1:], axis=1)[:, 0])
-        a = b
-    return idx, kth < grid.guard(rows) * (1 - 1e-9)
+        kth = np.sqrt(np.take_along_axis(near_d2, order[:, -1:], axis=1)[:, 0])
+        out_rows.append(chunk)
+        out_idx.append(np.take_along_axis(cand, near, axis=1))
+        out_ok.append(kth < grid.guard(chunk) * (1 - 1e-9))
+    if not out_rows:
+        return rows[:0], np.zeros((0, k), dtype=np.int64), np.zeros(0, dtype=bool)
+    return np.concatenate(out_rows), np.concatenate(out_idx), np.concatenate(out_ok)
+
+
+def _first_cell(points: np.ndarray, k: int, extent: np.ndarray) -> float:
+    """A cell size holding ~2k/π points around a typical point (the stencil then holds ~6k).
+
+    Sized from the mean density, then shrunk (a few times at most) by the density a typical
+    point sees — the mean occupancy of the points' own cells — so a dense flock in a sparse
+    region does not put thousands of candidates in every stencil; sparse stragglers then take a
+    few doubling rounds.
+    """
+    target = 2 * k / math.pi
+    area = max(float(np.prod(extent)), float(np.max(extent)) ** 2 * 1e-6, 1e-300)
+    h = math.sqrt(target * area / len(points))
+    for _ in range(_CELL_REFINEMENTS):
+        seen = float(np.mean(_Hash(points, h).occupancy()))
+        if seen < 4 * target:
+            break
+        h *= math.sqrt(target / seen)
+    return h
 
 
 def k_nearest(points: np.ndarray, k: int, cell: float | None = None) -> np.ndarray:
@@ -310,7 +359,7 @@ def k_nearest(points: np.ndarray, k: int, cell: float | None = None) -> np.ndarr
     when its k-th candidate is closer than the stencil's guard distance; the other points retry
     on a grid of twice the cell size, until the stencil spans every point (at most
     log2(extent / cell) + 1 rounds). Memory is bounded by chunking the candidate pairs.
-    ``cell``: the first cell size (default: from the mean density, ~2k/π points per cell).
+    ``cell``: the first cell size (default: :func:`_first_cell`).
     """
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 2 or not np.all(np.isfinite(points)):
@@ -319,20 +368,21 @@ def k_nearest(points: np.ndarray, k: int, cell: float | None = None) -> np.ndarr
     if k > len(points) - 1:
         raise ValueError(f"k = {k}: allowed range is [1, N - 1] = [1, {len(points) - 1}]")
     extent = points.max(axis=0) - points.min(axis=0)
-    if cell is None:
-        area = max(float(np.prod(extent)), float(np.max(extent)) ** 2 * 1e-6, 1e-300)
-        cell = math.sqrt(2 * k * area / (math.pi * len(points)))
+    cell = (_first_cell(points, k, extent) if cell is None
+            else _check_real("cell", cell, 0.0, lo_open=True))
     result = np.empty((len(points), k), dtype=np.int64)
     pending = np.arange(len(points))
     h = float(cell)
     rounds = 2 + max(0, math.ceil(math.log2(max(float(np.max(extent)), 1e-300) / h)))
     for _ in range(rounds):
         grid = _Hash(points, h)
-        idx, ok = _nearest_in_stencil(grid, pending, k)
+        rows, idx, ok = _nearest_in_stencil(grid, pending, k)
         if grid.h >= float(np.max(extent)):
             ok[:] = True  # the stencil spans every point: the candidates are all points
-        result[pending[ok]] = idx[ok]
-        pending = pending[~ok]
+        result[rows[ok]] = idx[ok]
+        done = np.zeros(len(points), dtype=bool)
+        done[rows[ok]] = True
+        pending = pending[~done[pending]]
         if not len(pending):
             return result
         h = grid.h * 2
@@ -346,9 +396,8 @@ def _close_pairs(points: np.ndarray, distance: float) -> tuple[np.ndarray, np.nd
     for rows, cand in grid.stencil(np.arange(len(points))):
         i = np.broadcast_to(rows[:, None], cand.shape)
         keep = cand > i  # also drops the -1 padding
-        i, j = i[keep], cand[keep]
-        close = np.sum((points[j] - points[i]) ** 2, axis=1) < distance ** 2
-        pairs.append((i[close], j[close]))
+        close = keep & (_squared_distances(points, rows, cand) < distance ** 2)
+        pairs.append((i[close], cand[close]))
     return np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs])
 
 
@@ -421,18 +470,14 @@ def _resolve_contacts(pos, lo, hi, radius) -> np.ndarray:
     return pos
 
 
-def _step(pos, vel, rng, radius, lo, hi, params, v_min, v_max):
-    """One frame: steer, limit the speed, move, keep inside, resolve contacts.
-
-    The new velocity is the frame's actual displacement / dt (speed-limited), so agents
-    stopped by a wall or a jam stop pushing into it.
-    """
-    tau, dt, w = params.response_time, params.dt, params.random_weight
+def _step(pos, vel, rng, radius, lo, hi, params, v_min, v_max, dt):
+    """One (sub)step of ``dt``: steer, limit the speed, move, keep inside, resolve contacts."""
+    tau, w = params.response_time, params.random_weight
     margin = min(v_max * tau + radius, 0.25 * float(np.min(hi - lo + 2 * radius)))
     steer = _walls(pos, lo, hi, margin)
     k = min(params.neighbours, len(pos) - 1)
     if k >= 1 and w < 1:
-        nbr = k_nearest(pos, k, cell=radius * math.sqrt(k))
+        nbr = k_nearest(pos, k)
         steer = steer + (1 - w) * _boids(pos, vel, nbr, radius, v_max, params)
     kick = w * v_max * math.sqrt(dt / tau) * rng.standard_normal(pos.shape)
     wanted = _limit_speed(vel + dt * (v_max / tau) * steer + kick, vel, v_min, v_max)
@@ -454,7 +499,8 @@ def simulate(n: int, region: Region, radius: float, params: MotionParams, seed: 
     if not isinstance(params, MotionParams):
         raise ValueError(f"params = {params!r}: expected a crowd.motion.MotionParams")
     frames = _check_int("frames", frames, 1)
-    v_min, v_max = params.speed_limits(region)
+    v_min, v_max = params.speed_limits(region, radius)
+    substeps = params.substeps(region, radius)
     lo, hi = region._centre_bounds(radius)
     pos = place_agents(n, region, radius, seed)
     angle = _rng(seed, _STREAM_VELOCITY).uniform(-math.pi, math.pi, n)
@@ -463,7 +509,9 @@ def simulate(n: int, region: Region, radius: float, params: MotionParams, seed: 
     velocity = np.empty((frames, n, 2))
     position[0], velocity[0] = pos, vel
     for f in range(1, frames):
-        pos, vel = _step(pos, vel, _rng(seed, _STREAM_STEP, f), radius, lo, hi, params,
-                         v_min, v_max)
+        rng = _rng(seed, _STREAM_STEP, f)
+        for _ in range(substeps):
+            pos, vel = _step(pos, vel, rng, radius, lo, hi, params, v_min, v_max,
+                             params.dt / substeps)
         position[f], velocity[f] = pos, vel
     return Trajectory(position, velocity, heading(velocity))

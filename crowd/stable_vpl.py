@@ -35,6 +35,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from lightcuts.arrays import floats, uints, vec3
 from lightcuts.lights import Kind, LightSet, PointLights
 from lightcuts.shading import sample_any
 from lightcuts.vpl import generate_vpl_groups, path_streams, trace_paths
@@ -111,17 +112,15 @@ def candidate_vpls(scene, agents_shape, direct: LightSet, cand_p, cand_n, cand_a
     n = len(cand_area)
     index, prob = _light_choice(direct, n, seed)
     si = dr.zeros(mi.SurfaceInteraction3f, n)
-    si.p = mi.Point3f(*(mi.Float(np.ascontiguousarray(cand_p[:, i], np.float32))
-                        for i in range(3)))
-    normal = mi.Normal3f(*(mi.Float(np.ascontiguousarray(cand_n[:, i], np.float32))
-                           for i in range(3)))
+    si.p = vec3(mi.Point3f, cand_p)
+    normal = vec3(mi.Normal3f, cand_n)
     si.n = normal
     si.sh_frame = mi.Frame3f(normal)
     active = mi.Bool(True) & (dr.zeros(mi.Float, n) == 0)
-    s = sample_any(direct, mi.UInt32(index), si, active)
+    s = sample_any(direct, uints(index), si, active)
     cos_face = dr.dot(mi.Vector3f(normal), s.wo)
     flux = s.intensity * s.g * dr.maximum(cos_face, 0.0) * \
-        mi.Float(np.asarray(cand_area / prob, np.float32))
+        floats(cand_area / prob)
     lit = (cos_face > 0) & dr.any(flux > 0)
     lit &= ~scene.ray_test(s.ray, lit)
     # The agents' albedo at the candidate, through their own BSDF (textures included).

@@ -26,6 +26,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from lightcuts.arrays import vec3
+
 
 def feeler_directions(k: int) -> np.ndarray:
     """(K, 3) fixed local directions (z = normal): a cosine-weighted Fibonacci spiral, so that
@@ -63,22 +65,24 @@ def threshold_map(scene, sensor, agents_shape, faces_per_agent: int, velocity: n
     si, (h, w) = primary_hits(scene, sensor)
     agent_ptr = mi.ShapePtr(agents_shape)
     valid = si.is_valid()
-    # Feelers leave on the side the camera sees.
-    flip = dr.select(mi.Frame3f.cos_theta(si.wi) < 0, -1.0, 1.0)
     own = np.where(np.array(valid & (si.shape == agent_ptr)),
                    np.array(si.prim_index, np.int64) // faces_per_agent, -1)
-    agents = np.full((h * w, feelers), -1, np.int64)
-    dist = np.full((h * w, feelers), np.inf)
-    for j, d in enumerate(feeler_directions(feelers)):
-        local = mi.Vector3f(float(d[0]), float(d[1]), float(d[2]) * flip)
-        ray = si.spawn_ray(si.sh_frame.to_world(local))
-        ray.maxt = d_max
-        pi = scene.ray_intersect_preliminary(ray, active=valid)
-        hit = valid & pi.is_valid() & (pi.shape == agent_ptr)
-        a = np.array(pi.prim_index, np.int64) // faces_per_agent
-        m = np.array(hit)
-        agents[m, j] = a[m]
-        dist[m, j] = np.array(pi.t)[m]
+    # All feelers of all pixels in one launch: lane i is feeler i % K of pixel i // K.
+    lane = dr.arange(mi.UInt32, h * w * feelers)
+    pixel = lane // feelers
+    hit_si = dr.gather(mi.SurfaceInteraction3f, si, pixel)
+    d = vec3(mi.Vector3f, feeler_directions(feelers))
+    local = dr.gather(mi.Vector3f, d, lane % feelers)
+    # Feelers leave on the side the camera sees.
+    local.z = dr.mulsign(local.z, mi.Frame3f.cos_theta(hit_si.wi))
+    ray = hit_si.spawn_ray(hit_si.sh_frame.to_world(local))
+    ray.maxt = d_max
+    live = dr.gather(mi.Bool, valid, pixel)
+    pi = scene.ray_intersect_preliminary(ray, active=live)
+    hit = np.array(live & pi.is_valid() & (pi.shape == agent_ptr)).reshape(-1, feelers)
+    agents = np.where(hit, np.array(pi.prim_index, np.int64).reshape(-1, feelers)
+                      // faces_per_agent, -1)
+    dist = np.where(hit, np.array(pi.t).reshape(-1, feelers), np.inf)
     return reduce_feelers(agents, dist, own, velocity, max_speed, d_max, w_depth, w_motion,
                           t_min, t_max, np.array(valid), (h, w))
 

@@ -22,10 +22,31 @@ def _parse_defines(items: list[str]) -> dict[str, str]:
     return out
 
 
-def write_outputs(film, out: str, png: bool) -> list[str]:
+def _positive_threshold(text: str) -> float:
+    value = float(text)
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
+    return value
+
+
+def _antialiased(bitmap, threshold: float):
+    """``bitmap`` with MLAA (lightcuts.mlaa) applied to its RGB; other channels as they are."""
+    import mitsuba as mi
+    import numpy as np
+
+    from .mlaa import mlaa
+
+    arr = np.array(bitmap)
+    arr[..., :3] = mlaa(arr[..., :3], threshold)
+    return mi.Bitmap(arr, bitmap.pixel_format(), [f.name for f in bitmap.struct_()])
+
+
+def write_outputs(film, out: str, png: bool, mlaa_threshold: float | None = None) -> list[str]:
     import mitsuba as mi
 
     bitmap = film.bitmap()
+    if mlaa_threshold is not None:
+        bitmap = _antialiased(bitmap, mlaa_threshold)
     written = []
     root, ext = os.path.splitext(out)
     if ext.lower() == ".png":
@@ -70,8 +91,10 @@ def cmd_render(args) -> int:
     t = time.perf_counter()
     lightcuts.render(scene, spp=args.spp or 0, seed=args.seed)
     seconds = time.perf_counter() - t
-    written = write_outputs(scene.sensors()[0].film(), args.output, args.png)
-    print(f"{', '.join(written)}: {summary(scene, seconds)}")
+    mlaa_threshold = args.mlaa_threshold or (0.1 if args.mlaa else None)
+    written = write_outputs(scene.sensors()[0].film(), args.output, args.png, mlaa_threshold)
+    mlaa_note = f", MLAA threshold {mlaa_threshold}" if mlaa_threshold else ""
+    print(f"{', '.join(written)}: {summary(scene, seconds)}{mlaa_note}")
     return 0
 
 
@@ -97,6 +120,10 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--png", action="store_true", help="also write a PNG preview")
     r.add_argument("--stats", action="store_true",
                    help="add per-pixel statistics channels (cut_size, shadow_rays) to the EXR")
+    r.add_argument("--mlaa", action="store_true",
+                   help="morphological antialiasing of the RGB before writing (lightcuts.mlaa)")
+    r.add_argument("--mlaa-threshold", type=_positive_threshold, default=None, metavar="T",
+                   help="MLAA edge contrast on x/(1+x) values (implies --mlaa; default 0.1)")
     r.add_argument("-D", dest="define", action="append", default=[], metavar="KEY=VALUE",
                    help="scene parameter override, like mitsuba -D")
     r.set_defaults(func=cmd_render)
@@ -112,6 +139,15 @@ def main(argv: list[str] | None = None) -> int:
                    help="also lightcuts at 2%% with these light counts")
     c.add_argument("-D", dest="define", action="append", default=[], metavar="KEY=VALUE")
     c.set_defaults(func=cmd_compare)
+    # commands of layers built on the engine (e.g. `animate`), which the engine never imports
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="lightcuts.commands"):
+        try:
+            ep.load()(sub)
+        except Exception as e:  # a broken layer must not take `render` down with it
+            print(f"lightcuts: warning: command '{ep.name}' ({ep.value}) not loaded: {e}",
+                  file=sys.stderr)
     args = parser.parse_args(argv)
     try:
         return args.func(args)

@@ -103,7 +103,8 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
     largest leaf VPL: a 1/d² spike would otherwise inflate ``L_current`` a hundredfold and let
     clusters through whose error is large against the clamped pixel."""
     f = refiner.forest
-    clamp_vpls = clamp > 0 and Kind.VPL in f.kinds
+    vpl_kinds = [k for k in f.kinds if k.is_vpl]
+    clamp_vpls = clamp > 0 and bool(vpl_kinds)
 
     def entry(node, b, c, inten, m, spike):
         """(key, whether to keep the node in the heap, updated largest leaf-VPL luminance)."""
@@ -111,7 +112,10 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         k = b
         if clamp_vpls:
             leaf = dr.gather(mi.UInt32, f.other, node, m) == INVALID
-            vpl = dr.gather(mi.UInt32, f.kind, node, m) == int(Kind.VPL)
+            kind = dr.gather(mi.UInt32, f.kind, node, m)
+            vpl = kind == int(vpl_kinds[0])
+            for other_kind in vpl_kinds[1:]:
+                vpl |= kind == int(other_kind)
             candidate = m & leaf & vpl & dr.any(c > 0)
             keep |= candidate
             k = dr.select(candidate, CLAMP_KEY, b)
@@ -199,19 +203,20 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
 
 
 def _clamp_leaves(f, key, val, mgv, count, L, clamp, active, n):
-    total = mi.Color3f(L)
-
-    def cond(key, val, mgv, i, L):
+    # The excess is summed apart and subtracted once: every leaf is clamped against the same,
+    # unclamped total.
+    def cond(key, val, mgv, i, excess):
         return active & (i < count)
 
-    def body(key, val, mgv, i, L):
+    def body(key, val, mgv, i, excess):
         m = active & (i < count)
         is_leaf = m & (key.read(i, m) == CLAMP_KEY)
         node = val.read(i, is_leaf)
         est = dr.gather(mi.Color3f, f.intensity, node, is_leaf) * mgv.read(i, is_leaf)
-        L[is_leaf] = L - clamp_excess(est, total, clamp)
-        return key, val, mgv, i + 1, L
+        excess[is_leaf] = excess + clamp_excess(est, L, clamp)
+        return key, val, mgv, i + 1, excess
 
-    key, val, mgv, _, L = dr.while_loop((key, val, mgv, dr.zeros(mi.UInt32, n), L), cond,
-                                        body, label="lightcuts_clamp")
-    return L
+    key, val, mgv, _, excess = dr.while_loop(
+        (key, val, mgv, dr.zeros(mi.UInt32, n), dr.zeros(mi.Color3f, n)), cond, body,
+        label="lightcuts_clamp")
+    return L - excess

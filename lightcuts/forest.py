@@ -16,6 +16,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .arrays import floats, uints, vec3
 from .lights import Kind, LightSet
 from .tree import build_tree, reduce_up
 
@@ -71,23 +72,19 @@ class LightForest:
             offset += n
         self.n_nodes = offset
         cat = {k: np.concatenate(v) for k, v in cols.items()}
-        self.kind = mi.UInt32(cat["kind"])
-        self.rep = mi.UInt32(cat["rep"])
-        self.shared = mi.UInt32(cat["shared"])
-        self.other = mi.UInt32(cat["other"])
-        self.intensity = _vec(mi.Color3f, cat["intensity"])
-        self.bmin = _vec(mi.Point3f, cat["bmin"])
-        self.bmax = _vec(mi.Point3f, cat["bmax"])
-        self.axis = _vec(mi.Vector3f, cat["axis"])
-        self.cone_cos = mi.Float(cat["cos"].astype(np.float32))
+        self.kind = uints(cat["kind"])
+        self.rep = uints(cat["rep"])
+        self.shared = uints(cat["shared"])
+        self.other = uints(cat["other"])
+        self.intensity = vec3(mi.Color3f, cat["intensity"])
+        self.bmin = vec3(mi.Point3f, cat["bmin"])
+        self.bmax = vec3(mi.Point3f, cat["bmax"])
+        self.axis = vec3(mi.Vector3f, cat["axis"])
+        self.cone_cos = floats(cat["cos"])
         self.has_spot = Kind.SPOT in lights.groups
-        self.beam = mi.Float(cat["beam"].astype(np.float32))
-        self.cutoff = mi.Float(cat["cutoff"].astype(np.float32))
+        self.beam = floats(cat["beam"])
+        self.cutoff = floats(cat["cutoff"])
         dr.eval(self.kind, self.rep, self.shared, self.other, self.intensity, self.bmin,
                 self.bmax, self.axis, self.cone_cos, self.beam, self.cutoff)
         self.build_seconds = time.perf_counter() - t0
 
-
-def _vec(cls, a):
-    a = np.asarray(a, np.float32)
-    return cls(*(mi.Float(np.ascontiguousarray(a[:, i])) for i in range(3)))

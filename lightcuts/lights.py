@@ -22,6 +22,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .arrays import floats, uints, vec3
+
 
 class Kind(IntEnum):
     OMNI = 0
@@ -93,10 +95,9 @@ class PointLights:
         intensity = np.broadcast_to(np.asarray(intensity, np.float32).reshape(-1, 3), (n, 3))
         spot = {}
         if kind == Kind.SPOT:
-            spot = {"cos_beam": mi.Float(np.asarray(cos_beam, np.float32)),
-                    "cutoff": mi.Float(np.asarray(cutoff, np.float32))}
-        return cls(kind, _vec(mi.Point3f, position), _vec(mi.Vector3f, axis),
-                   _vec(mi.Color3f, intensity), mi.UInt32(emitter), **spot)
+            spot = {"cos_beam": floats(cos_beam), "cutoff": floats(cutoff)}
+        return cls(kind, vec3(mi.Point3f, position), vec3(mi.Vector3f, axis),
+                   vec3(mi.Color3f, intensity), uints(emitter), **spot)
 
     @staticmethod
     def concat(groups: list["PointLights"]) -> "PointLights":
@@ -108,8 +109,6 @@ class PointLights:
                                       cat["emitter"], cat.get("cos_beam"), cat.get("cutoff"))
 
 
-def _vec(cls, a: np.ndarray):
-    return cls(*(mi.Float(np.ascontiguousarray(a[:, i])) for i in range(3)))
 
 
 @dataclasses.dataclass

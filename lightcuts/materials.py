@@ -32,6 +32,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .arrays import floats, uints, vec3
 from .bounds import box_cos_bound
 
 NONE, PHONG, GGX, BECKMANN = 0, 1, 2, 3
@@ -186,9 +187,9 @@ class MaterialTable:
             kind[i], au[i], av[i] = info.glossy.kind, info.glossy.alpha_u, info.glossy.alpha_v
             ks[i], twosided[i] = info.glossy.ks, info.twosided
         self.kinds = {int(k) for k in kind[list(infos)]} if infos else set()
-        self.kind = mi.UInt32(kind)
-        self.alpha_u, self.alpha_v = mi.Float(au), mi.Float(av)
-        self.ks = mi.Color3f(*(mi.Float(np.ascontiguousarray(ks[:, c])) for c in range(3)))
+        self.kind = uints(kind)
+        self.alpha_u, self.alpha_v = floats(au), floats(av)
+        self.ks = vec3(mi.Color3f, ks)
         self.twosided = mi.Bool(twosided)
 
     def at(self, si, bsdf, active) -> "MaterialBound":

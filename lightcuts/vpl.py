@@ -26,6 +26,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .arrays import floats, uint64s
 from .emitters import ordered_emitters
 from .lights import Kind, PointLights
 
@@ -34,7 +35,7 @@ RR_DEPTH = 2  # bounces before Russian roulette starts
 
 
 def _u(rng, n):
-    return mi.Float(rng.random(n, dtype=np.float32) * np.float32(1 - 2**-24))
+    return floats(rng.random(n, dtype=np.float32) * np.float32(1 - 2**-24))
 
 
 def emitter_powers(scene, rng) -> np.ndarray:
@@ -94,7 +95,7 @@ def emission_paths(scene, n_paths: int, seed: int):
 def path_streams(n: int, rng) -> mi.PCG32:
     """One random stream per path: a shared stream would make every path take the same
     decisions."""
-    return mi.PCG32(n, initstate=mi.UInt64(rng.integers(0, 2**63, dtype=np.uint64)),
+    return mi.PCG32(n, initstate=uint64s(rng.integers(0, 2**63, dtype=np.uint64)),
                     initseq=dr.arange(mi.UInt64, n))
 
 

@@ -47,6 +47,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from lightcuts.arrays import floats
 from lightcuts.cut import Refiner, refine
 from lightcuts.forest import LightForest
 from lightcuts.materials import MaterialTable
@@ -85,7 +86,7 @@ class LightcutsIntegrator(ManyLightIntegrator):
         if not np.all(np.isfinite(data)) or data.min() < 0:
             raise ValueError(f"lightcuts: {name} must hold finite values >= 0")
         self._threshold_map_name = name
-        self._threshold_map = (data.shape, mi.Float(np.ascontiguousarray(data).ravel()))
+        self._threshold_map = (data.shape, floats(data))
 
     def prepare_lights(self, scene, lights):
         self.materials = MaterialTable(scene)

@@ -178,13 +178,16 @@ def test_map_is_coarser_in_the_crowd_and_t_min_elsewhere():
     r = FrameRenderer(dataclasses.replace(TINY, agents=30, width=48, height=48))
     r.crowd.pose(*r.pose(0))
     m = r.threshold_map(0)
-    assert m.threshold.min() == pytest.approx(0.01)
-    assert m.threshold.max() > 0.02
+    t_min, t_max = TINY.t_min, TINY.t_max
+    assert m.threshold.min() == pytest.approx(t_min)
+    assert m.threshold.max() > t_min + 0.2 * (t_max - t_min)
+    # Pixels with no agent within the feelers' reach keep t_min.
+    assert np.all(m.threshold[(m.agents_seen == 0) & (m.threshold < t_max)] == np.float32(t_min))
     # Without the terms' weights the map is t_min wherever a surface is seen.
     r0 = FrameRenderer(dataclasses.replace(TINY, w_depth=0.0, w_motion=0.0))
     r0.crowd.pose(*r0.pose(0))
     m0 = r0.threshold_map(0)
-    assert set(np.unique(m0.threshold)) <= {np.float32(0.01), np.float32(0.06)}
+    assert set(np.unique(m0.threshold)) <= {np.float32(t_min), np.float32(t_max)}
 
 
 # -- the frame -----------------------------------------------------------------------------

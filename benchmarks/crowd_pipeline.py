@@ -1,0 +1,256 @@
+"""What each part of the crowd pipeline buys (issue: the crowd framework). Prints tables:
+
+- ``flicker``: stable VPLs (candidates + brightest representative) against per-frame random
+  VPLs + random representative: mean |ΔL_indirect| between consecutive frames on pixels of
+  static geometry, relative to their mean; and the bias of each against a run with many more
+  VPLs (per-frame random, averaged over the frames);
+- ``map``: the feeler-ray threshold map against a uniform 2% on the indirect pass: shadow rays
+  and seconds per frame, error (FLIP, mean relative) against a reference frame (many VPLs,
+  threshold 0.5%, many spp);
+- ``accuracy``: each frame's direct + indirect against ``linear`` with the same lights and VPLs:
+  share of lit pixels within 2·threshold, mean and 99th-percentile relative error;
+- ``geometry``: seconds per frame to move N agents: one mesh's vertex positions against one
+  instance per agent (``to_world`` of each), both through ``mi.traverse``;
+- ``scale``: seconds per stage and peak memory per frame for several crowd sizes.
+
+    python benchmarks/crowd_pipeline.py --sections flicker,map,accuracy,geometry,scale --res 128
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import resource
+import time
+
+import lightcuts  # noqa: F401  (LLVM and the variant first)
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from crowd.config import CrowdConfig
+from crowd.frame import FrameRenderer, pixel_seed
+from crowd.threshold import primary_hits
+from lightcuts.compare import flip_error
+from lightcuts.lights import Kind
+from lightcuts.scene import load_dict
+
+
+def static_mask(r: FrameRenderer, frame: int) -> np.ndarray:
+    """Pixels whose primary hit is static geometry at ``frame``."""
+    r.crowd.pose(*r.pose(frame))
+    si, shape = primary_hits(r.scene, r.scene.sensors()[0])
+    m = si.is_valid() & (si.shape != mi.ShapePtr(r.crowd.agents_shape))
+    return np.array(m).reshape(shape)
+
+
+def indirect_frames(config: CrowdConfig, frames: int):
+    """Per frame: the indirect layer, the static-geometry mask, the mask of static pixels with
+    no agent within the feelers' reach, the frame's statistics."""
+    r = FrameRenderer(config)
+    out = []
+    for f in range(frames):
+        res = r.render(f)
+        static = static_mask(r, f)
+        away = static & (r.threshold_map(f).depth == 0) if config.threshold_map else static
+        out.append((res.layers["indirect"], static, away, res.stats))
+    return out
+
+
+def flicker(frames, away: bool = False) -> float:
+    diffs, means = [], []
+    for a_, b_ in zip(frames, frames[1:]):
+        (a, ma, aa, _), (b, mb, ab, _) = a_, b_
+        m = (aa & ab) if away else (ma & mb)
+        la, lb = mi_lum(a)[m], mi_lum(b)[m]
+        diffs.append(np.abs(la - lb).mean())
+        means.append(0.5 * (la.mean() + lb.mean()))
+    return float(np.mean(diffs) / np.mean(means))
+
+
+def mi_lum(img):
+    return img[..., 0] * 0.2126 + img[..., 1] * 0.7152 + img[..., 2] * 0.0722
+
+
+def section_flicker(base: CrowdConfig, frames: int):
+    print(f"\n## flicker ({base.agents} agents, {base.width}², {frames} frames, "
+          f"{base.vpls} light paths)")
+    stable = indirect_frames(dataclasses.replace(base, stable=True), frames)
+    random = indirect_frames(dataclasses.replace(base, stable=False), frames)
+    # A uniform 0.5% through the map (t_min = t_max), so that its depth term still marks the
+    # pixels away from the agents.
+    many = indirect_frames(dataclasses.replace(base, stable=False, vpls=base.vpls * 8,
+                                               t_min=0.005, t_max=0.005), frames)
+    print("| VPLs | flicker, static pixels | flicker, static away from agents | "
+          "mean indirect vs 8× VPLs | VPLs static / dynamic |")
+    print("|---|---:|---:|---:|---:|")
+    for name, run in (("stable (candidates + brightest)", stable),
+                      ("per-frame random + random rep.", random),
+                      ("per-frame random, 8× VPLs, 0.5%", many)):
+        bias = np.mean([mi_lum(a)[m].mean() / mi_lum(b)[m].mean() - 1
+                        for (a, m, _, _), (b, _, _, _) in zip(run, many)])
+        s = run[-1][3]
+        print(f"| {name} | {flicker(run):.4f} | {flicker(run, True):.4f} | {bias:+.2%} | "
+              f"{s['vpls_static']:,} / {s['vpls_dynamic']:,} |")
+    for away in (False, True):
+        print(f"flicker random/stable ({'away from agents' if away else 'static pixels'}): "
+              f"{flicker(random, away) / max(flicker(stable, away), 1e-12):.1f}×")
+
+
+def section_map(base: CrowdConfig, frames: int):
+    print(f"\n## threshold map ({base.agents} agents, {base.width}², {frames} frames)")
+    ref_cfg = dataclasses.replace(base, vpls=base.vpls * 4, threshold_map=False,
+                                  threshold=0.005, spp=max(base.spp * 16, 16), mlaa=False)
+    ref = FrameRenderer(ref_cfg)
+    rows = {}
+    for name, cfg in (("map t_min–t_max", dataclasses.replace(base, threshold_map=True)),
+                      ("uniform 2%", dataclasses.replace(base, threshold_map=False,
+                                                         threshold=0.02))):
+        r = FrameRenderer(cfg)
+        r.render(0)  # compile
+        acc = []
+        for f in range(frames):
+            t = time.perf_counter()
+            res = r.render(f)
+            sec = res.stats["indirect"]
+            truth = ref.render(f).rgb
+            acc.append((res.layers["shadow_rays"].mean(), sec, flip_error(res.rgb, truth),
+                        rel_err(res.rgb, truth)))
+        rows[name] = np.median(np.array(acc), axis=0)
+    print("| indirect thresholds | shadow rays/px (both passes) | indirect s | FLIP vs ref | "
+          "mean rel. err. |")
+    print("|---|---:|---:|---:|---:|")
+    for name, (rays, sec, fl, err) in rows.items():
+        print(f"| {name} | {rays:.1f} | {sec:.3f} | {fl:.4f} | {err:.4f} |")
+
+
+def rel_err(img, ref):
+    y, yr = mi_lum(img), mi_lum(ref)
+    lit = yr > 1e-3 * yr.max()
+    return float(np.mean(np.abs(y[lit] - yr[lit]) / yr[lit]))
+
+
+def section_accuracy(base: CrowdConfig, frames: int):
+    print(f"\n## accuracy against linear, same lights and VPLs ({base.agents} agents, "
+          f"{base.width}²)")
+    cfg = dataclasses.replace(base, mlaa=False)
+    r = FrameRenderer(cfg)
+    linear = load_dict({"type": "linear", "stats": True, "progress": False, "clamp": cfg.clamp,
+                        "hide_emitters": True,
+                        **{f"atten_{k}": v for k, v in zip("abc", cfg.atten_static)},
+                        **{f"atten_dynamic_{k}": v for k, v in zip("abc", cfg.atten_dynamic)}})
+    linear.indirect_only = True
+    direct_linear = load_dict({"type": "linear", "stats": True, "progress": False})
+    direct_linear.use_lights(r.scene, r.direct_lights)
+    print("| frame | lit px within 2·t | mean rel. err. | p99 | LC rays/px | linear rays/px |")
+    print("|---:|---:|---:|---:|---:|---:|")
+    for f in range(frames):
+        res = r.render(f)
+        seed = pixel_seed(cfg.seed)
+        vpls = r.vpls(f)
+        ind, ind_stats = r.render_indirect(vpls, None, seed, integrator=linear)
+        dl, dl_stats = r._render(direct_linear, seed)
+        truth = dl + ind
+        y, yt = mi_lum(res.layers["direct"] + res.layers["indirect"]), mi_lum(truth)
+        lit = yt > 1e-3 * yt.max()
+        err = np.abs(y[lit] - yt[lit]) / yt[lit]
+        t = res.layers["threshold"][lit]
+        # The direct pass refines to `threshold`, the indirect one to the map: a pixel's
+        # allowance is the larger of the two (each part within its own).
+        allow = 2 * np.maximum(t, cfg.threshold)
+        print(f"| {f} | {np.mean(err <= allow):.2%} | {err.mean():.4f} | "
+              f"{np.percentile(err, 99):.4f} | {res.layers['shadow_rays'].mean():.1f} | "
+              f"{(ind_stats['shadow_rays'] + dl_stats['shadow_rays']).mean():.0f} |")
+
+
+def section_geometry(agents_list, repeats: int):
+    print("\n## moving the agents through mi.traverse (seconds per frame, median)")
+    print("| agents | one mesh: vertex_positions | one instance per agent: to_world |")
+    print("|---:|---:|---:|")
+    for n in agents_list:
+        r = FrameRenderer(CrowdConfig(agents=n, width=16, height=16, frames=repeats + 1,
+                                      vpls=0, area_samples=64, threshold_map=False,
+                                      mlaa=False))
+        mesh_t = []
+        for f in range(repeats):
+            t = time.perf_counter()
+            r.crowd.pose(*r.pose(f + 1))
+            dr.eval()
+            mesh_t.append(time.perf_counter() - t)
+        inst_t = instances_timing(r, n, repeats)
+        print(f"| {n:,} | {np.median(mesh_t) * 1e3:.1f} ms | {np.median(inst_t) * 1e3:.1f} ms |")
+
+
+def instances_timing(r: FrameRenderer, n: int, repeats: int):
+    v, f = r.crowd.agent.vertices.astype(np.float32), r.crowd.agent.faces.astype(np.uint32)
+    mesh = mi.Mesh("agent", len(v), len(f))
+    p = mi.traverse(mesh)
+    p["vertex_positions"] = mi.Float(v.ravel())
+    p["faces"] = mi.UInt32(f.ravel())
+    p.update()
+    scene = {"type": "scene", "group": {"type": "shapegroup", "agent": mesh}}
+    for i in range(n):
+        scene[f"a{i}"] = {"type": "instance", "shape": {"type": "ref", "id": "group"}}
+    s = mi.load_dict(scene, parallel=False)
+    params = mi.traverse(s)
+    out = []
+    for k in range(repeats):
+        pos, heading = r.pose(k + 1)
+        t = time.perf_counter()
+        for i in range(n):
+            params[f"a{i}.to_world"] = mi.ScalarTransform4f().translate(
+                [pos[i, 0], r.crowd.region.y, pos[i, 1]]).rotate([0, 1, 0],
+                                                                 np.degrees(heading[i]))
+        params.update()
+        dr.eval()
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def section_scale(agents_list, res: int, frames: int, vpls: int):
+    print(f"\n## scale ({res}², seconds per frame, median of {frames} after a warm-up)")
+    print("| agents | total s | geometry | direct | vpls | map | indirect | mlaa | "
+          "VPLs static / dynamic | rays/px | peak RSS MB |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for n in agents_list:
+        r = FrameRenderer(CrowdConfig(agents=n, width=res, height=res, frames=frames + 1,
+                                      vpls=vpls))
+        r.render(0)
+        st = [r.render(f + 1).stats for f in range(frames)]
+        med = {k: float(np.median([s[k] for s in st])) for k in st[0]}
+        stages = ("geometry", "direct", "vpls", "map", "indirect", "mlaa")
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        print(f"| {n:,} | {sum(med[k] for k in stages):.2f} | " +
+              " | ".join(f"{med[k]:.3f}" for k in stages) +
+              f" | {int(med['vpls_static']):,} / {int(med['vpls_dynamic']):,} | "
+              f"{med['shadow_rays_per_pixel']:.0f} | {rss:.0f} |")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sections", default="flicker,map,accuracy,geometry,scale")
+    ap.add_argument("--res", type=int, default=128)
+    ap.add_argument("--agents", type=int, default=36)
+    ap.add_argument("--frames", type=int, default=6)
+    ap.add_argument("--vpls", type=int, default=4000)
+    ap.add_argument("--scale-agents", default="12,36,100,1000")
+    ap.add_argument("--scale-res", type=int, default=256)
+    ap.add_argument("--geometry-agents", default="100,1000")
+    a = ap.parse_args(argv)
+    base = CrowdConfig(agents=a.agents, width=a.res, height=a.res, frames=a.frames + 1,
+                       vpls=a.vpls, area_samples=4096)
+    sections = a.sections.split(",")
+    if "flicker" in sections:
+        section_flicker(base, a.frames)
+    if "map" in sections:
+        section_map(base, a.frames)
+    if "accuracy" in sections:
+        section_accuracy(base, a.frames)
+    if "geometry" in sections:
+        section_geometry([int(v) for v in a.geometry_agents.split(",")], max(a.frames, 3))
+    if "scale" in sections:
+        section_scale([int(v) for v in a.scale_agents.split(",")], a.scale_res, a.frames,
+                      a.vpls)
+
+
+if __name__ == "__main__":
+    main()

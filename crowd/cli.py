@@ -1,0 +1,110 @@
+"""``lightcuts animate``: a crowd animation (crowd/animate.py) from the command line.
+
+The engine CLI loads this through the ``lightcuts.commands`` entry point (pyproject.toml) and
+calls :func:`register` with its subparsers; the engine never imports ``crowd`` by name.
+``-P key=value`` sets any CrowdConfig field without an option of its own, typed from the
+dataclass field (int, float, bool, ``none`` for an optional, ``a,b,c`` for a tuple).
+"""
+from __future__ import annotations
+
+import typing
+
+from .config import CrowdConfig
+
+#: CrowdConfig fields that have an option of their own (``--res`` sets width and height)
+_OPTION_FIELDS = ("scene", "agents", "agent_mesh", "region", "frames", "spp", "seed", "mlaa",
+                  "threshold_map", "stable")
+_BOOLS = {"true": True, "1": True, "yes": True, "on": True,
+          "false": False, "0": False, "no": False, "off": False}
+
+
+def register(sub) -> None:
+    p = sub.add_parser("animate", help="render a crowd animation (frames, statistics, video)",
+                       description="Render a crowd animation: frame_NNNN.exr/.png, frames.csv, "
+                                   "frames.json and animation.mp4 in --out.")
+    p.add_argument("scene", nargs="?", help="Mitsuba XML environment (default: a Cornell box)")
+    p.add_argument("--agents", type=int, help="number of agents")
+    p.add_argument("--agent-mesh", metavar="FILE", help="OBJ/PLY mesh of one agent (a cube)")
+    p.add_argument("--region", metavar="SHAPE_ID", help="shape whose floor area holds the agents")
+    p.add_argument("--frames", type=int, help="number of frames")
+    p.add_argument("--res", metavar="WxH", help="image size, e.g. 256x256")
+    p.add_argument("--spp", type=int, help="samples per pixel")
+    p.add_argument("--seed", type=int, help="seed of motion and lights")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the complete frames in DIR and render the missing ones")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N",
+                       help="local Dask worker processes (default: one per core; 1: serial)")
+    where.add_argument("--cluster", metavar="ADDRESS",
+                       help="existing Dask scheduler (DIR must be shared with its workers)")
+    p.add_argument("--no-mlaa", dest="mlaa", action="store_false", default=None,
+                   help="no morphological antialiasing")
+    p.add_argument("--no-map", dest="threshold_map", action="store_false", default=None,
+                   help="no threshold map: the constant threshold everywhere")
+    p.add_argument("--random-vpls", dest="stable", action="store_false", default=None,
+                   help="no temporally stable VPLs (no candidates, random representatives)")
+    p.add_argument("-P", dest="params", action="append", default=[], metavar="KEY=VALUE",
+                   help="any other CrowdConfig field, e.g. -P t_max=0.08 -P atten_dynamic=0,0,1")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from .animate import animate
+
+    s = animate(config_from_args(args), args.out, workers=args.workers, cluster=args.cluster,
+                resume=args.resume)
+    start = f" (Dask start-up {s['cluster_seconds']:.1f} s)" if s["cluster_seconds"] else ""
+    print(f"{s['out_dir']}: {len(s['rendered'])} frames rendered, {len(s['skipped'])} kept, "
+          f"{s['seconds']:.1f} s{start}; {s['video']}")
+    return 0
+
+
+def config_from_args(args) -> CrowdConfig:
+    values = {name: getattr(args, name) for name in _OPTION_FIELDS
+              if getattr(args, name) is not None}
+    if args.res is not None:
+        values["width"], values["height"] = _parse_res(args.res)
+    for item in args.params:
+        key, value = _parse_param(item)
+        if key in values:
+            raise ValueError(f"-P {key}: already set by its own option")
+        values[key] = value
+    return CrowdConfig(**values)
+
+
+def _parse_res(text: str) -> tuple[int, int]:
+    w, sep, h = text.lower().partition("x")
+    if not (sep and w.isdigit() and h.isdigit()):
+        raise ValueError(f"--res {text!r}: expected WxH, e.g. 256x256")
+    return int(w), int(h)
+
+
+def _parse_param(item: str):
+    hints = typing.get_type_hints(CrowdConfig)
+    key, sep, text = item.partition("=")
+    if not sep:
+        raise ValueError(f"-P expects KEY=VALUE, got {item!r}")
+    if key not in hints:
+        raise ValueError(f"-P {key}: unknown parameter; valid: {', '.join(hints)}")
+    return key, _typed(key, text, hints[key])
+
+
+def _typed(name: str, text: str, hint):
+    args = typing.get_args(hint)
+    try:
+        if type(None) in args:
+            inner = next(a for a in args if a is not type(None))
+            return None if text.lower() == "none" else _typed(name, text, inner)
+        if typing.get_origin(hint) is tuple:
+            parts = text.split(",")
+            if len(parts) != len(args):
+                raise ValueError(text)
+            return tuple(_typed(name, part, a) for part, a in zip(parts, args))
+        if hint is bool:
+            return _BOOLS[text.lower()]
+        return hint(text)
+    except (ValueError, KeyError):
+        kind = ("true or false" if hint is bool else
+                hint.__name__ if typing.get_origin(hint) is None else str(hint))
+        raise ValueError(f"-P {name}={text!r}: expected {kind}") from None
