@@ -43,17 +43,34 @@ def static_mask(r: FrameRenderer, frame: int) -> np.ndarray:
     return np.array(m).reshape(shape)
 
 
-def indirect_frames(config: CrowdConfig, frames: int):
+def linear_indirect(r: FrameRenderer):
+    """A ``linear`` integrator for the frame's indirect pass: the exact sum over the same VPLs
+    with the same clamping and attenuations."""
+    c = r.config
+    integrator = load_dict({
+        "type": "linear", "stats": True, "progress": False, "clamp": c.clamp,
+        "hide_emitters": True, **{f"atten_{k}": v for k, v in zip("abc", c.atten_static)},
+        **{f"atten_dynamic_{k}": v for k, v in zip("abc", c.atten_dynamic)}})
+    integrator.indirect_only = True
+    return integrator
+
+
+def indirect_frames(config: CrowdConfig, frames: int, exact: bool = False):
     """Per frame: the indirect layer, the static-geometry mask, the mask of static pixels with
-    no agent within the feelers' reach, the frame's statistics."""
+    no agent within the feelers' reach, the frame's statistics; with ``exact`` a second list,
+    the same with the indirect light of ``linear`` over the same VPLs."""
     r = FrameRenderer(config)
-    out = []
+    linear = linear_indirect(r) if exact else None
+    out, out_exact = [], []
     for f in range(frames):
         res = r.render(f)
         static = static_mask(r, f)
         away = static & (r.threshold_map(f).depth == 0) if config.threshold_map else static
         out.append((res.layers["indirect"], static, away, res.stats))
-    return out
+        if exact:
+            ind, _ = r.render_indirect(r.vpls(f), None, pixel_seed(config.seed), linear)
+            out_exact.append((ind, static, away, res.stats))
+    return (out, out_exact) if exact else out
 
 
 def flicker(frames, away: bool = False) -> float:
@@ -74,8 +91,8 @@ def mi_lum(img):
 def section_flicker(base: CrowdConfig, frames: int):
     print(f"\n## flicker ({base.agents} agents, {base.width}², {frames} frames, "
           f"{base.vpls} light paths)")
-    stable = indirect_frames(dataclasses.replace(base, stable=True), frames)
-    random = indirect_frames(dataclasses.replace(base, stable=False), frames)
+    stable, stable_exact = indirect_frames(dataclasses.replace(base, stable=True), frames, True)
+    random, random_exact = indirect_frames(dataclasses.replace(base, stable=False), frames, True)
     # A uniform 0.5% through the map (t_min = t_max), so that its depth term still marks the
     # pixels away from the agents.
     many = indirect_frames(dataclasses.replace(base, stable=False, vpls=base.vpls * 8,
@@ -91,9 +108,15 @@ def section_flicker(base: CrowdConfig, frames: int):
         s = run[-1][3]
         print(f"| {name} | {flicker(run):.4f} | {flicker(run, True):.4f} | {bias:+.2%} | "
               f"{s['vpls_static']:,} / {s['vpls_dynamic']:,} |")
-    for away in (False, True):
-        print(f"flicker random/stable ({'away from agents' if away else 'static pixels'}): "
-              f"{flicker(random, away) / max(flicker(stable, away), 1e-12):.1f}×")
+    for name, run in (("stable, exact sum (linear) over its VPLs", stable_exact),
+                      ("per-frame random, exact sum (linear) over its VPLs", random_exact)):
+        print(f"| {name} | {flicker(run):.4f} | {flicker(run, True):.4f} | – | – |")
+    for label, (s, r_) in (("lightcuts", (stable, random)),
+                           ("exact sum", (stable_exact, random_exact))):
+        for away in (False, True):
+            print(f"flicker random/stable, {label} "
+                  f"({'away from agents' if away else 'static pixels'}): "
+                  f"{flicker(r_, away) / max(flicker(s, away), 1e-12):.1f}×")
 
 
 def section_map(base: CrowdConfig, frames: int):
@@ -134,11 +157,7 @@ def section_accuracy(base: CrowdConfig, frames: int):
           f"{base.width}²)")
     cfg = dataclasses.replace(base, mlaa=False)
     r = FrameRenderer(cfg)
-    linear = load_dict({"type": "linear", "stats": True, "progress": False, "clamp": cfg.clamp,
-                        "hide_emitters": True,
-                        **{f"atten_{k}": v for k, v in zip("abc", cfg.atten_static)},
-                        **{f"atten_dynamic_{k}": v for k, v in zip("abc", cfg.atten_dynamic)}})
-    linear.indirect_only = True
+    linear = linear_indirect(r)
     direct_linear = load_dict({"type": "linear", "stats": True, "progress": False})
     direct_linear.use_lights(r.scene, r.direct_lights)
     print("| frame | lit px within 2·t | mean rel. err. | p99 | LC rays/px | linear rays/px |")

@@ -29,11 +29,22 @@ def dist2_to_box(x, bmin, bmax):
     return dr.squared_norm(d)
 
 
+#: Squared distance (2^-100, a normal float) under which a box counts as containing the origin.
+#: Below it the squares are subnormal, and Dr.Jit flushes subnormals to zero in some kernel
+#: launches (those nanothread's pool runs) and not in others (single-block launches, run inline
+#: on the calling thread): a flat cluster seen from inside it, about an axis with a cos(π/2) =
+#: 6e-17 residue, squares a ~1e-20 coordinate and got 0.27 with subnormals, 1 without, so frames
+#: depended on the thread count (tests/test_determinism.py). Above it a subnormal term is below
+#: half an ulp of the sum: both modes give the same bits.
+NEAR_ORIGIN2 = 2.0 ** -100
+
+
 def box_cos_bound(axis, bmin, bmax):
     """Upper bound of cos(axis, p) over every point p of the box (vectors from the origin).
 
     Tight, and never below the true maximum (a relative slack covers the rounding of the
-    rotation); 1 when the box contains the origin. ``axis`` may be a ``Frame3f`` around the
+    rotation); 1 when the box contains the origin or lies within 2^-50 of it (see
+    :data:`NEAR_ORIGIN2`). ``axis`` may be a ``Frame3f`` around the
     axis, which a caller with a fixed axis (the shading normal) builds once."""
     frame = axis if isinstance(axis, mi.Frame3f) else mi.Frame3f(axis)
     c = 0.5 * (bmin + bmax)
@@ -50,7 +61,7 @@ def box_cos_bound(axis, bmin, bmax):
     max_y2 = dr.maximum(lo.y * lo.y, hi.y * hi.y)
     z2 = zmax * zmax
     denom = dr.select(zmax >= 0, min_x2 + min_y2 + z2, max_x2 + max_y2 + z2)
-    cos = dr.select(denom > 0, zmax * dr.rsqrt(dr.maximum(denom, 1e-38)), 1.0)
+    cos = dr.select(denom > NEAR_ORIGIN2, zmax * dr.rsqrt(denom), 1.0)
     # Slack for the rounding of the rotation; a bound must never be below the truth.
     cos = dr.select(cos >= 0, cos * (1.0 + 1e-5) + 1e-6, cos * (1.0 - 1e-5) + 1e-6)
     return dr.clip(cos, -1.0, 1.0)
