@@ -152,32 +152,38 @@ def rel_err(img, ref):
     return float(np.mean(np.abs(y[lit] - yr[lit]) / yr[lit]))
 
 
+def within(img, truth, thresholds):
+    """Lit pixels' relative errors (luminance) and each one's threshold."""
+    y, yt = mi_lum(img), mi_lum(truth)
+    lit = yt > 1e-3 * yt.max()
+    return np.abs(y[lit] - yt[lit]) / yt[lit], thresholds[lit]
+
+
 def section_accuracy(base: CrowdConfig, frames: int):
     print(f"\n## accuracy against linear, same lights and VPLs ({base.agents} agents, "
-          f"{base.width}²)")
+          f"{base.width}², indirect criterion {base.criterion!r})")
     cfg = dataclasses.replace(base, mlaa=False)
     r = FrameRenderer(cfg)
     linear = linear_indirect(r)
     direct_linear = load_dict({"type": "linear", "stats": True, "progress": False})
     direct_linear.use_lights(r.scene, r.direct_lights)
-    print("| frame | lit px within 2·t | mean rel. err. | p99 | LC rays/px | linear rays/px |")
-    print("|---:|---:|---:|---:|---:|---:|")
+    print("| frame | lit px within 2·t | mean rel. err. | p99 | indirect alone: within 2·t, "
+          "mean | LC rays/px | linear rays/px |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
     for f in range(frames):
         res = r.render(f)
         seed = pixel_seed(cfg.seed)
         vpls = r.vpls(f)
         ind, ind_stats = r.render_indirect(vpls, None, seed, integrator=linear)
         dl, dl_stats = r._render(direct_linear, seed)
-        truth = dl + ind
-        y, yt = mi_lum(res.layers["direct"] + res.layers["indirect"]), mi_lum(truth)
-        lit = yt > 1e-3 * yt.max()
-        err = np.abs(y[lit] - yt[lit]) / yt[lit]
-        t = res.layers["threshold"][lit]
         # The direct pass refines to `threshold`, the indirect one to the map: a pixel's
         # allowance is the larger of the two (each part within its own).
-        allow = 2 * np.maximum(t, cfg.threshold)
-        print(f"| {f} | {np.mean(err <= allow):.2%} | {err.mean():.4f} | "
-              f"{np.percentile(err, 99):.4f} | {res.layers['shadow_rays'].mean():.1f} | "
+        err, t = within(res.layers["direct"] + res.layers["indirect"], dl + ind,
+                        np.maximum(res.layers["threshold"], cfg.threshold))
+        err_i, t_i = within(res.layers["indirect"], ind, res.layers["threshold"])
+        print(f"| {f} | {np.mean(err <= 2 * t):.2%} | {err.mean():.4f} | "
+              f"{np.percentile(err, 99):.4f} | {np.mean(err_i <= 2 * t_i):.1%}, "
+              f"{err_i.mean():.4f} | {res.layers['shadow_rays'].mean():.1f} | "
               f"{(ind_stats['shadow_rays'] + dl_stats['shadow_rays']).mean():.0f} |")
 
 

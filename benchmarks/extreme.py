@@ -1,11 +1,15 @@
 """Cost of the stiff and extreme cases against a normal scene (issue: Numerical stability).
 
     .venv/bin/python benchmarks/extreme.py [--repeats 3] [--res 64]
+    .venv/bin/python benchmarks/extreme.py --res 16 --repeats 1 --lights 1000 \
+        --area-lights 1000 --many-lights 4000                 # a smoke run, seconds
 
 Per case: lightcuts' mean and max cut size, shadow rays per pixel, the median render time and
 its ratio to the normal scene, whether the image is finite, and the mean relative error
-against ``linear`` with the same light set (skipped for the 2M-light case). A regression in
-cost or stability shows as a jump in a row.
+against ``linear`` with the same light set (skipped above 1M lights: the 2M-light case at the
+defaults). A regression in cost or stability shows as a jump in a row. ``--lights`` sets the
+point lights of the synthetic cases (default 20k), ``--area-lights`` the Cornell box's and the
+scaled scenes' area samples (default 16k), ``--many-lights`` the last case's (default 2M).
 """
 from __future__ import annotations
 
@@ -31,19 +35,29 @@ def lights(kind, pos, inten, axis=None):
     return LightSet({kind: g}, ["bench"], (np.full(3, -2.0), np.full(3, 2.0)))
 
 
-def cases(res):
+def count_label(n: int) -> str:
+    """16384 -> "16k", 2000000 -> "2M" (the case names' counts)."""
+    if n >= 1_000_000:
+        return f"{n / 1e6:g}M"
+    return f"{n // 1000}k" if n >= 1000 else str(n)
+
+
+def cases(res, n, area, many):
+    """(name, scene, light set or None for the scene's own, integrator parameters) per case:
+    n point lights in the synthetic cases, area / many area samples in the Cornell box."""
     rng = np.random.default_rng(0)
     plane = scene({"type": "linear"}, ortho_down(res, spp=1), floor=floor(1.0))
-    n = 20000
+    k = count_label(n)
+    cornell = str(ROOT / "scenes" / "cornell_box.xml")
     above = rng.uniform(-1, 1, (n, 3)) * [1, 0.2, 1] + [0, 1.0, 0]
-    yield "normal: Cornell box, 16k area lights", \
-        lightcuts.load_file(str(ROOT / "scenes" / "cornell_box.xml"), res=res, spp=1), None, {}
-    yield "normal: 20k omni lights above a plane", lightcuts.load_dict(plane), \
+    yield f"normal: Cornell box, {count_label(area)} area lights", \
+        lightcuts.load_file(cornell, res=res, spp=1), None, {"area_samples": area}
+    yield f"normal: {k} omni lights above a plane", lightcuts.load_dict(plane), \
         lights(Kind.OMNI, above, np.full((n, 3), 1e-3)), {}
     around = rng.uniform(-1, 1, (n, 3)) * [1.2, 0.6, 1.2]
     yield "plane inside the lights' box (half behind)", lightcuts.load_dict(plane), \
         lights(Kind.OMNI, around, np.full((n, 3), 1e-3)), {}
-    yield "20k coincident lights", lightcuts.load_dict(plane), \
+    yield f"{k} coincident lights", lightcuts.load_dict(plane), \
         lights(Kind.OMNI, np.tile([[0.2, 0.8, 0.1]], (n, 1)), np.full((n, 3), 1e-3)), {}
     flip = np.where(rng.uniform(size=n) < 0.5, 1.0, -1.0)[:, None]
     yield "cosine lights, opposite normals", lightcuts.load_dict(plane), \
@@ -63,23 +77,35 @@ def cases(res):
     yield "fully shadowed floor (max_cut 1000)", lightcuts.load_dict(roofed), \
         lights(Kind.OMNI, above + [0, 1.0, 0], np.full((n, 3), 1e-3)), {}
     for scale in (1e-4, 1e4):
-        d = scaled_scene(scale, {"type": "linear", "area_samples": 16384})
+        d = scaled_scene(scale, {"type": "linear", "area_samples": area})
         d["sensor"]["film"].update(width=res, height=res)
-        yield f"scene scale {scale:g}", lightcuts.load_dict(d), None, {}
-    yield "2M area lights (Cornell box)", \
-        lightcuts.load_file(str(ROOT / "scenes" / "cornell_box.xml"), res=res, spp=1), None, \
-        {"area_samples": 2_000_000}
+        yield f"scene scale {scale:g}", lightcuts.load_dict(d), None, {"area_samples": area}
+    yield f"{count_label(many)} area lights (Cornell box)", \
+        lightcuts.load_file(cornell, res=res, spp=1), None, {"area_samples": many}
+
+
+def positive(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n} is not a positive light count")
+    return n
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--res", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--lights", type=positive, default=20000,
+                    help="point lights of the synthetic cases (default: 20000)")
+    ap.add_argument("--area-lights", type=positive, default=16384,
+                    help="area samples of the Cornell box and the scaled scenes (default: 16384)")
+    ap.add_argument("--many-lights", type=positive, default=2_000_000,
+                    help="area samples of the many-lights Cornell box (default: 2000000)")
     args = ap.parse_args()
     print(f"{'case':46s} {'cut':>7s} {'max':>5s} {'rays/px':>8s} {'ms':>8s} {'×normal':>8s} "
           f"{'finite':>6s} {'err vs linear':>13s}")
     base = None
-    for name, s, ls, params in cases(args.res):
+    for name, s, ls, params in cases(args.res, args.lights, args.area_lights, args.many_lights):
         integ = lightcuts.load_dict({"type": "lightcuts", "stats": True, **params})
         if ls is not None:
             integ.use_lights(s, ls)

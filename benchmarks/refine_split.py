@@ -3,9 +3,10 @@
     .venv/bin/python benchmarks/refine_split.py                  # AL, ALT, EM at 256², 100k lights
     .venv/bin/python benchmarks/refine_split.py --configs AL --res 256 --lights 1M
 
-Per configuration (same scenes and light-count parameters as benchmarks/scaling.py), each
-timing the median of ``--repeats`` warm renders/launches after one warm-up, the measurements
-interleaved round by round (the machine is shared and its load drifts):
+Per configuration (AL, ALT, EM: the scenes and light-count parameters of benchmarks/scaling.py;
+not its GI, lit by VPLs that the rays-alone kernels' light set lacks), each timing the median
+of ``--repeats`` warm renders/launches after one warm-up, the measurements interleaved round by
+round (the machine is shared and its load drifts):
 
 1. ``lightcuts``: a lightcuts render with stats (a first render's per-pixel ``shadow_rays``
    AOV gives every pixel's ray count k_p); also, from one extra render, the share of the
@@ -266,10 +267,26 @@ def report(r) -> str:
     return "\n".join(out)
 
 
+# The configurations whose light count is the scene's own emitters sampled into point lights:
+# the rays-alone kernels rebuild that light set with light_set_from_scene. scaling.py's GI
+# lights the scene with VPLs, which that light set does not contain.
+SUPPORTED = ("AL", "ALT", "EM")
+
+
+def parse_configs(ap, text: str) -> list[str]:
+    names = [name.strip().upper() for name in text.split(",")]
+    for name in names:
+        if name not in SUPPORTED:
+            ap.error(f"--configs: unknown or unsupported configuration {name!r} "
+                     f"(supported: {', '.join(SUPPORTED)})")
+    return names
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--configs", default="AL,ALT,EM", help="of AL, ALT, EM (default: all)")
+    ap.add_argument("--configs", default=",".join(SUPPORTED),
+                    help=f"comma-separated, of {', '.join(SUPPORTED)} (default: all)")
     ap.add_argument("--lights", type=lambda s: parse_counts(s)[0], default=100000,
                     help="point lights (area_samples / env_samples; default: 100k)")
     ap.add_argument("--res", type=int, default=256, help="resolution (default: 256)")
@@ -281,6 +298,7 @@ def main(argv=None):
     ap.add_argument("--threshold", type=float, default=0.02)
     ap.add_argument("--out", default="/tmp/bench_out/refine_split", help="output folder")
     args = ap.parse_args(argv)
+    configs = [CONFIGS[name] for name in parse_configs(ap, args.configs)]
     t0 = time.perf_counter()
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -288,11 +306,7 @@ def main(argv=None):
           f"drjit {dr.__version__}, {mi.variant()}; medians of {args.repeats} warm runs; "
           f"load average {os.getloadavg()[0]:.2f}\n", flush=True)
     results, texts = [], []
-    for name in args.configs.split(","):
-        cfg = CONFIGS[name.strip().upper()]
-        if not cfg.implemented:
-            print(f"{cfg.name}: not implemented yet -- skipped")
-            continue
+    for cfg in configs:
         r = run_config(cfg, args)
         results.append(r)
         texts.append(report(r))

@@ -10,6 +10,8 @@ import dataclasses
 import math
 import os
 
+from .motion import MotionParams
+
 #: fraction of the region covered by the agents' discs when ``agent_radius`` is automatic
 AUTO_COVERAGE = 0.12
 #: the feelers' default reach, in agent radii: a few neighbours deep into the crowd
@@ -35,14 +37,14 @@ class CrowdConfig:
     height: int = 256
     spp: int = 1
     seed: int = 0
-    # motion (crowd.motion.MotionParams)
-    random_weight: float = 0.3
-    separation: float = 1.5
-    alignment: float = 1.0
-    cohesion: float = 0.5
-    neighbours: int = 6
+    # motion: crowd.motion.MotionParams' fields, defaults and checks
+    random_weight: float = MotionParams.random_weight
+    separation: float = MotionParams.separation
+    alignment: float = MotionParams.alignment
+    cohesion: float = MotionParams.cohesion
+    neighbours: int = MotionParams.neighbours
     #: units per second; None: crowd.motion's default for the region and agent size
-    max_speed: float | None = None
+    max_speed: float | None = MotionParams.max_speed
     # lighting
     area_samples: int = 4096
     env_samples: int = 4096
@@ -50,6 +52,11 @@ class CrowdConfig:
     vpl_max_depth: int = 4
     threshold: float = 0.02  # direct light
     max_cut: int = 1000
+    #: the indirect pass's stopping criterion (lightcuts' ``criterion``): "rms" also bounds
+    #: the root-sum-square of the VPL clusters' bounds, so that the indirect layer alone meets
+    #: the error criterion (and flickers less); "max", Walter et al.'s per-cluster rule alone,
+    #: still meets it on the whole frame at ~40% of the rays (README, "The crowd pipeline")
+    criterion: str = "rms"
     #: temporally stable VPLs (candidates on agents) and brightest representatives
     stable: bool = True
     candidates: int = 4  # candidate VPL positions per face group of an agent
@@ -89,33 +96,23 @@ class CrowdConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
                 fail(name, f"an integer in [{lo}, {hi}]")
-        if self.agent_radius is not None and (isinstance(self.agent_radius, bool) or not (
-                isinstance(self.agent_radius, (int, float)) and math.isfinite(self.agent_radius)
-                and self.agent_radius > 0)):
-            fail("agent_radius", "a finite number > 0, or none (automatic)")
-        if self.max_speed is not None and not (isinstance(self.max_speed, (int, float)) and
-                                               math.isfinite(self.max_speed) and
-                                               self.max_speed > 0):
-            fail("max_speed", "a finite number > 0, or none (automatic)")
-        floats = {"fps": (0.0, True),
-                  "separation": (0.0, False), "alignment": (0.0, False),
-                  "cohesion": (0.0, False), "threshold": (0.0, False),
-                  "t_min": (0.0, False), "t_max": (0.0, False),
-                  "w_depth": (0.0, False),
-                  "w_motion": (0.0, False), "clamp": (0.0, False)}
-        for name, (lo, open_) in floats.items():
+        def number(v):
+            return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+
+        for name in ("agent_radius", "feeler_distance"):  # None: automatic
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                    or v < lo or (open_ and v == lo):
-                fail(name, f"a finite number {'>' if open_ else '>='} {lo}")
-        if self.feeler_distance is not None and not (
-                isinstance(self.feeler_distance, (int, float)) and
-                math.isfinite(self.feeler_distance) and self.feeler_distance > 0):
-            fail("feeler_distance", "a finite number > 0, or none (automatic)")
-        if not 0.0 <= self.random_weight <= 1.0:
-            fail("random_weight", "[0, 1]")
+            if v is not None and not (number(v) and v > 0):
+                fail(name, "a finite number > 0, or none (automatic)")
+        floats = {"fps": True, "threshold": False, "t_min": False, "t_max": False,
+                  "w_depth": False, "w_motion": False, "clamp": False}
+        for name, positive in floats.items():
+            v = getattr(self, name)
+            if not (number(v) and (v > 0 if positive else v >= 0)):
+                fail(name, f"a finite number {'>' if positive else '>='} 0")
         if self.clamp > 1.0:
             fail("clamp", "[0, 1]")
+        if self.criterion not in ("max", "rms"):
+            fail("criterion", "max | rms")
         if self.t_min > self.t_max:
             raise ValueError(f"crowd: t_min = {self.t_min} is larger than t_max = {self.t_max}; "
                              "allowed: t_min <= t_max")
@@ -123,7 +120,18 @@ class CrowdConfig:
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(c) and c >= 0 for c in v):
                 fail(name, "three finite numbers >= 0 (a, b, c of 1/(1 + a + b·d + c·d²))")
+        try:
+            self.motion()
+        except ValueError as e:
+            raise ValueError(f"crowd: {e}") from None
         return self
+
+    def motion(self) -> MotionParams:
+        """The motion model's parameters (validated there)."""
+        return MotionParams(random_weight=self.random_weight, separation=self.separation,
+                            alignment=self.alignment, cohesion=self.cohesion,
+                            neighbours=self.neighbours, max_speed=self.max_speed,
+                            dt=1.0 / self.fps)
 
     def feeler_reach(self, radius: float) -> float:
         return float(self.feeler_distance or FEELER_RADII * radius)

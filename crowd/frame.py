@@ -32,7 +32,7 @@ from lightcuts.lights import Kind, LightSet
 from lightcuts.scene import load_dict
 
 from .config import CrowdConfig
-from .motion import MotionParams, simulate
+from .motion import simulate
 from .scene import CrowdScene
 from .stable_vpl import Candidates, frame_vpls
 from .threshold import ThresholdMap, threshold_map
@@ -79,10 +79,7 @@ class FrameRenderer:
         self.config = c = config.validate()
         self.crowd = CrowdScene(c)
         self.scene = self.crowd.scene
-        self.motion = MotionParams(random_weight=c.random_weight, separation=c.separation,
-                                   alignment=c.alignment, cohesion=c.cohesion,
-                                   neighbours=c.neighbours, max_speed=c.max_speed,
-                                   dt=1.0 / c.fps)
+        self.motion = c.motion()
         self.trajectory = simulate(c.agents, self.crowd.region, self.crowd.radius, self.motion,
                                    c.seed, c.frames)
         self.direct = _integrator(c, threshold=c.threshold)
@@ -92,7 +89,7 @@ class FrameRenderer:
         a, d = c.atten_static, c.atten_dynamic
         self.indirect = _integrator(
             c, threshold=c.t_min if c.threshold_map else c.threshold, hide_emitters=True,
-            representative="brightest" if c.stable else "random",
+            representative="brightest" if c.stable else "random", criterion=c.criterion,
             atten_a=a[0], atten_b=a[1], atten_c=a[2],
             atten_dynamic_a=d[0], atten_dynamic_b=d[1], atten_dynamic_c=d[2])
         # Emission seen through specular chains belongs to the direct layer.

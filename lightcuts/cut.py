@@ -6,9 +6,29 @@ error bounds, held in per-lane local memory (``dr.alloc_local``), and the whole 
 inside one symbolic ``dr.while_loop``: each iteration every unfinished lane pops its
 worst cluster, re-uses the representative's M·G·V for the child that shares it and traces one
 shadow ray — all lanes' rays in one ``scene.ray_test`` — for the other child. A lane stops when
-its largest bound is below ``threshold × L_current`` (then every other cluster is below too),
-when its cut reaches ``max_cut``, or when no cluster with a non-zero bound is left. Leaves are
-exact and clusters with a zero bound contribute nothing, so neither enters the heap.
+the stopping criterion holds, when its cut reaches ``max_cut``, or when no cluster with a
+non-zero bound is left. Leaves are exact and clusters with a zero bound contribute nothing, so
+neither enters the heap.
+
+Stopping criteria (``criterion``):
+
+- ``"max"`` — Walter et al.'s per-cluster rule: the largest bound is below ``threshold ×
+  L_current`` (then every other cluster is below too).
+- ``"rms"`` (default) — the same, and in addition the root-sum-square of the bounds of the
+  cut's *VPL* clusters is below ``RMS_FACTOR × threshold × L_current``:
+  ``sqrt(Σ_C E_C²) ≤ k·t·L``. A pixel's error is the sum of its clusters' errors; they
+  partly cancel, so it grows like the square root of their number, and the per-cluster rule
+  alone lets it grow with the cut. That matters for VPLs (indirect light). Measured on the
+  Cornell box (benchmarks/gi_accuracy.py), under the per-cluster rule at 2%: a GI cut holds
+  ~220 clusters, 165 of them with bounds of 0.3–1 × t·L, and a VPL cluster's actual error is
+  8% of its bound on average (RMS 13%: VPLs on differently oriented walls, partly occluded,
+  close to the receiver), against ~120 clusters and 2% (RMS 5%) for the area light. So the
+  GI error's 99th percentile is 2.2–5.4 × t (worst at small thresholds, where cuts are
+  largest) and only 67–98% of the pixels are within 2 × t; under ``"rms"`` the 99th
+  percentile is below 1.8 × t at thresholds 1–6%. Clamping is not the cause (without it
+  only 2–4% more of the pixels are within 2 × t). Direct-light clusters are left to the
+  per-cluster rule, which already holds there: without VPLs both criteria are the same rule,
+  at the same cost.
 
 Kernels are specialised at trace time: only the light kinds of the scene's forest and the
 glossy lobes of its materials are traced into them.
@@ -16,6 +36,7 @@ glossy lobes of its materials are traced into them.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import drjit as dr
 import mitsuba as mi
@@ -29,6 +50,13 @@ from .shading import Attenuation, clamp_excess, sample_any
 
 #: heap key of a leaf VPL kept in the cut only so that it can be clamped at the end
 CLAMP_KEY = -1.0
+
+CRITERIA = ("max", "rms")
+#: k of the ``"rms"`` criterion. Measured on the Cornell box's GI (benchmarks/gi_accuracy.py,
+#: 64²–96², 4k–16k light paths, 4 seeds, both representatives, with and without attenuation,
+#: thresholds 1–6%): with 3 at least 99.5% of the pixels are within 2 × threshold of linear;
+#: 3.5 saves ~15% of the shadow rays but reaches 99.0% in one case, 4 fails at 2%.
+RMS_FACTOR = 3.0
 
 
 @dataclasses.dataclass
@@ -93,18 +121,24 @@ class Refiner:
 
 
 def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
-           clamp: float = 0.0) -> CutResult:
+           clamp: float = 0.0, criterion: str = "rms") -> CutResult:
     """Refines every active lane's cut; ``threshold`` is per lane, ``base`` the radiance the
-    lane already has (emission), which counts in the stopping criterion. With ``clamp`` > 0,
-    leaf VPLs stay in the heap (with a key below every bound, so never popped) and after
-    refinement each one's contribution is capped at ``clamp`` × the lane's total.
+    lane already has (emission), which counts in the stopping criterion, ``criterion`` one of
+    :data:`CRITERIA` (see the module doc). With ``clamp`` > 0, leaf VPLs stay in the heap
+    (with a key below every bound, so never popped) and after refinement each one's
+    contribution is capped at ``clamp`` × the lane's total.
 
     With clamping, the stopping criterion compares against the total *after* clamping the
     largest leaf VPL: a 1/d² spike would otherwise inflate ``L_current`` a hundredfold and let
     clusters through whose error is large against the clamped pixel."""
+    if criterion not in CRITERIA:
+        raise ValueError(f"refine: criterion {criterion!r} is invalid; allowed: "
+                         f"{' | '.join(CRITERIA)}")
     f = refiner.forest
     vpl_kinds = [k for k in f.kinds if k.is_vpl]
     clamp_vpls = clamp > 0 and bool(vpl_kinds)
+    rms = criterion == "rms" and bool(vpl_kinds)
+    is_vpl = functools.partial(_is_vpl, f, vpl_kinds)
 
     def entry(node, b, c, inten, m, spike):
         """(key, whether to keep the node in the heap, updated largest leaf-VPL luminance)."""
@@ -112,10 +146,7 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         k = b
         if clamp_vpls:
             leaf = dr.gather(mi.UInt32, f.other, node, m) == INVALID
-            kind = dr.gather(mi.UInt32, f.kind, node, m)
-            vpl = kind == int(vpl_kinds[0])
-            for other_kind in vpl_kinds[1:]:
-                vpl |= kind == int(other_kind)
+            vpl = is_vpl(node, m)
             candidate = m & leaf & vpl & dr.any(c > 0)
             keep |= candidate
             k = dr.select(candidate, CLAMP_KEY, b)
@@ -129,10 +160,11 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
     L = dr.zeros(mi.Color3f, n)
     rays = dr.zeros(mi.UInt32, n)
     spike = dr.zeros(mi.Float, n)
+    squares = _VplSquares.zeros(n) if rms else ()
     base_y = mi.Float(0.0) if base is None else mi.luminance(base)
 
-    # The cut starts as the roots of all trees.
-    for root in f.roots:
+    # The cut starts as the roots of all trees (forest.roots is in the order of forest.kinds).
+    for root, kind in zip(f.roots, f.kinds):
         node = dr.full(mi.UInt32, root, n)
         mg, ray = refiner.evaluate(node, active)
         inten = dr.gather(mi.Color3f, f.intensity, node, active)
@@ -141,23 +173,31 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         L += inten * c
         rays += dr.select(trace, 1, 0)
         b, keep, spike = entry(node, refiner.bound(node, active), c, inten, active, spike)
+        if rms and kind.is_vpl:
+            squares = _VplSquares.add(squares, b, 1, keep)
         heap = heap.sift_up((b, node, c), count, keep)
         count = dr.select(keep, count + 1, count)
     cut = dr.select(active, len(f.roots), 0) + dr.zeros(mi.UInt32, n)
     zero = dr.zeros(mi.UInt32, n)
 
-    def should_refine(key, count, cut, L, spike):
+    def should_refine(key, count, cut, L, spike, squares):
         top = key.read(zero, count > 0)
         total = mi.luminance(L) + base_y
         if clamp_vpls:
             total -= dr.maximum(spike - clamp * total, 0.0)
-        return active & (count > 0) & (cut < max_cut) & (top > threshold * total)
+        limit = threshold * total
+        go = top > limit
+        if rms:
+            # top > 0: a cut of clamping leaves only has nothing left to refine.
+            go |= (top > 0) & _VplSquares.exceeds(squares, RMS_FACTOR * limit)
+        return active & (count > 0) & (cut < max_cut) & go
 
-    def cond(key, val, pay, count, cut, L, rays, spike, go):
+    def cond(key, val, pay, count, cut, L, rays, spike, squares, go):
         return go
 
-    def body(key, val, pay, count, cut, L, rays, spike, go):
+    def body(key, val, pay, count, cut, L, rays, spike, squares, go):
         h = heap.with_locals(key, val, pay)
+        popped = key.read(zero, go)
         node = val.read(zero, go)
         parent_mgv = pay.read(zero, go)
         shared = dr.gather(mi.UInt32, f.shared, node, go)
@@ -177,6 +217,12 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
                                         go, spike)
         b_other, push_o, spike = entry(other, refiner.bound(other, go), other_mgv, i_other, go,
                                        spike)
+        if rms:
+            # Both children belong to the parent's tree, hence to its kind.
+            vpl = go & is_vpl(node, go)
+            squares = _VplSquares.add(squares, popped, -1, vpl)
+            squares = _VplSquares.add(squares, b_shared, 1, vpl & push_s)
+            squares = _VplSquares.add(squares, b_other, 1, vpl & push_o)
         # Pop the root and insert the children: the first child to insert takes the root's
         # place (one sift-down); a second one is pushed (one sift-up); with none, the last
         # entry takes the root's place.
@@ -190,16 +236,90 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         h = h.sift_up((b_other, other, other_mgv), count, both)
         count[both] = count + 1
         cut[go] = cut + 1
-        return (*h.locals(), count, cut, L, rays, spike,
-                should_refine(h.key, count, cut, L, spike))
+        if rms:
+            squares, h = _VplSquares.resum(squares, h, count, is_vpl, go)
+        return (*h.locals(), count, cut, L, rays, spike, squares,
+                should_refine(h.key, count, cut, L, spike, squares))
 
-    key, val, pay, count, cut, L, rays, _, _ = dr.while_loop(
-        (*heap.locals(), count, cut, L, rays, spike,
-         should_refine(heap.key, count, cut, L, spike)), cond, body, label="lightcuts_refine")
+    key, val, pay, count, cut, L, rays, _, _, _ = dr.while_loop(
+        (*heap.locals(), count, cut, L, rays, spike, squares,
+         should_refine(heap.key, count, cut, L, spike, squares)), cond, body,
+        label="lightcuts_refine")
     if clamp_vpls:
         L = _clamp_leaves(f, key, val, pay, count, L, clamp, active, n)
     # Float rounding of the running sum may leave a tiny negative value.
     return CutResult(dr.maximum(L, 0.0), cut, rays)
+
+
+def _is_vpl(f: LightForest, vpl_kinds, node, m):
+    """Whether each lane's node belongs to a VPL tree (no gather when the kinds decide)."""
+    if len(vpl_kinds) == len(f.kinds):
+        return mi.Bool(True)
+    kind = dr.gather(mi.UInt32, f.kind, node, m)
+    vpl = kind == int(vpl_kinds[0])
+    for other_kind in vpl_kinds[1:]:
+        vpl |= kind == int(other_kind)
+    return vpl
+
+
+class _VplSquares:
+    """Σ E_C² over the VPL clusters of each lane's cut, kept up to date as clusters enter and
+    leave, as the tuple (Float64 sum of the finite squares, Float64 sum of the squares added
+    since the last exact sum, Int32 number of infinite bounds).
+
+    A float32 square is exact in float64, so the running sum only carries the rounding of its
+    additions, below ~1e-11 × the squares added. Bounds can span 27 decades (VPLs 1e-6 above
+    the receiver): once the large ones have left, that rounding could exceed the sum itself,
+    so where the sum falls below RESUM × the squares added it is summed again over the heap."""
+
+    RESUM = 1e-8
+
+    @staticmethod
+    def zeros(n):
+        return dr.zeros(mi.Float64, n), dr.zeros(mi.Float64, n), dr.zeros(mi.Int32, n)
+
+    @staticmethod
+    def add(squares, key, sign: int, m):
+        """Adds (sign 1) or removes (sign -1) the cluster of heap key ``key`` where ``m``;
+        keys ≤ 0 (clamping leaves) are no clusters."""
+        s2, added, n_inf = squares
+        m = m & (key > 0)
+        finite = m & dr.isfinite(key)
+        k2 = dr.square(mi.Float64(dr.select(finite, key, 0.0)))
+        s2 = dr.select(finite, s2 + sign * k2, s2)
+        if sign > 0:
+            added = dr.select(finite, added + k2, added)
+        n_inf = dr.select(m & ~finite, n_inf + sign, n_inf)
+        return s2, added, n_inf
+
+    @staticmethod
+    def resum(squares, heap: Heap, count, is_vpl, m):
+        """(squares, heap): the sum made exact over the heap's VPL clusters where ``m`` and
+        rounding may dominate it."""
+        s2, added, n_inf = squares
+        m = m & (s2 < _VplSquares.RESUM * added)
+
+        def cond(key, val, pay, i, total):
+            return m & (i < count)
+
+        def body(key, val, pay, i, total):
+            go = m & (i < count)
+            k = key.read(i, go)
+            go &= (k > 0) & dr.isfinite(k) & is_vpl(val.read(i, go), go)
+            total[go] = total + dr.square(mi.Float64(k))
+            return key, val, pay, i + 1, total
+
+        key, val, pay, _, total = dr.while_loop(
+            (*heap.locals(), dr.zeros(mi.UInt32, dr.width(m)), dr.zeros(mi.Float64, dr.width(m))),
+            cond, body, label="lightcuts_resum")
+        squares = dr.select(m, total, s2), dr.select(m, total, added), n_inf
+        return squares, heap.with_locals(key, val, pay)
+
+    @staticmethod
+    def exceeds(squares, limit):
+        """Whether sqrt(Σ E_C²) > ``limit`` (any infinite bound exceeds every limit)."""
+        s2, _, n_inf = squares
+        return (n_inf > 0) | (s2 > dr.square(mi.Float64(limit)))
 
 
 def _clamp_leaves(f, key, val, mgv, count, L, clamp, active, n):

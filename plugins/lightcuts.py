@@ -3,8 +3,9 @@
 
 Builds one light tree per light kind from the same light set as ``linear`` (same parameters,
 same seed, same lights), then refines a cut per shading point until every cluster's error bound
-is below ``threshold`` × the current estimate, all pixels of a batch in lock-step with their
-shadow rays traced together.
+is below ``threshold`` × the current estimate (and, with VPLs, the root-sum-square of the VPL
+clusters' bounds below 3 × that), all pixels of a batch in lock-step with their shadow rays
+traced together.
 
 .. pluginparameters::
 
@@ -12,6 +13,13 @@ shadow rays traced together.
    - |float|
    - Relative error bound per cluster, ≥ 0 (default: 0.02 — Weber's law: 2% is
      invisible in most scenes). 0 refines to the exact linear sum (up to ``max_cut``).
+ * - criterion
+   - |string|
+   - Stopping rule: ``rms`` (every cluster's bound below ``threshold`` × the estimate, and the
+     root-sum-square of the VPL clusters' bounds below 3 × ``threshold`` × the estimate: the
+     rule that keeps indirect light within 2 × ``threshold`` of ``linear``; without VPLs the
+     same as ``max``) or ``max`` (Walter et al.'s per-cluster rule alone: with VPLs 2–3×
+     fewer shadow rays, 99th-percentile error 2–5.5 × ``threshold``) (default: rms).
  * - max_cut
    - |int|
    - Largest cut per shading point (default: 1000); reached only where the relative
@@ -48,7 +56,7 @@ import mitsuba as mi
 import numpy as np
 
 from lightcuts.arrays import floats
-from lightcuts.cut import Refiner, refine
+from lightcuts.cut import CRITERIA, Refiner, refine
 from lightcuts.forest import LightForest
 from lightcuts.materials import MaterialTable
 from lightcuts.render import ManyLightIntegrator
@@ -65,6 +73,7 @@ class LightcutsIntegrator(ManyLightIntegrator):
         # the LLVM backend's thread stacks hold (a larger heap overflows them).
         self.max_cut = p.int("max_cut", 1000, 1, 16384)
         self.representative = p.choice("representative", "random", ("random", "brightest"))
+        self.criterion = p.choice("criterion", "rms", CRITERIA)
         self.threshold_map_path = p.string("threshold_map", "")
         self._threshold_map = None
         if self.threshold_map_path:
@@ -111,7 +120,8 @@ class LightcutsIntegrator(ManyLightIntegrator):
         mat = self.materials.at(si, bsdf, active)
         refiner = Refiner(scene, self.forest, si, bsdf, mat, self.atten)
         base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
-        res = refine(refiner, active, self.thresholds(pixel), self.max_cut, base, self.clamp)
+        res = refine(refiner, active, self.thresholds(pixel), self.max_cut, base, self.clamp,
+                     self.criterion)
         return res.L, [mi.Float(res.cut_size), mi.Float(res.shadow_rays)]
 
     def summarize(self, lights, totals, maxima, n_samples, **times):

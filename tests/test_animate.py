@@ -410,7 +410,7 @@ def test_cluster_without_workers_is_an_error(tmp_path, monkeypatch):
 @pytest.mark.parametrize("change, error, match", [
     ({"t_min": 0.1, "t_max": 0.05}, ValueError, "t_min = 0.1 is larger than t_max"),
     ({"w_depth": -1.0}, ValueError, "'w_depth' = -1.0"),
-    ({"random_weight": -0.5}, ValueError, "'random_weight' = -0.5"),
+    ({"random_weight": -0.5}, ValueError, "random_weight = -0.5"),
     ({"agent_mesh": "/nonexistent/agent.obj"}, FileNotFoundError, "agent_mesh not found"),
 ])
 def test_bad_config_renders_nothing(tmp_path, change, error, match):

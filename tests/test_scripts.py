@@ -1,5 +1,6 @@
-"""Every benchmark and figure script of the crowd framework runs at tiny sizes (so that the
-scripts cannot rot); their numbers are in the README, not asserted here."""
+"""Every script in benchmarks/ runs at tiny sizes (so that the scripts cannot rot); their
+numbers are in the README, not asserted here. gi_accuracy.py and mlaa.py have their smoke
+tests beside their other tests (test_gi_accuracy.py, test_mlaa.py)."""
 import pathlib
 import subprocess
 import sys
@@ -31,3 +32,57 @@ def test_crowd_figure_runs(tmp_path):
               "--out", str(tmp_path))
     assert (tmp_path / "crowd_frame.png").stat().st_size > 0
     assert "VPLs" in out
+
+
+def test_scaling_benchmark_runs(tmp_path):
+    out = run("scaling.py", "--counts", "1k,2k", "--linear-max", "1k", "--res", "16",
+              "--repeats", "1", "--out", str(tmp_path))
+    assert "LC rays/px" in out and "rays lin/LC" in out
+    lines = out.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("config "))
+    table = lines[start + 2:lines.index("", start)]  # below the header and its dashes
+    assert [row.split()[0] for row in table] == ["AL", "AL", "ALT", "ALT", "EM", "EM", "GI", "GI"]
+    assert "skipped" in out  # the 2k rows, above --linear-max
+    assert (tmp_path / "scaling.csv").stat().st_size > 0
+    assert "nan" not in out.lower()
+
+
+def test_refine_split_benchmark_runs(tmp_path):
+    out = run("refine_split.py", "--lights", "1k", "--res", "16", "--repeats", "1",
+              "--out", str(tmp_path))
+    for config in ("AL (many_lights.xml)", "ALT (textured_light.xml)", "EM (envmap.xml)"):
+        assert config in out
+    assert "lightcuts render, every ray traced 2x" in out and "'tracing dominates'" in out
+    assert (tmp_path / "refine_split.json").stat().st_size > 0
+    assert "nan" not in out.lower()
+
+
+def test_tree_build_benchmark_runs():
+    out = run("tree_build.py", "--sizes", "1000", "--repeats", "1", "--greedy-sizes", "300",
+              "--windows", "1", "8", "--window-lights", "1000")
+    for header in ("us/light/log2n", "greedy s", "mean cut"):
+        assert header in out
+    assert "nan" not in out.lower()
+
+
+def test_extreme_benchmark_runs():
+    out = run("extreme.py", "--res", "16", "--repeats", "1", "--lights", "1000",
+              "--area-lights", "1000", "--many-lights", "4000")
+    lines = out.splitlines()
+    assert "err vs linear" in lines[0]
+    assert len(lines) == 13  # the header and the twelve cases
+    assert all(line.split()[-2] == "True" for line in lines[1:])  # the 'finite' column
+    assert "nan" not in out.lower()
+
+
+def test_batch_size_benchmark_runs():
+    out = run("batch_size.py", "--res", "16", "--spp", "1", "--sizes", "6,8", "--repeats", "1")
+    assert "Msamples/s" in out and "peak RSS MB" in out
+    assert "nan" not in out.lower()
+
+
+def test_readme_figures_runs(tmp_path):
+    out = run("readme_figures.py", "--res", "16", "--spp", "1", "--out", str(tmp_path))
+    assert (tmp_path / "cornell_box_lightcuts.png").stat().st_size > 0
+    assert "mean cut" in out
+    assert "nan" not in out.lower()
