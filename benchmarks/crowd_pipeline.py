@@ -31,7 +31,6 @@ from crowd.config import CrowdConfig
 from crowd.frame import FrameRenderer, pixel_seed
 from crowd.threshold import primary_hits
 from lightcuts.compare import flip_error
-from lightcuts.lights import Kind
 from lightcuts.scene import load_dict
 
 
@@ -132,7 +131,6 @@ def section_map(base: CrowdConfig, frames: int):
         r.render(0)  # compile
         acc = []
         for f in range(frames):
-            t = time.perf_counter()
             res = r.render(f)
             sec = res.stats["indirect"]
             truth = ref.render(f).rgb

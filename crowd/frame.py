@@ -22,13 +22,13 @@ from __future__ import annotations
 import dataclasses
 import time
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 import lightcuts
 from lightcuts.emitters import light_set_from_scene
 from lightcuts.lights import Kind, LightSet
+from lightcuts.mlaa import mlaa
 from lightcuts.scene import load_dict
 
 from .config import CrowdConfig
@@ -132,8 +132,6 @@ class FrameRenderer:
         t = clock()
         rgb = direct + indirect
         if c.mlaa:
-            from lightcuts.mlaa import mlaa
-
             rgb = mlaa(rgb)
         seconds["mlaa"] = clock() - t
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import os
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 

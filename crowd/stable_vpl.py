@@ -116,7 +116,7 @@ def candidate_vpls(scene, agents_shape, direct: LightSet, cand_p, cand_n, cand_a
     normal = vec3(mi.Normal3f, cand_n)
     si.n = normal
     si.sh_frame = mi.Frame3f(normal)
-    active = mi.Bool(True) & (dr.zeros(mi.Float, n) == 0)
+    active = dr.full(mi.Bool, True, n)
     s = sample_any(direct, uints(index), si, active)
     cos_face = dr.dot(mi.Vector3f(normal), s.wo)
     flux = s.intensity * s.g * dr.maximum(cos_face, 0.0) * \

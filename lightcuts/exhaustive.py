@@ -10,7 +10,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .lights import Kind, LightSet
+from .lights import LightSet
 from .shading import Attenuation, clamp_excess, sample_light, unshadowed
 
 

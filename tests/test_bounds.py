@@ -2,7 +2,6 @@
 at least every member light's M·G·I_cluster (the worst case of the representative estimate), per
 light kind and per BSDF. The member values come from the same code ``linear`` uses
 (Mitsuba's ``bsdf.eval`` and the per-kind geometric term), independent of the bound code."""
-import math
 
 import drjit as dr
 import mitsuba as mi

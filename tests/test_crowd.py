@@ -2,7 +2,6 @@
 the frame pipeline (crowd/)."""
 import dataclasses
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest

@@ -1,7 +1,6 @@
 """Numerical stability on stiff and extreme cases, and clear errors on bad input (issue:
 Numerical stability). Every case: no NaN or Inf in any output channel, no crash, no hang, and
 agreement with the linear integrator where that is defined."""
-import math
 import pathlib
 
 import drjit as dr

@@ -3,13 +3,12 @@ lightcuts and Ward against linear with the same VPLs."""
 import math
 import pathlib
 
-import mitsuba as mi
 import numpy as np
 import pytest
 
 import lightcuts
 from lightcuts.vpl import generate_vpls
-from scenes import T, perspective, point_light, rel_mse
+from scenes import T, point_light, rel_mse
 
 CORNELL = str(pathlib.Path(__file__).parents[1] / "scenes" / "cornell_box.xml")
 
@@ -112,7 +111,7 @@ def test_ward_saves_rays_within_its_error():
     lin = lightcuts.load_dict({"type": "linear", "stats": True})
     ward = lightcuts.load_dict({"type": "ward", "threshold": 0.5, "stats": True,
                                 "visibility_estimate": 1.0})
-    a = np.array(lightcuts.render(s, integrator=lin))
+    lightcuts.render(s, integrator=lin)
     b = np.array(lightcuts.render(s, integrator=ward))
     assert ward.stats["shadow_rays"] < lin.stats["shadow_rays"]
     assert np.isfinite(b).all()
