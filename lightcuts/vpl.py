@@ -82,8 +82,10 @@ def emission_paths(scene, n_paths: int, seed: int):
             continue
         ray, w = e.sample_ray(0.0, _u(rng, count), mi.Point2f(_u(rng, count), _u(rng, count)),
                               mi.Point2f(_u(rng, count), _u(rng, count)))
-        origins.append(ray)
-        # A uniform emitter's weight comes back as a single value: widen it to the paths.
+        # A point light's origin and a uniform emitter's weight come back as single values:
+        # widen them to the paths (concatenation does not broadcast).
+        widen = dr.zeros(mi.Vector3f, int(count))
+        origins.append(mi.Ray3f(ray.o + widen, ray.d + widen))
         flux.append(mi.Color3f(w) / float(count) + dr.zeros(mi.Color3f, int(count)))
     ray = _concat_rays(origins)
     phi = mi.Color3f(*(dr.concat([f[c] for f in flux]) if len(flux) > 1 else flux[0][c]

@@ -202,3 +202,46 @@ def test_frame_is_a_pure_function_of_config_and_frame():
     assert np.all(np.isfinite(f0.rgb)) and f0.layers["indirect"].mean() > 0
     assert np.allclose(f0.rgb, f0.layers["direct"] + f0.layers["indirect"])
     assert f0.stats["vpls_static"] > 0 and f0.stats["vpls_dynamic"] > 0
+
+
+USER_SCENE = """<scene version="3.0.0">
+    <sensor type="perspective">
+        <float name="fov" value="50"/>
+        <transform name="to_world"><lookat origin="0, 3, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
+    </sensor>
+    <shape type="rectangle" id="ground">
+        <transform name="to_world"><rotate x="1" angle="-90"/><scale value="2"/><translate y="0.5"/></transform>
+        <bsdf type="diffuse"/>
+    </shape>
+    <shape type="sphere" id="rock"><point name="center" x="1.5" y="1" z="-1.5"/><float name="radius" value="0.4"/></shape>
+    <emitter type="point"><point name="position" x="0" y="3" z="0"/><rgb name="intensity" value="8"/></emitter>
+    <emitter type="constant"><rgb name="radiance" value="0.1"/></emitter>
+</scene>"""
+
+
+def test_user_scene_with_named_region(tmp_path):
+    """Any XML scene as the environment: the agents stand on the named shape's top, the camera
+    is the scene's (at the crowd's resolution), every emitter kind lights the frame."""
+    path = tmp_path / "set.xml"
+    path.write_text(USER_SCENE)
+    config = dataclasses.replace(TINY, scene=str(path), region="ground", width=40, height=30)
+    r = FrameRenderer(config)
+    assert (r.crowd.region.x0, r.crowd.region.x1, r.crowd.region.y) == pytest.approx(
+        (-2.0, 2.0, 0.5))
+    pos = r.trajectory.position
+    assert np.all((pos[..., 0] > -2) & (pos[..., 0] < 2) & (pos[..., 1] > -2) & (pos[..., 1] < 2))
+    f = r.render(1)
+    assert f.rgb.shape == (30, 40, 3) and np.all(np.isfinite(f.rgb))
+    assert f.stats["vpls_dynamic"] > 0 and f.layers["indirect"].mean() > 0
+    assert set(r.direct_lights.counts()) == {"omni", "directional"}
+    with pytest.raises(ValueError, match="'floor'.*--region"):
+        FrameRenderer(dataclasses.replace(config, region=None))
+
+
+def test_scene_without_a_perspective_camera_is_refused(tmp_path):
+    path = tmp_path / "ortho.xml"
+    path.write_text(USER_SCENE.replace('type="perspective"', 'type="orthographic"')
+                    .replace('<float name="fov" value="50"/>', ""))
+    with pytest.raises(ValueError, match="perspective"):
+        FrameRenderer(dataclasses.replace(TINY, scene=str(path), region="ground"))

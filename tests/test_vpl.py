@@ -13,13 +13,13 @@ from scenes import T, point_light, rel_mse
 CORNELL = str(pathlib.Path(__file__).parents[1] / "scenes" / "cornell_box.xml")
 
 
-def closed_box(emitter, albedo=0.6):
+def closed_box(emitter, albedo=0.6, **more):
     return lightcuts.load_dict({
         "type": "scene",
         "box": {"type": "cube", "to_world": T().scale(2.0),
                 "bsdf": {"type": "twosided", "b": {
                     "type": "diffuse", "reflectance": {"type": "rgb", "value": [albedo] * 3}}}},
-        "light": emitter})
+        "light": emitter, **more})
 
 
 @pytest.mark.parametrize("which", ["point", "sphere"])
@@ -39,6 +39,19 @@ def test_first_bounce_vpl_power_is_emitted_power_times_albedo(which):
     # A cosine-weighted VPL of intensity I carries π·I watts.
     np.testing.assert_allclose(math.pi * vpls["intensity"].sum(0), power * albedo, rtol=0.02)
     assert len(vpls["intensity"]) == 20000  # every path hits the closed box once
+
+
+def test_point_light_beside_another_emitter():
+    """A point light's emission rays share one origin (Mitsuba returns it unbroadcast): beside
+    a second emitter its paths must still start there, with the total power of both."""
+    albedo, intensity = 0.6, np.array([3.0, 2.0, 1.0])
+    radiance, r = np.array([1.0, 2.0, 0.5]), 0.25
+    scene = closed_box(point_light((0.3, -0.2, 0.1), intensity), albedo, ball={
+        "type": "sphere", "center": [-0.5, 0.1, -0.3], "radius": r,
+        "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(radiance)}}})
+    power = 4 * math.pi * intensity + math.pi * radiance * 4 * math.pi * r * r
+    vpls = generate_vpls(scene, 40000, max_depth=1, seed=2).numpy()
+    np.testing.assert_allclose(math.pi * vpls["intensity"].sum(0), power * albedo, rtol=0.02)
 
 
 def test_deeper_paths_add_the_geometric_series():
