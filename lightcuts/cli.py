@@ -91,7 +91,9 @@ def cmd_render(args) -> int:
     t = time.perf_counter()
     lightcuts.render(scene, spp=args.spp or 0, seed=args.seed)
     seconds = time.perf_counter() - t
-    mlaa_threshold = args.mlaa_threshold or (0.1 if args.mlaa else None)
+    from .mlaa import DEFAULT_THRESHOLD
+
+    mlaa_threshold = args.mlaa_threshold or (DEFAULT_THRESHOLD if args.mlaa else None)
     written = write_outputs(scene.sensors()[0].film(), args.output, args.png, mlaa_threshold)
     mlaa_note = f", MLAA threshold {mlaa_threshold}" if mlaa_threshold else ""
     print(f"{', '.join(written)}: {summary(scene, seconds)}{mlaa_note}")

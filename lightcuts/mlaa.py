@@ -68,6 +68,9 @@ import numbers
 
 import numpy as np
 
+#: edge contrast on x/(1+|x|)-mapped values (see the module doc)
+DEFAULT_THRESHOLD = 0.1
+
 
 def _validate_image(image) -> np.ndarray:
     arr = np.asarray(image)
@@ -105,7 +108,7 @@ def _perceptual(image: np.ndarray) -> np.ndarray:
     return work / (1 + np.abs(work))
 
 
-def detect_edges(image, threshold: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+def detect_edges(image, threshold: float = DEFAULT_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
     """Discontinuities between 4-neighbours (step 1 of the module doc).
 
     Returns ``(horizontal, vertical)`` boolean masks: ``horizontal[y, x]`` (shape (H-1, W))
@@ -203,7 +206,7 @@ def blend_weights(horizontal: np.ndarray, vertical: np.ndarray, max_search: int 
     return weights / np.maximum(total, 1.0)
 
 
-def mlaa(image: np.ndarray, threshold: float = 0.1, max_search: int = 32) -> np.ndarray:
+def mlaa(image: np.ndarray, threshold: float = DEFAULT_THRESHOLD, max_search: int = 32) -> np.ndarray:
     """Morphological antialiasing of ``image`` (see the module doc for the method and rules).
 
     image: (H, W) or (H, W, C) floating-point array, linear HDR radiance allowed.
