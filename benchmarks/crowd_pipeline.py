@@ -28,7 +28,7 @@ import mitsuba as mi
 import numpy as np
 
 from crowd.config import CrowdConfig
-from crowd.frame import FrameRenderer, pixel_seed
+from crowd.frame import FrameRenderer, indirect_integrator, pixel_seed
 from crowd.threshold import primary_hits
 from lightcuts.compare import flip_error
 from lightcuts.scene import load_dict
@@ -43,15 +43,8 @@ def static_mask(r: FrameRenderer, frame: int) -> np.ndarray:
 
 
 def linear_indirect(r: FrameRenderer):
-    """A ``linear`` integrator for the frame's indirect pass: the exact sum over the same VPLs
-    with the same clamping and attenuations."""
-    c = r.config
-    integrator = load_dict({
-        "type": "linear", "stats": True, "progress": False, "clamp": c.clamp,
-        "hide_emitters": True, **{f"atten_{k}": v for k, v in zip("abc", c.atten_static)},
-        **{f"atten_dynamic_{k}": v for k, v in zip("abc", c.atten_dynamic)}})
-    integrator.indirect_only = True
-    return integrator
+    """The exact sum over the frame's VPLs, with the indirect pass's clamping and attenuations."""
+    return indirect_integrator(r.config, "linear")
 
 
 def indirect_frames(config: CrowdConfig, frames: int, exact: bool = False):

@@ -71,6 +71,21 @@ def _integrator(config: CrowdConfig, **extra):
     return load_dict(props)
 
 
+def indirect_integrator(config: CrowdConfig, type: str = "lightcuts", **extra):
+    """An integrator for the indirect pass: hidden emitters, no emission through specular
+    chains (that is the direct layer's), the config's clamping and the two VPL trees'
+    attenuations. ``type="linear"`` gives the exact sum over the same VPLs (benchmarks)."""
+    a, d = config.atten_static, config.atten_dynamic
+    props = {"clamp": config.clamp, "hide_emitters": True, "stats": True, "progress": False,
+             **{f"atten_{k}": v for k, v in zip("abc", a)},
+             **{f"atten_dynamic_{k}": v for k, v in zip("abc", d)}, **extra}
+    integrator = _integrator(config, **props) if type == "lightcuts" else \
+        load_dict({"type": type, **props})
+    # Set after load: the light set comes from use_lights, so `vpls` is 0 at load.
+    integrator.indirect_only = True
+    return integrator
+
+
 class FrameRenderer:
     """Holds one loaded crowd scene (one per process); ``render(frame)`` is a pure function of
     the config and the frame number."""
@@ -86,14 +101,9 @@ class FrameRenderer:
         self.direct_lights = light_set_from_scene(self.scene, c.area_samples, c.env_samples,
                                                   c.seed)
         self.direct.use_lights(self.scene, self.direct_lights)
-        a, d = c.atten_static, c.atten_dynamic
-        self.indirect = _integrator(
-            c, threshold=c.t_min if c.threshold_map else c.threshold, hide_emitters=True,
-            representative="brightest" if c.stable else "random", criterion=c.criterion,
-            atten_a=a[0], atten_b=a[1], atten_c=a[2],
-            atten_dynamic_a=d[0], atten_dynamic_b=d[1], atten_dynamic_c=d[2])
-        # Emission seen through specular chains belongs to the direct layer.
-        self.indirect.indirect_only = True
+        self.indirect = indirect_integrator(
+            c, threshold=c.t_min if c.threshold_map else c.threshold,
+            representative="brightest" if c.stable else "random", criterion=c.criterion)
         self.candidates = Candidates.on(self.crowd.agent, c.candidates, c.seed) \
             if c.stable else None
 

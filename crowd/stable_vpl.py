@@ -160,7 +160,7 @@ def candidate_vpls(scene, agents_shape, direct: LightSet, cand_p, cand_n, cand_a
 def _concat(kind, groups):
     groups = [g for g in groups if len(g)]
     if not groups:
-        return PointLights.from_numpy(kind, np.zeros((0, 3)), np.zeros((0, 3)))
+        return PointLights.empty(kind)
     return groups[0] if len(groups) == 1 else PointLights.concat(groups)
 
 
@@ -173,7 +173,7 @@ def frame_vpls(scene, agents_shape, direct: LightSet, candidates: Candidates | N
     dyn = (agents_shape,)
     if candidates is None:
         return generate_vpl_groups(scene, n_paths, max_depth, seed, dyn) if n_paths else \
-            {Kind.VPL: _concat(Kind.VPL, []), Kind.VPL_DYNAMIC: _concat(Kind.VPL_DYNAMIC, [])}
+            {kind: PointLights.empty(kind) for kind in (Kind.VPL, Kind.VPL_DYNAMIC)}
     cand = candidates.world(*pose, radius, floor_y)
     out = candidate_vpls(scene, agents_shape, direct, *cand, seed, max_depth, radius)
     if n_paths:

@@ -99,6 +99,10 @@ class PointLights:
         return cls(kind, vec3(mi.Point3f, position), vec3(mi.Vector3f, axis),
                    vec3(mi.Color3f, intensity), uints(emitter), **spot)
 
+    @classmethod
+    def empty(cls, kind: Kind) -> "PointLights":
+        return cls.from_numpy(kind, np.zeros((0, 3)), np.zeros((0, 3)))
+
     @staticmethod
     def concat(groups: list["PointLights"]) -> "PointLights":
         """Concatenates groups of one kind (host round trip: only done at set-up)."""

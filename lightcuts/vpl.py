@@ -124,7 +124,9 @@ def trace_paths(scene, ray, phi, sampler, max_depth: int, dynamic_shapes=(),
         side = dr.select(cos_i < 0, -1.0, 1.0)
         kd = bsdf.eval(diffuse_ctx, si, mi.Vector3f(0, 0, side), active)
         deposit = active & dr.any(kd > 0)
-        for kind, where in ((Kind.VPL, deposit & ~dynamic), (Kind.VPL_DYNAMIC, deposit & dynamic)):
+        places = ((Kind.VPL, deposit & ~dynamic), (Kind.VPL_DYNAMIC, deposit & dynamic)) \
+            if dynamic_shapes else ((Kind.VPL, deposit),)
+        for kind, where in places:
             idx = dr.compress(where)
             if dr.width(idx):
                 pos, axis, inten = found[kind]
@@ -149,7 +151,7 @@ def trace_paths(scene, ray, phi, sampler, max_depth: int, dynamic_shapes=(),
 
 def _lights(kind, pos, axis, inten) -> PointLights:
     if not pos:
-        return PointLights.from_numpy(kind, np.zeros((0, 3)), np.zeros((0, 3)))
+        return PointLights.empty(kind)
     host = lambda parts: np.concatenate([np.array(p, np.float32).reshape(3, -1).T for p in parts])
     return PointLights.from_numpy(kind, host(pos), host(inten), host(axis))
 
