@@ -1,8 +1,12 @@
-"""Command line: ``lightcuts render SCENE.xml -o out.exr [--spp N] [-D key=value ...]``.
+"""Command line: ``lightcuts render SCENE.xml -o out.exr [--spp N] [-D key=value ...]
+[--integrator lightcuts|linear|ward [-P key=value ...]] [--sensor K]``.
 
-Renders with the scene's own integrator (the shipped scenes default to ``lightcuts``), writes
-the image (EXR with every film channel; a PNG preview with ``--png`` or a ``.png`` output) and
-prints a one-line summary.
+Renders with the scene's own integrator (the shipped scenes default to ``lightcuts``) or,
+with ``--integrator``, with a many-light integrator built from the ``-P`` parameters in its
+place — the scene file is not touched, so a downloaded scene with ``<integrator
+type="path">`` renders as it is, with its own sensor, film and sampler. Writes the image (EXR
+with every film channel; a PNG preview with ``--png`` or a ``.png`` output) and prints a
+one-line summary.
 """
 from __future__ import annotations
 
@@ -12,14 +16,58 @@ import sys
 import time
 
 
-def _parse_defines(items: list[str]) -> dict[str, str]:
+#: the plugins ``--integrator`` can put in place of the scene's own integrator
+INTEGRATORS = ("lightcuts", "linear", "ward")
+
+
+def _parse_pairs(items: list[str], flag: str) -> dict[str, str]:
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise SystemExit(f"lightcuts: -D expects key=value, got {item!r}")
+            raise ValueError(f"{flag} expects key=value, got {item!r}")
         out[key] = value
     return out
+
+
+def _parse_defines(items: list[str]) -> dict[str, str]:
+    return _parse_pairs(items, "-D")
+
+
+def typed_value(text: str) -> bool | int | float | str:
+    """A ``-P`` value as the plugins' Params read it: true/false, an integer, a number, else
+    the text (``lightcuts.params``: an integer is accepted where a number is expected)."""
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_params(items: list[str]) -> dict[str, bool | int | float | str]:
+    return {k: typed_value(v) for k, v in _parse_pairs(items, "-P").items()}
+
+
+def build_integrator(name: str, params: dict):
+    """The ``name`` plugin with ``params``; the plugin's own ValueError (naming the
+    parameter, its value and the allowed range) for a value it refuses."""
+    import lightcuts
+
+    if name not in INTEGRATORS:
+        raise ValueError(f"--integrator {name!r} is not one of {', '.join(INTEGRATORS)}")
+    return lightcuts.load_dict({"type": name, **params})
+
+
+def sensor_index(scene, index: int) -> int:
+    """``index`` checked against the scene's sensors."""
+    count = len(scene.sensors())
+    if not 0 <= index < count:
+        raise ValueError(f"--sensor {index} is out of range: the scene has {count} "
+                         f"sensor{'s' if count != 1 else ''} (0..{count - 1})")
+    return index
 
 
 def _positive_threshold(text: str) -> float:
@@ -64,11 +112,10 @@ def write_outputs(film, out: str, png: bool, mlaa_threshold: float | None = None
     return written
 
 
-def summary(scene, seconds: float) -> str:
-    film = scene.sensors()[0].film()
-    size = film.crop_size()
+def summary(sensor, integrator, seconds: float) -> str:
+    size = sensor.film().crop_size()
     parts = [f"{size[0]}x{size[1]}"]
-    stats = getattr(scene.integrator(), "stats", None) or {}
+    stats = getattr(integrator, "stats", None) or {}
     if "lights" in stats:
         parts.append("lights " + ", ".join(f"{k} {v}" for k, v in stats["lights"].items()))
         parts.append(f"shadow rays {stats['shadow_rays']:,} ({stats['mean_shadow_rays']:.1f}/sample)")
@@ -83,30 +130,52 @@ def summary(scene, seconds: float) -> str:
 def cmd_render(args) -> int:
     import lightcuts
 
+    params = parse_params(args.param)
+    if params and not args.integrator:
+        raise ValueError("-P sets the parameters of --integrator's plugin; without "
+                         "--integrator the scene's own integrator is used as written")
     scene = lightcuts.load_file(args.scene, **_parse_defines(args.define))
+    sensor = scene.sensors()[sensor_index(scene, args.sensor)]
+    integrator = (build_integrator(args.integrator, params) if args.integrator
+                  else scene.integrator())
     if args.stats:
-        if not hasattr(scene.integrator(), "collect_stats"):
+        if not hasattr(integrator, "collect_stats"):
             raise ValueError("--stats needs a lightcuts integrator (linear, lightcuts, ...)")
-        scene.integrator().collect_stats = True
+        integrator.collect_stats = True
     t = time.perf_counter()
-    lightcuts.render(scene, spp=args.spp or 0, seed=args.seed)
+    lightcuts.render(scene, integrator=integrator, sensor=sensor, spp=args.spp or 0,
+                     seed=args.seed)
     seconds = time.perf_counter() - t
     from .mlaa import DEFAULT_THRESHOLD
 
     mlaa_threshold = args.mlaa_threshold or (DEFAULT_THRESHOLD if args.mlaa else None)
-    written = write_outputs(scene.sensors()[0].film(), args.output, args.png, mlaa_threshold)
+    written = write_outputs(sensor.film(), args.output, args.png, mlaa_threshold)
     mlaa_note = f", MLAA threshold {mlaa_threshold}" if mlaa_threshold else ""
-    print(f"{', '.join(written)}: {summary(scene, seconds)}{mlaa_note}")
+    print(f"{', '.join(written)}: {summary(sensor, integrator, seconds)}{mlaa_note}")
     return 0
 
 
 def cmd_compare(args) -> int:
     from . import compare
 
-    print(compare.header())
+    integrators = tuple(v for v in args.integrator.split(",") if v)
+    unknown = [v for v in integrators if v not in compare.MANY_LIGHT]
+    if unknown or not integrators:
+        raise ValueError(f"--integrator {args.integrator!r}: expected a comma-separated "
+                         f"subset of {','.join(compare.MANY_LIGHT)}")
+    params = parse_params(args.param)
+    started = []
+
+    def log(line):  # the table's header once the options have passed compare's checks
+        if not started:
+            print(compare.header())
+            started.append(True)
+        print(line)
+
     compare.compare(args.scene, args.out, _parse_defines(args.define), vpls=args.vpls,
                     lights=args.lights, ref_spp=args.ref_spp, repeats=args.repeats,
-                    spp=args.spp, lc_lights=[int(v) for v in args.lc_lights.split(",") if v])
+                    spp=args.spp, lc_lights=[int(v) for v in args.lc_lights.split(",") if v],
+                    sensor=args.sensor, integrators=integrators, params=params, log=log)
     print(f"written: {args.out}/results.csv, results.json, error_vs_time.png")
     return 0
 
@@ -128,6 +197,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="MLAA edge contrast on x/(1+x) values (implies --mlaa; default 0.1)")
     r.add_argument("-D", dest="define", action="append", default=[], metavar="KEY=VALUE",
                    help="scene parameter override, like mitsuba -D")
+    r.add_argument("--integrator", choices=INTEGRATORS, default=None,
+                   help="render with this plugin instead of the scene's own integrator")
+    r.add_argument("-P", dest="param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a parameter of --integrator's plugin (true/false, number or text)")
+    r.add_argument("--sensor", type=int, default=0, metavar="K",
+                   help="render the scene's K-th sensor (default 0)")
     r.set_defaults(func=cmd_render)
     c = sub.add_parser("compare", help="error against run time: path, linear, ward, lightcuts")
     c.add_argument("scene")
@@ -140,6 +215,12 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--lc-lights", default="", metavar="N,N,...",
                    help="also lightcuts at 2%% with these light counts")
     c.add_argument("-D", dest="define", action="append", default=[], metavar="KEY=VALUE")
+    c.add_argument("--integrator", default="linear,ward,lightcuts", metavar="NAME,...",
+                   help="which of linear, ward, lightcuts run besides path (default: all)")
+    c.add_argument("-P", dest="param", action="append", default=[],
+                   metavar="[PLUGIN.]KEY=VALUE",
+                   help="a parameter of every compared plugin (prefixed: of PLUGIN's only)")
+    c.add_argument("--sensor", type=int, default=0, metavar="K", help="the scene's K-th sensor")
     c.set_defaults(func=cmd_compare)
     # commands of layers built on the engine (e.g. `animate`), which the engine never imports
     from importlib.metadata import entry_points

@@ -13,6 +13,11 @@ size and relative error).
 The reference (Mitsuba ``path``; ``max_depth`` 2 for direct light, ``vpl_max_depth + 2`` with
 VPLs so that both integrate paths of the same length) is cached as an EXR beside the outputs,
 with its spp, seconds and the Mitsuba version in a JSON sidecar, and reused when those match.
+
+The scene's own integrator is never used. ``params`` (the CLI's ``-P key=value``) are added
+to every many-light configuration, ``plugin.key`` to that plugin's only; ``integrators``
+(``--integrator``) picks which of ``linear``, ``ward``, ``lightcuts`` run besides ``path``;
+``sensor`` (``--sensor``) which of the scene's sensors renders.
 """
 from __future__ import annotations
 
@@ -36,6 +41,12 @@ LC_THRESHOLDS = (0.005, 0.01, 0.02, 0.04, 0.08)
 #: extra sample counts for lightcuts at 2%: many-light methods have an error floor set by
 #: pixel sampling (edges, visible emitters), which more camera samples lower
 LC_SPP = (16,)
+MANY_LIGHT = ("linear", "ward", "lightcuts")
+#: parameters the sweep sets itself, and the option that sets them instead
+SWEPT = {"threshold": "the sweep's thresholds", "area_samples": "--lights",
+         "env_samples": "--lights", "vpls": "--vpls",
+         "vpl_max_depth": "compare()'s vpl_max_depth, which the reference's depth follows",
+         "stats": "always on"}
 
 
 @dataclasses.dataclass
@@ -69,29 +80,38 @@ def mean_rel_error(img, ref):
 def flip_error(img, ref):
     import flip_evaluator as flip
 
-    _, mean, _ = flip.evaluate(np.ascontiguousarray(ref[..., :3], np.float32),
-                               np.ascontiguousarray(img[..., :3], np.float32), "HDR",
+    peak = float(luminance(ref).max())
+    if not peak > 0:
+        raise ValueError("FLIP needs a reference with some light in it; it is black")
+    # HDR-FLIP brackets its exposures from the reference and aborts the process (a C++
+    # terminate) when tiny values collapse the bracket (measured: a uniform 1e-10 image);
+    # one factor on both images only moves the bracket.
+    scale = 1.0 if peak >= 1e-3 else 1.0 / peak
+    _, mean, _ = flip.evaluate(np.ascontiguousarray(ref[..., :3] * scale, np.float32),
+                               np.ascontiguousarray(img[..., :3] * scale, np.float32), "HDR",
                                applyMagma=False)
     return float(mean)
 
 
-def _timed_renders(scene, integrator: dict, spp: int, repeats: int):
+def _timed_renders(scene, integrator: dict, spp: int, repeats: int, sensor: int = 0):
     times, img, integ = [], None, None
     for _ in range(repeats + 1):
         integ = load_dict(integrator)
         t = time.perf_counter()
-        img = np.array(render(scene, integrator=integ, spp=spp))
+        img = np.array(render(scene, integrator=integ, sensor=sensor, spp=spp))
         times.append(time.perf_counter() - t)
     warm = statistics.median(times[1:])
     return img, integ, warm, max(times[0] - warm, 0.0)
 
 
 def reference(scene_path: str, scene, defines: dict, out: pathlib.Path, spp: int,
-              max_depth: int):
+              max_depth: int, sensor: int = 0):
     """The cached path-traced reference (see module doc)."""
-    key = json.dumps({"scene": os.path.abspath(scene_path), "defines": defines,
-                      "max_depth": max_depth, "mtime": os.path.getmtime(scene_path)},
-                     sort_keys=True)
+    identity = {"scene": os.path.abspath(scene_path), "defines": defines,
+                "max_depth": max_depth, "mtime": os.path.getmtime(scene_path)}
+    if sensor:  # sensor 0 keeps the key (and the cache) references had before --sensor
+        identity["sensor"] = sensor
+    key = json.dumps(identity, sort_keys=True)
     name = "reference_" + hashlib.sha1(key.encode()).hexdigest()[:10]
     exr, meta_path = out / f"{name}.exr", out / f"{name}.json"
     if exr.exists() and meta_path.exists():
@@ -100,56 +120,92 @@ def reference(scene_path: str, scene, defines: dict, out: pathlib.Path, spp: int
             return np.array(mi.Bitmap(str(exr)), np.float32), meta
     integ = load_dict({"type": "path", "max_depth": max_depth})
     t = time.perf_counter()
-    img = np.array(render(scene, integrator=integ, spp=spp, seed=12345), np.float32)
+    img = np.array(render(scene, integrator=integ, sensor=sensor, spp=spp, seed=12345),
+                   np.float32)
     meta = {"spp": spp, "seconds": time.perf_counter() - t, "mitsuba": mi.__version__,
-            "max_depth": max_depth, "scene": os.path.abspath(scene_path), "defines": defines}
+            "max_depth": max_depth, "scene": os.path.abspath(scene_path), "defines": defines,
+            "sensor": sensor}
     mi.Bitmap(np.ascontiguousarray(img[..., :3])).write(str(exr))
     meta_path.write_text(json.dumps(meta, indent=2))
     return img[..., :3], meta
 
 
+def plugin_params(params: dict, integrators) -> dict[str, dict]:
+    """``params`` split per plugin: a bare key goes to every plugin in ``integrators``,
+    ``plugin.key`` to that one; a key the sweep sets itself is refused (see SWEPT)."""
+    out = {kind: {} for kind in integrators}
+    for name, value in params.items():
+        kind, _, key = name.rpartition(".")
+        if kind and kind not in MANY_LIGHT:
+            raise ValueError(f"-P {name}: {kind!r} is not one of {', '.join(MANY_LIGHT)}")
+        if kind and kind not in integrators:
+            raise ValueError(f"-P {name}: {kind} is not compared (integrators: "
+                             f"{', '.join(integrators)})")
+        if key in SWEPT:
+            raise ValueError(f"-P {name}: compare sets '{key}' itself ({SWEPT[key]})")
+        for k in (kind,) if kind else integrators:
+            out[k][key] = value
+    return out
+
+
 def configurations(vpls: int, lights: int, vpl_max_depth: int, path_depth: int,
                    path_spp=PATH_SPP, ward_thresholds=WARD_THRESHOLDS,
-                   lc_thresholds=LC_THRESHOLDS, lc_spp=LC_SPP, lc_lights=()):
-    common = {"area_samples": lights, "env_samples": lights}
+                   lc_thresholds=LC_THRESHOLDS, lc_spp=LC_SPP, lc_lights=(),
+                   integrators=MANY_LIGHT, params=None):
+    common = {"area_samples": lights, "env_samples": lights, "stats": True}
     if vpls:
         common.update(vpls=vpls, vpl_max_depth=vpl_max_depth)
+    extra = plugin_params(params or {}, integrators)
+
+    def plugin(kind, **swept):
+        return {"type": kind, **swept, **common, **extra[kind]}
+
     yield "path", f"spp={path_spp[0]}", {"type": "path", "max_depth": path_depth}, path_spp
-    yield "linear", "", {"type": "linear", "stats": True, **common}, None
-    for t in ward_thresholds:
-        yield "ward", f"threshold={t}", {"type": "ward", "threshold": t, "stats": True,
-                                         **common}, None
+    if "linear" in integrators:
+        yield "linear", "", plugin("linear"), None
+    if "ward" in integrators:
+        for t in ward_thresholds:
+            yield "ward", f"threshold={t}", plugin("ward", threshold=t), None
+    if "lightcuts" not in integrators:
+        return
     for t in lc_thresholds:
-        yield "lightcuts", f"threshold={t}", {"type": "lightcuts", "threshold": t,
-                                              "stats": True, **common}, None
+        yield "lightcuts", f"threshold={t}", plugin("lightcuts", threshold=t), None
     if lc_spp:
-        yield "lightcuts", "threshold=0.02", {"type": "lightcuts", "threshold": 0.02,
-                                              "stats": True, **common}, lc_spp
+        yield "lightcuts", "threshold=0.02", plugin("lightcuts", threshold=0.02), lc_spp
     for count in lc_lights:  # the discretisation: more point lights, same threshold
         yield "lightcuts", f"threshold=0.02 lights={count}", {
-            "type": "lightcuts", "threshold": 0.02, "stats": True,
-            **{**common, "area_samples": count, "env_samples": count}}, None
+            **plugin("lightcuts", threshold=0.02), "area_samples": count,
+            "env_samples": count}, None
 
 
 def compare(scene_path: str, out: str, defines: dict | None = None, vpls: int = 0,
             lights: int = 16384, vpl_max_depth: int = 5, ref_spp: int = 4096,
-            repeats: int = 3, spp: int = 0, log=print, **sweeps) -> list[Row]:
+            repeats: int = 3, spp: int = 0, log=print, sensor: int = 0,
+            **sweeps) -> list[Row]:
     defines = dict(defines or {})
+    scene = load_file(scene_path, **defines)
+    if not 0 <= sensor < len(scene.sensors()):
+        raise ValueError(f"sensor {sensor} is out of range: the scene has "
+                         f"{len(scene.sensors())} sensor(s)")
+    spp = spp or scene.sensors()[sensor].sampler().sample_count()
+    path_depth = vpl_max_depth + 2 if vpls else 2
+    configs = list(configurations(vpls, lights, vpl_max_depth, path_depth, **sweeps))
+    for _, _, integrator, _ in configs:  # a bad parameter fails before the reference renders
+        load_dict(integrator)
     out_dir = pathlib.Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    scene = load_file(scene_path, **defines)
-    spp = spp or scene.sensors()[0].sampler().sample_count()
-    path_depth = vpl_max_depth + 2 if vpls else 2
-    ref, meta = reference(scene_path, scene, defines, out_dir, ref_spp, path_depth)
+    ref, meta = reference(scene_path, scene, defines, out_dir, ref_spp, path_depth, sensor)
     log(f"reference: path max_depth={path_depth}, {meta['spp']} spp, "
         f"{meta['seconds']:.1f} s (mitsuba {meta['mitsuba']})")
+    if not luminance(ref).max() > 0:
+        raise ValueError(f"the path-traced reference of {scene_path} (sensor {sensor}) is "
+                         "black: no light reaches what the sensor sees, nothing to compare")
     rows, images = [], {}
-    for kind, param, integrator, spp_sweep in configurations(vpls, lights, vpl_max_depth,
-                                                            path_depth, **sweeps):
+    for kind, param, integrator, spp_sweep in configs:
         for s in (spp_sweep or (spp,)):
             swept = f"spp={s}" if kind == "path" else f"{param} spp={s}"
             label = f"{kind} {param if spp_sweep is None else swept}".strip()
-            img, integ, sec, compile_s = _timed_renders(scene, integrator, s, repeats)
+            img, integ, sec, compile_s = _timed_renders(scene, integrator, s, repeats, sensor)
             st = getattr(integ, "stats", {}) or {}
             row = Row(label, kind, param if spp_sweep is None else swept, sec, compile_s,
                       st.get("mean_shadow_rays"), st.get("mean_cut_size"), rel_mse(img, ref),

@@ -15,7 +15,8 @@ Stopping criteria (``criterion``):
 - ``"max"`` — Walter et al.'s per-cluster rule: the largest bound is below ``threshold ×
   L_current`` (then every other cluster is below too).
 - ``"rms"`` (default) — the same, and in addition the root-sum-square of the bounds of the
-  cut's *VPL* clusters is below ``RMS_FACTOR × threshold × L_current``:
+  cut's *VPL* clusters (of all its clusters in scenes with glossy lobes or wide cones, below)
+  is below ``RMS_FACTOR × threshold × L_current``:
   ``sqrt(Σ_C E_C²) ≤ k·t·L``. A pixel's error is the sum of its clusters' errors; they
   partly cancel, so it grows like the square root of their number, and the per-cluster rule
   alone lets it grow with the cut. That matters for VPLs (indirect light). Measured on the
@@ -28,7 +29,20 @@ Stopping criteria (``criterion``):
   percentile is below 1.8 × t at thresholds 1–6%. Clamping is not the cause (without it
   only 2–4% more of the pixels are within 2 × t). Direct-light clusters are left to the
   per-cluster rule, which already holds there: without VPLs both criteria are the same rule,
-  at the same cost.
+  at the same cost — except where a cluster's actual error can be most of its bound: glossy
+  lobes (a cluster straddling the highlight) and lights facing more than 90° apart in one
+  cluster (sphere emitters, whose samples behind the terminator give 0). There the rule
+  applies to every cluster of the cut (:func:`_rms_kinds`). Measured on
+  scenes/glossy_plates.xml (roughplastic α 0.005–0.1, five sphere lights, 64², 1 spp) under
+  the per-cluster rule at 2%: 77% (random) and 82% (brightest) of the lit pixels within
+  2 × t, mean error 2.5% / 2.4%; a failing pixel's final cut holds ~140 clusters whose
+  estimates are each 0.5–0.7% of L too high (twice their true value). With the rule on all
+  clusters: 99.9% / 99.8%, mean 0.5% / 0.4%, for 2–3× the shadow rays on that scene only
+  (the shipped diffuse scenes with planar lights are unchanged, bit for bit). The rule also
+  covers an environment map's directional clusters: on a diffuse ground under the sky (48²,
+  16,384 directions) the per-cluster rule leaves 98.8–99.1% of the lit pixels within 2 × t
+  (mean bias +0.2 to +0.5%: cuts stop on an upward fluctuation of the estimate); with the
+  rule 99.96–100%, for 2.3–2.8× the shadow rays (55 → 155 per pixel on scenes/envmap.xml).
 
 Kernels are specialised at trace time: only the light kinds of the scene's forest and the
 glossy lobes of its materials are traced into them.
@@ -137,8 +151,10 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
     f = refiner.forest
     vpl_kinds = [k for k in f.kinds if k.is_vpl]
     clamp_vpls = clamp > 0 and bool(vpl_kinds)
-    rms = criterion == "rms" and bool(vpl_kinds)
+    rms_kinds = _rms_kinds(f, refiner.mat, vpl_kinds)
+    rms = criterion == "rms" and bool(rms_kinds)
     is_vpl = functools.partial(_is_vpl, f, vpl_kinds)
+    in_rms = functools.partial(_is_vpl, f, rms_kinds)
 
     def entry(node, b, c, inten, m, spike):
         """(key, whether to keep the node in the heap, updated largest leaf-VPL luminance)."""
@@ -173,7 +189,7 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         L += inten * c
         rays += dr.select(trace, 1, 0)
         b, keep, spike = entry(node, refiner.bound(node, active), c, inten, active, spike)
-        if rms and kind.is_vpl:
+        if rms and kind in rms_kinds:
             squares = _VplSquares.add(squares, b, 1, keep)
         heap = heap.sift_up((b, node, c), count, keep)
         count = dr.select(keep, count + 1, count)
@@ -219,10 +235,10 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
                                        spike)
         if rms:
             # Both children belong to the parent's tree, hence to its kind.
-            vpl = go & is_vpl(node, go)
-            squares = _VplSquares.add(squares, popped, -1, vpl)
-            squares = _VplSquares.add(squares, b_shared, 1, vpl & push_s)
-            squares = _VplSquares.add(squares, b_other, 1, vpl & push_o)
+            m = go & in_rms(node, go)
+            squares = _VplSquares.add(squares, popped, -1, m)
+            squares = _VplSquares.add(squares, b_shared, 1, m & push_s)
+            squares = _VplSquares.add(squares, b_other, 1, m & push_o)
         # Pop the root and insert the children: the first child to insert takes the root's
         # place (one sift-down); a second one is pushed (one sift-up); with none, the last
         # entry takes the root's place.
@@ -237,7 +253,7 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         count[both] = count + 1
         cut[go] = cut + 1
         if rms:
-            squares, h = _VplSquares.resum(squares, h, count, is_vpl, go)
+            squares, h = _VplSquares.resum(squares, h, count, in_rms, go)
         return (*h.locals(), count, cut, L, rays, spike, squares,
                 should_refine(h.key, count, cut, L, spike, squares))
 
@@ -251,8 +267,20 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
     return CutResult(dr.maximum(L, 0.0), cut, rays)
 
 
+def _rms_kinds(f: LightForest, mat: MaterialBound, vpl_kinds):
+    """The light kinds whose clusters the ``"rms"`` rule sums: the VPLs, or every kind where
+    a cluster's error can be most of its bound (glossy lobes, wide cones; see the module doc).
+    Decided at trace time for the whole scene: the shipped diffuse scenes keep their kernels."""
+    if f.wide_cones or mat.has_glossy:
+        return list(f.kinds)
+    # An environment map's hundreds of directional clusters add up like VPLs (module doc).
+    return vpl_kinds + [k for k in f.kinds if k == Kind.DIRECTIONAL and
+                        f.trees[k].n_lights > 1]
+
+
 def _is_vpl(f: LightForest, vpl_kinds, node, m):
-    """Whether each lane's node belongs to a VPL tree (no gather when the kinds decide)."""
+    """Whether each lane's node belongs to one of ``vpl_kinds``' trees (no gather when the
+    kinds decide)."""
     if len(vpl_kinds) == len(f.kinds):
         return mi.Bool(True)
     kind = dr.gather(mi.UInt32, f.kind, node, m)

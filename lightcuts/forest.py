@@ -82,6 +82,11 @@ class LightForest:
         self.axis = vec3(mi.Vector3f, cat["axis"])
         self.cone_cos = floats(cat["cos"])
         self.has_spot = Kind.SPOT in lights.groups
+        #: some cluster of emitter samples faces directions more than 90° apart (sphere
+        #: emitters): its M·G·V ranges from 0 (facing away) to its bound (VPLs, always wide,
+        #: have their own rule)
+        self.wide_cones = any(t.cone_cos is not None and bool((t.cone_cos < 0).any())
+                              for k, t in self.trees.items() if not k.is_vpl)
         self.beam = floats(cat["beam"])
         self.cutoff = floats(cat["cutoff"])
         dr.eval(self.kind, self.rep, self.shared, self.other, self.intensity, self.bmin,

@@ -1,26 +1,39 @@
 """Material bounds M^bound over a cluster's directions (system.md §2 "Material bound").
 
-At a shading point every supported BSDF is bounded by two lobes, each conservative:
+At a shading point a supported BSDF's ``f·cosθo`` is bounded by a sum of *lobes*, each
+conservative over a box of light directions (vectors from the shading point):
 
-- a *diffuse* lobe ``f·cosθo ≤ K_d(x) · cos θo``. ``K_d(x)`` is measured through Mitsuba
-  itself: the BSDF evaluated with only its diffuse components enabled, at ``wo = n`` (so
-  textures are honoured and no reflectance formula is duplicated here). For ``diffuse`` and
-  ``phong`` this is exactly ρ/π; for ``roughplastic`` the diffuse term is
-  ``ρ/π · t(θi) · t(θo) · const`` with the rough-interface transmittance ``t`` largest at normal
-  incidence, so the value at ``wo = n`` bounds every other ``wo``.
-- an optional *glossy* lobe, bounded with the cosine-to-a-box machinery of
-  :mod:`lightcuts.bounds` around the mirror direction r:
-  * Phong: ``k_s (e+2)/2π · cos^e α · cos θo``, with cos α bounded over the box;
-  * microfacet (``roughconductor``, ``roughplastic``; GGX and Beckmann):
-    ``f·cosθo = F·D·G / (4 cos θi) ≤ k_s · D(θh_min) / (4 cos θi)`` using F ≤ 1, G ≤ 1 and
-    D decreasing in the half-vector angle θh, which is at least half the angle between the
-    light direction and r. Anisotropic roughness uses the narrower width in D's shape and
-    the true ``α_u α_v`` in its normalisation, which bounds the anisotropic D.
+- the *measured diffuse* term ``K_d(x) · cos⁺θo``. ``K_d(x)`` is measured through Mitsuba
+  itself: the BSDF evaluated with only its diffuse components enabled at ``wo = n`` (so
+  textures, blend weights and masks are honoured and no reflectance formula is duplicated
+  here). For ``diffuse`` and ``phong`` this is exactly ρ/π; for ``plastic`` and
+  ``roughplastic`` the diffuse base is ``ρ/π · t(θi) · t(θo) · const`` with the interface
+  transmittance ``t`` largest at normal incidence, so the value at ``wo = n`` bounds every
+  other ``wo``.
+- constant lobes (:class:`Lobe`, RGB weight ``ks``, the largest over a texture's texels):
+  * ``DIFFUSE``: ``ks · cos⁺θo``; ``UNIFORM``: ``ks`` where some direction is in front;
+  * ``PHONG``: ``ks (e+2)/2π · cos^e α · cos θo``, with cos α bounded over the box;
+  * microfacet reflection (``GGX``, ``BECKMANN``, ``GTR1``):
+    ``F·D·G / (4 cos θi) ≤ ks · D(θh_min) / (4 cos θi)`` using F ≤ 1, G ≤ 1 and D decreasing
+    in the half-vector angle θh, which is at least half the angle between the light direction
+    and the mirror direction r.
+  * microfacet transmission (rough dielectrics, principled's ``spec_trans``): Mitsuba's
+    ``(1−F)·D·G·|wi·m||wo·m| / (cos θi (wi·m + η wo·m)²)`` (Radiance mode) is at most
+    ``ks · D(m) / (cos θi · |wi + η wo|²)``. The half vector ``m ∝ wi·|d| + η·d`` of every
+    light vector d in the box lies in the box ``wi·[|d|min, |d|max] + η·box``, which bounds
+    θm (:func:`box_cos_bound`) and ``|wi + η wo| ≥ max(|v|min / |d|max, |1 − η|)``.
+  Roughness ranges (textured roughness): an isotropic D is largest over α ∈ [lo, hi] at
+  ``α = clip(tan θh, lo, hi)`` (GGX and Beckmann alike); an anisotropic one is bounded with
+  the normalisation ``1/(π αu_lo αv_lo)`` and the widest shape ``max(αu_hi, αv_hi)``.
 
-``twosided`` flips the frame for back faces; ``blendbsdf`` weights its children (the largest
-weight of a texture). Delta BSDFs are followed by the specular chain before refinement. Any
-other BSDF — or a combination this model cannot bound (two different glossy lobes, textured
-roughness) — is refused by name when the light set is prepared, never silently mis-bounded.
+The frame is the BSDF's own: ``bumpmap`` and ``normalmap`` perturb the shading normal, and the
+bound is taken about the perturbed normal (computed here as those plugins compute it). A BSDF
+lit from behind (``twosided``, dielectrics, masks: the ``BackSide`` flag) is bounded about the
+normal flipped to the viewer's side, with the relative IOR inverted. ``blendbsdf`` weights its
+children (the extremes of a texture weight), ``mask`` scales by the largest opacity. Delta
+components (``plastic``'s coat, mirrors, glass, a mask's pass-through) are not shaded here:
+the camera path follows them (:mod:`lightcuts.render`). Any other BSDF is refused by name when
+the light set is prepared, never silently mis-bounded.
 """
 from __future__ import annotations
 
@@ -33,201 +46,382 @@ import mitsuba as mi
 import numpy as np
 
 from .arrays import floats, uints, vec3
-from .bounds import box_cos_bound
+from .bounds import box_cos_bound, dist2_to_box
 
-NONE, PHONG, GGX, BECKMANN = 0, 1, 2, 3
+DIFFUSE, UNIFORM, PHONG, GGX, BECKMANN, GTR1 = range(6)
+MICROFACET = {GGX, BECKMANN, GTR1}
+_NAMES = {"diffuse": DIFFUSE, "uniform": UNIFORM, "phong": PHONG, "ggx": GGX,
+          "beckmann": BECKMANN, "gtr1": GTR1}
 
-#: BSDF classes that end the specular chain's job (delta only); never shaded by lightcuts.
+#: BSDF classes with only delta components: the camera path goes through them.
 DELTA_CLASSES = {"SmoothConductor", "SmoothDielectric", "ThinDielectric"}
-SUPPORTED = {"SmoothDiffuse", "RoughPlastic", "RoughConductor", "PhongBSDF", "BlendBSDF",
-             "TwoSidedBRDF"} | DELTA_CLASSES
+#: what :func:`describe` bounds, for the refusal message
+SUPPORTED_NAMES = ("diffuse, plastic, roughplastic, conductor, roughconductor, dielectric, "
+                   "thindielectric, roughdielectric, phong, principled, blendbsdf, twosided, "
+                   "mask, bumpmap, normalmap")
 
 
 @dataclasses.dataclass
 class Lobe:
-    kind: int = NONE
-    alpha_u: float = 1.0  # or the Phong exponent
-    alpha_v: float = 1.0
-    ks: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    """One constant term of a BSDF's bound (see the module docstring for each kind)."""
+
+    kind: int
+    ks: np.ndarray
+    alpha_u: tuple[float, float] = (1.0, 1.0)  # roughness range; Phong: the exponent
+    alpha_v: tuple[float, float] = (1.0, 1.0)
+    transmit: bool = False
+    eta: float = 1.0  # relative IOR (inside / outside) of a transmission lobe or a coat
+    #: a dielectric reflection: F(wi·h, eta) is bounded over the box instead of F ≤ 1
+    fresnel: bool = False
+    #: seen from behind, the surface is the other side of the interface (eta inverted); not
+    #: inside a twosided, whose back side is the front side mirrored
+    flip_eta: bool = True
+
+    def key(self):
+        return (self.kind, self.alpha_u, self.alpha_v, self.transmit, self.eta, self.fresnel,
+                self.flip_eta)
+
+
+@dataclasses.dataclass
+class Perturbation:
+    """A ``bumpmap`` / ``normalmap`` inside a BSDF: how its shading normal is computed."""
+
+    kind: str  # "bump" or "normal"
+    texture: object
+    scale: float = 1.0
+    #: inside a ``twosided``: :meth:`normal` returns the back side's normal too (the
+    #: perturbed normal mirrored through the unperturbed tangent plane)
+    mirrored: bool = False
+
+    def normal(self, si, active) -> mi.Vector3f:
+        """The perturbed shading normal (world), as the plugin computes it (Mitsuba 3.9:
+        ``flip_invalid_normals`` mirrors a normal that faces away from ``wi`` through the
+        unperturbed normal; the shadow-terminator factor ≤ 1 is left out of the bound)."""
+        if self.kind == "normal":
+            local = mi.Vector3f(self.texture.eval_3(si, active)) * 2.0 - 1.0
+        else:
+            grad = self.texture.eval_1_grad(si, active) * self.scale
+            n = si.sh_frame.n
+            du = dr.fma(n, grad.x - dr.dot(n, si.dp_du), si.dp_du)
+            dv = dr.fma(n, grad.y - dr.dot(n, si.dp_dv), si.dp_dv)
+            p = dr.normalize(dr.cross(du, dv))
+            local = si.to_local(dr.select(dr.dot(si.n, p) < 0, -p, p))
+        # Inside a twosided, the back side sees wi (and the normal) mirrored in local z.
+        back = self.mirrored & (mi.Frame3f.cos_theta(si.wi) < 0)
+        wi = dr.select(back, mi.Vector3f(si.wi.x, si.wi.y, -si.wi.z), si.wi)
+        flip = mi.Frame3f.cos_theta(wi) * dr.dot(wi, local) <= 0
+        local = dr.select(flip, mi.Vector3f(-local.x, -local.y, local.z), local)
+        local = dr.select(back, mi.Vector3f(local.x, local.y, -local.z), local)
+        return si.to_world(dr.normalize(local))
 
 
 @dataclasses.dataclass
 class BsdfInfo:
     name: str
-    twosided: bool = False
-    glossy: Lobe = dataclasses.field(default_factory=Lobe)
+    lobes: list = dataclasses.field(default_factory=list)
+    measured: bool = False  # has diffuse components whose K_d is measured through Mitsuba
+    perturbation: Perturbation | None = None
 
 
-def _parse(text: str) -> dict:
-    """A BSDF's to_string() as a tree of {"name", "attrs", "children"} (class names, nesting
-    and scalar attributes such as the microfacet distribution, which traverse() omits)."""
-    root = {"name": "", "attrs": {}, "children": []}
-    stack = [root]
-    for line in text.splitlines():
-        line = line.strip().rstrip(",")
-        opened = re.match(r"^(?:[\w\[\]]+\s*=\s*)?([A-Za-z_]\w*)\[$", line)
-        if opened:
-            node = {"name": opened.group(1), "attrs": {}, "children": []}
-            stack[-1]["children"].append(node)
-            stack.append(node)
-        elif line.startswith("]"):
-            if len(stack) > 1:
-                stack.pop()
-        else:
-            kv = re.match(r"^(\w+)\s*=\s*(.*)$", line)
-            if kv:
-                stack[-1]["attrs"][kv.group(1)] = kv.group(2)
-    return root["children"][0] if root["children"] else {"name": "", "attrs": {}, "children": []}
+class _Children(mi.TraversalCallback):
+    def __init__(self):
+        super().__init__()
+        self.objects = {}
+
+    def put(self, name, value, *args):
+        if isinstance(value, mi.Object):
+            self.objects[name] = value
 
 
-def _value(params, key: str, reduce=np.max):
-    """A constant parameter, or ``reduce`` over a texture's texels; None when absent."""
-    for k in (key + ".value", key):
-        if k in params:
-            return np.array(params[k], np.float64).reshape(-1) * np.ones(3)
-    if key + ".data" in params:
-        return reduce(np.array(params[key + ".data"], np.float64).reshape(-1, 3), axis=0)
-    return None
+def _children(obj) -> dict:
+    cb = _Children()
+    obj.traverse(cb)
+    return cb.objects
 
 
-def _ensure_uniform(params, key: str, what: str):
-    if key + ".data" in params:
-        raise ValueError(f"BSDF {what}: textured '{key}' is not supported by the lightcuts "
-                         "bounds (the glossy lobe needs a constant roughness)")
+def _texture_range(tex, what: str):
+    """(lo, hi) RGB over every value a texture can return (its texels or constants)."""
+    values = []
+    for key, value in mi.traverse(tex).items():
+        if key.endswith("to_uv"):
+            continue
+        a = np.array(value, np.float64)
+        a = a.reshape(-1, a.shape[-1]) if a.ndim >= 2 else a.reshape(-1, 1)
+        values.append(np.broadcast_to(a[:, :3], (a.shape[0], 3)) if a.shape[1] < 3 else a[:, :3])
+    if not values:
+        raise ValueError(f"{what}: texture {tex.class_name()} has no values lightcuts can "
+                         "bound (use a constant, bitmap or checkerboard)")
+    a = np.concatenate(values)
+    return a.min(0), a.max(0)
+
+
+def _range(obj, key: str, default: float):
+    """(lo, hi) RGB of parameter ``key`` of ``obj`` (a texture or a scalar); the default
+    when the BSDF does not have it."""
+    child = _children(obj).get(key)
+    if isinstance(child, mi.Texture):
+        return _texture_range(child, f"{obj.class_name()}.{key}")
+    params = mi.traverse(obj)
+    if key in params:
+        v = np.array(params[key], np.float64).reshape(-1)[:3] * np.ones(3)
+        return v, v
+    return np.full(3, default), np.full(3, default)
+
+
+def _hi(obj, key, default=1.0):
+    return _range(obj, key, default)[1]
+
+
+def _roughness(obj):
+    """(alpha_u, alpha_v) ranges of a microfacet BSDF."""
+    a = _range(obj, "alpha", -1.0)
+    if a[1][0] >= 0:
+        au = av = a
+    else:
+        au, av = _range(obj, "alpha_u", 0.1), _range(obj, "alpha_v", 0.1)
+    rng = lambda r: (max(float(r[0].min()), 1e-4), max(float(r[1].max()), 1e-4))
+    return rng(au), rng(av)
+
+
+def _distribution(obj) -> int:
+    m = re.search(r"distribution\s*=\s*(\w+)", str(obj))
+    return GGX if m and m.group(1) == "ggx" else BECKMANN
 
 
 def describe(bsdf) -> BsdfInfo:
     """How to bound ``bsdf`` (see module doc); ValueError for what cannot be bounded."""
-    tree = _parse(str(bsdf))
-    tree["name"] = bsdf.class_name()
-    params = mi.traverse(bsdf)
     info = BsdfInfo(bsdf.class_name())
-    info.glossy = _lobe(tree, params, "", np.ones(3), info)
+    _walk(bsdf, np.ones(3), info, False)
+    merged = {}
+    for lobe in info.lobes:
+        if lobe.key() in merged:
+            merged[lobe.key()].ks = np.maximum(merged[lobe.key()].ks, lobe.ks)
+        else:
+            merged[lobe.key()] = dataclasses.replace(lobe, ks=np.array(lobe.ks, np.float64))
+    info.lobes = [l for l in merged.values() if np.any(l.ks > 0)]
     return info
 
 
-def _lobe(node, params, prefix: str, weight: np.ndarray, info: BsdfInfo) -> Lobe:
-    name, children = node["name"], node["children"]
-    if name not in SUPPORTED:
-        raise ValueError(f"BSDF {name} has no lightcuts error bound (supported: diffuse, phong, "
-                         "roughplastic, roughconductor, blendbsdf, twosided, and delta BSDFs "
-                         "followed as specular chains)")
-    if name in ("SmoothDiffuse",) or name in DELTA_CLASSES:
-        return Lobe()
-    if name == "TwoSidedBRDF":
-        info.twosided = True
-        # The same BSDF on both sides is traversed once, as brdf_0.
-        sides = 2 if any(k.startswith(f"{prefix}brdf_1.") for k in params.keys()) else 1
-        lobes = [_lobe(c, params, f"{prefix}brdf_{i}.", weight, info)
-                 for i, c in enumerate(children[:sides])]
-        return _merge(lobes, info)
-    if name == "BlendBSDF":
-        w_hi = _value(params, prefix + "weight", np.max)
-        w_lo = _value(params, prefix + "weight", np.min)
-        w_hi = np.ones(3) if w_hi is None else np.clip(w_hi, 0, 1)
-        w_lo = np.zeros(3) if w_lo is None else np.clip(w_lo, 0, 1)
-        lobes = [_lobe(children[0], params, f"{prefix}bsdf_0.", weight * (1 - w_lo), info),
-                 _lobe(children[1], params, f"{prefix}bsdf_1.", weight * w_hi, info)]
-        return _merge(lobes, info)
-    spec = _value(params, prefix + "specular_reflectance", np.max)
-    spec = np.ones(3) if spec is None else spec
-    if name == "PhongBSDF":
-        _ensure_uniform(params, prefix + "exponent", name)
-        e = float(_value(params, prefix + "exponent")[0])
-        return Lobe(PHONG, e, e, weight * spec)
-    dist = GGX if node["attrs"].get("distribution") == "ggx" else BECKMANN
-    for key in ("alpha", "alpha_u", "alpha_v"):
-        _ensure_uniform(params, prefix + key, name)
-    a = _value(params, prefix + "alpha")
-    au = a if a is not None else _value(params, prefix + "alpha_u")
-    av = a if a is not None else _value(params, prefix + "alpha_v")
-    au = 0.1 if au is None else float(au[0])
-    av = au if av is None else float(av[0])
-    return Lobe(dist, max(au, 1e-4), max(av, 1e-4), weight * spec)
-
-
-def _merge(lobes: list[Lobe], info: BsdfInfo) -> Lobe:
-    glossy = [l for l in lobes if l.kind != NONE]
-    if not glossy:
-        return Lobe()
-    first = glossy[0]
-    for other in glossy[1:]:
-        if (other.kind, other.alpha_u, other.alpha_v) != (first.kind, first.alpha_u, first.alpha_v):
-            raise ValueError(f"BSDF {info.name}: combines two different glossy lobes, which the "
+def _walk(obj, weight, info: BsdfInfo, in_twosided: bool) -> None:
+    name = obj.class_name()
+    kids = _children(obj)
+    if name in DELTA_CLASSES:
+        return
+    if name in ("SmoothDiffuse", "SmoothPlastic"):
+        info.measured = True
+    elif name == "RoughPlastic":
+        info.measured = True
+        info.lobes.append(Lobe(_distribution(obj), weight, *_roughness(obj),
+                               eta=float(_hi(obj, "eta")[0]), fresnel=True,
+                               flip_eta=not in_twosided))
+    elif name == "RoughConductor":
+        info.lobes.append(Lobe(_distribution(obj), weight * _hi(obj, "specular_reflectance"),
+                               *_roughness(obj)))
+    elif name == "RoughDielectric":
+        au, av = _roughness(obj)
+        dist, eta = _distribution(obj), float(_hi(obj, "eta")[0])
+        info.lobes.append(Lobe(dist, weight * _hi(obj, "specular_reflectance"), au, av,
+                               eta=eta, fresnel=True, flip_eta=not in_twosided))
+        info.lobes.append(Lobe(dist, weight * _hi(obj, "specular_transmittance"), au, av,
+                               transmit=True, eta=eta, flip_eta=not in_twosided))
+    elif name == "PhongBSDF":
+        info.measured = True
+        lo, hi = _range(obj, "exponent", 30.0)
+        if lo[0] != hi[0]:
+            raise ValueError(f"BSDF {name}: a textured 'exponent' is not supported by the "
+                             "lightcuts bounds")
+        info.lobes.append(Lobe(PHONG, weight * _hi(obj, "specular_reflectance", 0.2),
+                               (float(hi[0]),) * 2, (float(hi[0]),) * 2))
+    elif name == "Principled":
+        from .principled import principled_lobes
+        for d in principled_lobes(mi.traverse(obj), "", weight):
+            info.lobes.append(Lobe(_NAMES[d["kind"]], np.asarray(d["ks"], np.float64),
+                                   tuple(d["alpha_u"]), tuple(d["alpha_v"]),
+                                   bool(d["transmit"]), float(d["eta"]),
+                                   flip_eta=not in_twosided))
+    elif name == "BlendBSDF":
+        lo, hi = (np.clip(v, 0, 1) for v in _range(obj, "weight", 0.5))
+        _walk(kids["bsdf_0"], weight * (1 - lo), info, in_twosided)
+        _walk(kids["bsdf_1"], weight * hi, info, in_twosided)
+    elif name == "TwoSidedBRDF":
+        sides = [kids["brdf_0"]]
+        if kids["brdf_1"].ptr != kids["brdf_0"].ptr:
+            sides.append(kids["brdf_1"])
+        for side in sides:
+            _walk(side, weight, info, True)
+    elif name == "MaskBSDF":
+        _walk(kids["nested_bsdf"], weight * np.clip(_hi(obj, "opacity", 0.5), 0, 1), info,
+              in_twosided)
+    elif name in ("BumpMap", "NormalMap"):
+        if info.perturbation is not None:
+            raise ValueError(f"BSDF {info.name}: nests two bump/normal maps, which the "
                              "lightcuts bounds do not support")
-        first = Lobe(first.kind, first.alpha_u, first.alpha_v, np.maximum(first.ks, other.ks))
-    return first
+        if name == "BumpMap":
+            info.perturbation = Perturbation("bump", kids["nested_texture"],
+                                             float(mi.traverse(obj)["scale"]), in_twosided)
+        else:
+            info.perturbation = Perturbation("normal", kids["normalmap"], 1.0, in_twosided)
+        _walk(kids["nested_bsdf"], weight, info, in_twosided)
+    else:
+        # A Python plugin's class_name() is the base's: its own class names it better.
+        shown = type(obj).__name__ if name == "BSDF" else name
+        raise ValueError(f"BSDF {shown} has no lightcuts error bound (supported: "
+                         f"{SUPPORTED_NAMES})")
 
 
 def _registry_id(bsdf) -> int:
     return int(dr.reinterpret_array(mi.UInt32, mi.BSDFPtr(bsdf))[0])
 
 
+@dataclasses.dataclass
+class _Slot:
+    """The i-th lobe of every BSDF of a scene, as per-BSDF device arrays."""
+
+    kinds: set  # (kind, transmit, fresnel) present in the scene
+    code: mi.UInt32  # kind + 16·transmit + 32·fresnel; 255: no lobe
+    ks: mi.Color3f
+    au: tuple
+    av: tuple
+    eta: mi.Float
+    flip_eta: mi.Bool
+
+
 class MaterialTable:
     """Per-BSDF bound parameters of a scene, indexed by the BSDF's registry id so that a lane
-    finds its own with one gather."""
+    finds its own with one gather per parameter."""
 
     def __init__(self, scene):
         infos = {}
         for shape in scene.shapes():
             bsdf = shape.bsdf()
-            if bsdf is None:
-                continue
-            if bsdf.class_name() in ("SmoothPlastic", "Plastic"):
-                raise ValueError(f"BSDF {bsdf.class_name()} (smooth plastic) has a delta coat "
-                                 "over a diffuse base that lightcuts cannot split; use "
-                                 "roughplastic")
-            infos[_registry_id(bsdf)] = describe(bsdf)
+            if bsdf is not None:
+                infos[_registry_id(bsdf)] = describe(bsdf)
         size = max(infos, default=0) + 1
-        kind = np.zeros(size, np.uint32)
-        au, av = np.ones(size, np.float32), np.ones(size, np.float32)
-        ks = np.zeros((size, 3), np.float32)
-        twosided = np.zeros(size, bool)
+        self.measured = floats(np.array([float(infos[i].measured) if i in infos else 0.0
+                                         for i in range(size)]))
+        self.perturbations = [i.perturbation for i in infos.values() if i.perturbation]
+        pidx = np.zeros(size, np.uint32)
         for i, info in infos.items():
-            kind[i], au[i], av[i] = info.glossy.kind, info.glossy.alpha_u, info.glossy.alpha_v
-            ks[i], twosided[i] = info.glossy.ks, info.twosided
-        self.kinds = {int(k) for k in kind[list(infos)]} if infos else set()
-        self.kind = uints(kind)
-        self.alpha_u, self.alpha_v = floats(au), floats(av)
-        self.ks = vec3(mi.Color3f, ks)
-        self.twosided = mi.Bool(twosided)
+            if info.perturbation is not None:
+                pidx[i] = 1 + self.perturbations.index(info.perturbation)
+        self.perturbation = uints(pidx)
+        n_slots = max((len(i.lobes) for i in infos.values()), default=0)
+        self.slots = [self._slot(infos, size, s) for s in range(n_slots)]
+
+    @staticmethod
+    def _slot(infos, size: int, s: int) -> _Slot:
+        kind = np.full(size, 255, np.uint32)  # 255: no lobe in this slot
+        ks = np.zeros((size, 3), np.float32)
+        au, av = np.ones((size, 2), np.float32), np.ones((size, 2), np.float32)
+        eta = np.ones(size, np.float32)
+        transmit, fresnel, flip_eta = (np.zeros(size, bool) for _ in range(3))
+        for i, info in infos.items():
+            if s < len(info.lobes):
+                lobe = info.lobes[s]
+                kind[i], ks[i], au[i], av[i] = lobe.kind, lobe.ks, lobe.alpha_u, lobe.alpha_v
+                eta[i], transmit[i], fresnel[i] = lobe.eta, lobe.transmit, lobe.fresnel
+                flip_eta[i] = lobe.flip_eta
+        used = [i for i, info in infos.items() if s < len(info.lobes)]
+        kinds = {(int(kind[i]), bool(transmit[i]), bool(fresnel[i])) for i in used}
+        code = np.where(kind == 255, 255, kind + 16 * transmit + 32 * fresnel)
+        return _Slot(kinds, uints(code.astype(np.uint32)), vec3(mi.Color3f, ks),
+                     (floats(au[:, 0]), floats(au[:, 1])), (floats(av[:, 0]), floats(av[:, 1])),
+                     floats(eta), mi.Bool(flip_eta))
 
     def at(self, si, bsdf, active) -> "MaterialBound":
         """The bound parameters of the BSDF at each lane's shading point."""
-        idx = dr.reinterpret_array(mi.UInt32, bsdf)
-        idx = dr.select(active, idx, 0)
-        cos_i = mi.Frame3f.cos_theta(si.wi)
-        flip = (cos_i < 0) & dr.gather(mi.Bool, self.twosided, idx, active)
-        # A one-sided BSDF seen from behind reflects nothing: a zero bound is exact.
-        lit = active & ((cos_i > 0) | flip)
-        sign = dr.select(flip, -1.0, 1.0)
-        n = si.sh_frame.n * sign
+        idx = dr.select(active, dr.reinterpret_array(mi.UInt32, bsdf), 0)
         wi = si.to_world(si.wi)
-        cos_i = dr.abs(cos_i)
+        n_sh = si.sh_frame.n
+        n = mi.Vector3f(n_sh)
+        if self.perturbations:
+            p = dr.gather(mi.UInt32, self.perturbation, idx, active)
+            for k, pert in enumerate(self.perturbations, 1):
+                m = active & (p == k)
+                n = dr.select(m, pert.normal(si, m), n)
+        cos_n = dr.dot(wi, n)
+        back_lit = mi.has_flag(bsdf.flags(), mi.BSDFFlags.BackSide)
+        # A one-sided BSDF seen from behind reflects nothing: a zero bound is exact.
+        lit = active & ((dr.dot(wi, n_sh) > 0) | (cos_n > 0) | back_lit)
+        flip = back_lit & (cos_n < 0)
+        n = dr.select(flip, -n, n)
         ctx = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.DiffuseReflection)
-        kd = bsdf.eval(ctx, si, mi.Vector3f(0, 0, sign), lit)
-        kind = dr.select(lit, dr.gather(mi.UInt32, self.kind, idx, active), NONE)
+        n_local = si.to_local(n)
+        kd = bsdf.eval(ctx, si, n_local, lit) * dr.gather(mi.Float, self.measured, idx, active)
+        if self.perturbations:
+            kd /= shadow_terminator(n_local, n_local)
+        cos_i = dr.maximum(dr.abs(dr.dot(wi, n)), 1e-4)
+        slots = []
+        for s in self.slots:
+            eta = dr.gather(mi.Float, s.eta, idx, active)
+            inverted = flip & dr.gather(mi.Bool, s.flip_eta, idx, active)
+            slots.append(_LaneSlot(
+                s.kinds, dr.select(lit, dr.gather(mi.UInt32, s.code, idx, active), 255),
+                dr.gather(mi.Color3f, s.ks, idx, active),
+                tuple(dr.gather(mi.Float, a, idx, active) for a in s.au),
+                tuple(dr.gather(mi.Float, a, idx, active) for a in s.av),
+                dr.select(inverted, dr.rcp(eta), eta)))
+        kinds = {k for s in self.slots for k in s.kinds}
+        reflect = any(k in MICROFACET | {PHONG} and not t for k, t, _ in kinds)
         r = 2.0 * dr.dot(n, wi) * n - wi
-        return MaterialBound(
-            n=mi.Frame3f(n), kd=dr.select(lit, kd, 0.0), kind=kind,
-            ks=dr.gather(mi.Color3f, self.ks, idx, active),
-            alpha_u=dr.gather(mi.Float, self.alpha_u, idx, active),
-            alpha_v=dr.gather(mi.Float, self.alpha_v, idx, active),
-            r=mi.Frame3f(r) if self.kinds - {NONE} else None, cos_i=dr.maximum(cos_i, 1e-4),
-            kinds=self.kinds)
+        return MaterialBound(n=mi.Frame3f(n), kd=dr.select(lit, kd, 0.0), wi=wi,
+                             r=mi.Frame3f(r) if reflect else None, cos_i=cos_i, slots=slots,
+                             back=mi.Frame3f(-wi) if any(f for *_, f in kinds) else None)
+
+
+def shadow_terminator(n_local, wo_local):
+    """The bump-terminator factor (Estevez et al. 2019) that Mitsuba's bump and normal maps
+    multiply into their BSDF, at most 1 (1 when unperturbed). K_d measured at wo = n' carries
+    it and is divided by it, so that the measured term bounds every other wo."""
+    tan2 = lambda v: (dr.square(v.x) + dr.square(v.y)) / dr.maximum(dr.square(v.z), 1e-30)
+    a2 = dr.minimum(0.125 * tan2(n_local), 1.0)
+    return 2.0 / (1.0 + dr.sqrt(1.0 + a2 * tan2(wo_local)))
+
+
+@dataclasses.dataclass
+class _LaneSlot:
+    kinds: set  # (kind, transmit, fresnel) present in the scene (trace-time specialisation)
+    code: mi.UInt32  # as _Slot.code
+    ks: mi.Color3f
+    au: tuple
+    av: tuple
+    eta: mi.Float  # relative IOR across the surface as seen from this side
+
+
+def ndf_bound(kind: int, c2, s2, au, av):
+    """Upper bound of the normalised NDF at half vectors with cos²θh ≤ ``c2`` (per lane;
+    ``s2`` = 1 − c2, computed by the caller without cancellation), over the roughness ranges
+    ``au = (lo, hi)``, ``av = (lo, hi)`` (see module doc)."""
+    c2, s2 = dr.clip(c2, 0.0, 1.0), dr.clip(s2, 0.0, 1.0)
+    if kind == GTR1:
+        # 1 + (α² − 1) c² written as s² + α² c²: no cancellation at sharp peaks.
+        a2 = dr.minimum(dr.square(au[0]), 0.9999)
+        return (a2 - 1.0) / (math.pi * dr.log(a2) * (s2 + a2 * c2))
+    iso = (au[0] == av[0]) & (au[1] == av[1])
+    t2 = s2 / dr.maximum(c2, 1e-30)
+    a2 = dr.clip(t2, dr.square(au[0]), dr.square(au[1]))
+    norm2 = dr.select(iso, a2, au[0] * av[0])
+    width2 = dr.select(iso, a2, dr.square(dr.maximum(au[1], av[1])))
+    if kind == GGX:
+        return dr.rcp(math.pi * norm2 * dr.square(s2 / width2 + c2))
+    beck = dr.exp(-t2 / width2) / (math.pi * norm2 * dr.maximum(c2 * c2, 1e-24))
+    return dr.select(c2 > 0, beck, 0.0)
 
 
 @dataclasses.dataclass
 class MaterialBound:
-    n: mi.Frame3f  # around the (side-corrected) shading normal, built once per lane
+    n: mi.Frame3f  # around the BSDF's (perturbed, side-corrected) shading normal
     kd: mi.Color3f
-    kind: mi.UInt32
-    ks: mi.Color3f
-    alpha_u: mi.Float
-    alpha_v: mi.Float
-    r: mi.Frame3f | None  # around the mirror direction (scenes with glossy lobes)
+    wi: mi.Vector3f
+    r: mi.Frame3f | None  # around the mirror direction (scenes with reflection lobes)
     cos_i: mi.Float
-    kinds: set  # glossy kinds present in the scene (trace-time specialisation)
+    slots: list
+    back: mi.Frame3f | None = None  # around −wi (scenes with dielectric reflection lobes)
+
+    @property
+    def has_glossy(self) -> bool:
+        """Whether some lobe is sharper than a cosine (refinement's criterion uses it)."""
+        return any(k not in (DIFFUSE, UNIFORM) for s in self.slots for k, *_ in s.kinds)
 
     def bound(self, dmin, dmax) -> mi.Color3f:
         """M^bound for light directions in the box [dmin, dmax] (vectors from the shading
@@ -236,27 +430,62 @@ class MaterialBound:
         front = cos_n > 0
         cos_n = dr.maximum(cos_n, 0.0)
         m = self.kd * cos_n
-        glossy = self.kinds - {NONE}
-        if glossy:
+        cos_r = c2 = s2 = None
+        if self.r is not None:
             cos_r = box_cos_bound(self.r, dmin, dmax)
-            lobe = mi.Float(0.0)
-            if PHONG in glossy:
-                e = self.alpha_u
-                phong = (e + 2.0) * (0.5 / math.pi) * dr.power(dr.maximum(cos_r, 0.0), e) * cos_n
-                lobe = dr.select(self.kind == PHONG, phong, lobe)
-            if glossy & {GGX, BECKMANN}:
-                # θh ≥ δ/2 with δ the angle to the mirror direction: cos θh ≤ cos(δ_min/2).
-                c2 = dr.clip(0.5 * (1.0 + cos_r), 0.0, 1.0)  # cos²(δ_min / 2)
-                s2 = 1.0 - c2
-                a_max2 = dr.square(dr.maximum(self.alpha_u, self.alpha_v))
-                norm = dr.rcp(math.pi * self.alpha_u * self.alpha_v)
-                if GGX in glossy:
-                    ggx = norm * dr.rcp(dr.square(s2 / a_max2 + c2))
-                    lobe = dr.select(self.kind == GGX, ggx / (4.0 * self.cos_i), lobe)
-                if BECKMANN in glossy:
-                    tan2 = s2 / dr.maximum(c2, 1e-12)
-                    beck = norm * dr.exp(-tan2 / a_max2) / dr.maximum(c2 * c2, 1e-24)
-                    beck = dr.select(c2 > 0, beck, 0.0)
-                    lobe = dr.select(self.kind == BECKMANN, beck / (4.0 * self.cos_i), lobe)
-            m += self.ks * lobe
-        return dr.select(front, m, 0.0)
+            c2 = 0.5 * (1.0 + cos_r)  # cos²(δ_min / 2) ≥ cos²θh
+            s2 = 0.5 * (1.0 - cos_r)
+        transmit = cos_h = None
+        for slot in self.slots:
+            for kind, is_t, fresnel in sorted(slot.kinds):
+                if is_t:
+                    transmit = transmit or _Transmission(self, dmin, dmax)
+                    value = transmit.bound(kind, slot)
+                else:
+                    value = self._reflection(kind, slot, cos_n, front, cos_r, c2, s2)
+                if fresnel:
+                    if cos_h is None:
+                        # F(wi·h) grows as wi·h = sqrt((1 + wi·wo) / 2) falls: the smallest
+                        # wi·wo over the box (minus the largest cosine to −wi) bounds it.
+                        c = -box_cos_bound(self.back, dmin, dmax)
+                        cos_h = dr.sqrt(dr.clip(0.5 * (1.0 + c), 0.0, 1.0))
+                    value *= mi.fresnel(cos_h, slot.eta)[0]
+                code = kind + 16 * is_t + 32 * fresnel
+                m += dr.select(slot.code == code, slot.ks * value, 0.0)
+        return m
+
+    def _reflection(self, kind, slot, cos_n, front, cos_r, c2, s2):
+        if kind == DIFFUSE:
+            return cos_n
+        if kind == UNIFORM:
+            return dr.select(front, 1.0, 0.0)
+        if kind == PHONG:
+            e = slot.au[0]
+            return (e + 2.0) * (0.5 / math.pi) * dr.power(dr.maximum(cos_r, 0.0), e) * cos_n
+        d = ndf_bound(kind, c2, s2, slot.au, slot.av)
+        return dr.select(front, dr.minimum(d / (4.0 * self.cos_i), 1e30), 0.0)
+
+
+class _Transmission:
+    """The geometric quantities of the transmission bound for one box (module doc)."""
+
+    def __init__(self, mat: MaterialBound, dmin, dmax):
+        self.mat, self.dmin, self.dmax = mat, dmin, dmax
+        self.behind = box_cos_bound(mat.n, -dmax, -dmin) > 0
+        self.r_hi = dr.sqrt(dr.squared_norm(dr.maximum(dr.abs(dmin), dr.abs(dmax))))
+        self.r_lo = dr.sqrt(dist2_to_box(mi.Point3f(0.0), mi.Point3f(dmin), mi.Point3f(dmax)))
+
+    def bound(self, kind, slot):
+        wi = self.mat.wi
+        a, b = wi * self.r_lo, wi * self.r_hi
+        vlo = dr.minimum(a, b) + slot.eta * self.dmin
+        vhi = dr.maximum(a, b) + slot.eta * self.dmax
+        cos_m = dr.maximum(box_cos_bound(self.mat.n, vlo, vhi),
+                           box_cos_bound(self.mat.n, -vhi, -vlo))
+        cos_m = dr.clip(cos_m, 0.0, 1.0)
+        d = ndf_bound(kind, dr.square(cos_m), (1.0 - cos_m) * (1.0 + cos_m), slot.au, slot.av)
+        v_min2 = dist2_to_box(mi.Point3f(0.0), mi.Point3f(vlo), mi.Point3f(vhi))
+        j2 = dr.maximum(v_min2 / dr.maximum(dr.square(self.r_hi), 1e-30),
+                        dr.square(1.0 - slot.eta))
+        value = d / (self.mat.cos_i * j2)
+        return dr.select(self.behind, dr.minimum(value, 1e30), 0.0)

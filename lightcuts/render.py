@@ -18,7 +18,7 @@ import drjit as dr
 import mitsuba as mi
 from tqdm import tqdm
 
-from . import memory
+from . import errors, memory
 from .emitters import MAX_SAMPLES, light_set_from_scene
 from .lights import Kind, LightSet
 from .params import Params
@@ -35,6 +35,9 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
     PLUGIN = "many-light"
     #: names of the per-pixel statistics :meth:`shade` returns, in order
     STATS_AOVS: tuple[str, ...] = ("shadow_rays",)
+    #: those of them that a sample with several shading points (delta paths out of mixed
+    #: BSDFs) reports as the largest, not the sum
+    STATS_MAX: tuple[str, ...] = ()
 
     def __init__(self, props):
         # Mitsuba's constructor reads these itself and fails with a bare type error.
@@ -131,6 +134,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         the film's crop)."""
         raise NotImplementedError
 
+    @errors.reported  # mi.render hides the message behind drjit.custom's (lightcuts.errors)
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
@@ -209,22 +213,59 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         return stats
 
     def radiance(self, scene, sampler, ray, pixel):
-        """Camera ray → radiance: emission, the specular chain, then :meth:`shade`."""
-        ctx = mi.BSDFContext()
+        """Camera ray → radiance: emission, delta chains, and :meth:`shade` at every vertex
+        with a smooth component (system.md §2: specular by recursion).
+
+        A vertex whose BSDF is purely delta (mirror, glass) is followed without shading. A
+        vertex with both (``plastic``'s coat over its base, a mask's pass-through, a blend of
+        glass and diffuse) is shaded for its smooth part — ``bsdf.eval`` holds no delta lobe —
+        and the path goes on through the delta components, to be shaded again where it lands,
+        up to ``max_depth`` delta bounces."""
         si = scene.ray_intersect(ray)
-        emitted = si.emitter(scene).eval(si)
-        L = mi.Color3f(0.0) if self.hide_emitters or self.indirect_only else emitted
+        L = mi.Color3f(0.0) if self.hide_emitters or self.indirect_only \
+            else si.emitter(scene).eval(si)
         throughput = mi.Color3f(1.0)
         active = mi.Bool(si.is_valid())
+        depth = dr.zeros(mi.UInt32, dr.width(active))
+        si, L, throughput, active, depth = self._delta_chain(scene, sampler, si, L, throughput,
+                                                             active, depth)
+        Ls, stats = self.shade(scene, si, si.bsdf(), active, pixel)
+        L += throughput * Ls
+        if not _has_mixed_bsdf(scene):
+            return L, stats
+        # One wave per delta bounce out of a mixed vertex (a Python loop bounded by max_depth,
+        # each wave one set of kernels, ended early when no lane goes on).
+        delta_ctx = mi.BSDFContext(mi.TransportMode.Radiance, mi.BSDFFlags.Delta)
+        for _ in range(self.max_depth):
+            go = active & _mixed(si) & (depth < self.max_depth)
+            dr.eval(si, go, L, throughput, depth, stats)
+            if not dr.any(go)[0]:
+                break
+            bs, w = si.bsdf().sample(delta_ctx, si, sampler.next_1d(go), sampler.next_2d(go),
+                                     go)
+            throughput = dr.select(go, throughput * w, 0.0)
+            si = scene.ray_intersect(si.spawn_ray(si.to_world(bs.wo)), go & dr.any(w > 0))
+            if not self.indirect_only:
+                L += throughput * si.emitter(scene).eval(si, go)
+            active = go & si.is_valid() & dr.any(throughput > 0)
+            depth = dr.select(go, depth + 1, depth)
+            si, L, throughput, active, depth = self._delta_chain(scene, sampler, si, L,
+                                                                 throughput, active, depth)
+            Ls, extra = self.shade(scene, si, si.bsdf(), active, pixel)
+            L += throughput * Ls
+            stats = [dr.maximum(a, b) if name in self.STATS_MAX else a + b
+                     for name, a, b in zip(self.STATS_AOVS, stats, extra)]
+        return L, stats
 
-        # Follow purely specular surfaces (mirror, glass) until a surface the light set can
-        # shade; a BSDF with any smooth lobe is shaded where it is.
+    def _delta_chain(self, scene, sampler, si, L, throughput, active, depth):
+        """Follows purely delta surfaces (mirror, glass) until a surface with a smooth
+        component, adding the emission seen through them."""
+        ctx = mi.BSDFContext()
+
         def is_delta(si, active):
             flags = si.bsdf().flags()
             return active & mi.has_flag(flags, mi.BSDFFlags.Delta) & \
                 ~mi.has_flag(flags, mi.BSDFFlags.Smooth)
-
-        depth = dr.zeros(mi.UInt32, dr.width(active))
 
         def cond(sampler, si, L, throughput, active, depth):
             return is_delta(si, active) & (depth < self.max_depth)
@@ -245,8 +286,17 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         # constant by the loop recorder and fail when a bounce writes them.
         dr.make_opaque(si, L, throughput)
         sampler, si, L, throughput, active, depth = dr.while_loop(
-            (sampler, si, L, throughput, active, depth), cond, body, label="specular_chain")
-        active &= ~is_delta(si, active)
-        Ls, stats = self.shade(scene, si, si.bsdf(), active, pixel)
-        L += throughput * Ls
-        return L, stats
+            (sampler, si, L, throughput, active, depth), cond, body, label="delta_chain")
+        return si, L, throughput, active & ~is_delta(si, active), depth
+
+
+def _mixed(si):
+    """Lanes whose BSDF has delta components besides smooth ones."""
+    flags = si.bsdf().flags()
+    return mi.has_flag(flags, mi.BSDFFlags.Delta) & mi.has_flag(flags, mi.BSDFFlags.Smooth)
+
+
+def _has_mixed_bsdf(scene) -> bool:
+    return any(mi.has_flag(b.flags(), mi.BSDFFlags.Delta) and
+               mi.has_flag(b.flags(), mi.BSDFFlags.Smooth)
+               for b in (shape.bsdf() for shape in scene.shapes()) if b is not None)

@@ -11,6 +11,8 @@ import re
 
 import mitsuba as mi
 
+from . import errors
+
 _WRAPPED = re.compile(r"^(ValueError|FileNotFoundError): (.*)$", re.MULTILINE)
 
 
@@ -48,8 +50,10 @@ def load_dict(d: dict):
 
 
 def render(scene, **kwargs):
-    """``mi.render`` with the integrator's own ValueErrors (e.g. an unsupported emitter)."""
+    """``mi.render`` with the integrator's own ValueErrors (e.g. an unsupported emitter),
+    which it raises instead of logging them (lightcuts.errors)."""
     try:
-        return mi.render(scene, **kwargs)
+        with errors.unwrapping():
+            return mi.render(scene, **kwargs)
     except RuntimeError as e:
         raise _unwrap(e) from None

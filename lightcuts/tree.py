@@ -85,7 +85,11 @@ def build_tree(positions, intensity, axes=None, *, scene_diagonal=1.0, represent
     cosine-weighted and spot lights (normalised here), None for omni and directional lights.
     scene_diagonal sets c = scene_diagonal / 16 in the metric when axes are given.
     representative: "random" (left child's with probability I_left / I_parent, reproducible for a
-    given seed) or "brightest" (the child with the larger scalar intensity).
+    given seed) or "brightest" (the child with the larger scalar intensity; between equal ones at
+    random, reproducibly: area-light samples all carry the same intensity, and always taking one
+    side put every cluster's representative at the same corner of its cluster, so that the
+    errors of a cut's clusters all had one sign — measured on scenes/glossy_plates.xml, a
+    −1.6% bias at threshold 2%, −1.0% still at 0.5%).
     method: "ploc" (fast) or "greedy" (exact reference, see build_tree_greedy).
     """
     if method == "greedy":
@@ -237,7 +241,7 @@ class _Nodes:
             getattr(self, name)[:n] = np.take(rows, order, axis=0)
         self.brightest = representative == "brightest"
         # One draw per inner node in creation order: the same seed gives the same tree.
-        self.u = None if self.brightest else np.random.default_rng(seed).random(max(n - 1, 0))
+        self.u = np.random.default_rng(seed).random(max(n - 1, 0))
 
     def merge(self, a, b):
         """Creates one inner node per pair (a[k], b[k]) of node ids; returns the new ids."""
@@ -265,11 +269,14 @@ class _Nodes:
                 axis[open_].astype(np.float64), t1[open_],
                 np.take(self.axis, b[open_], axis=0).astype(np.float64), t2[open_])
             self.axis[new], self.angle[new], self.cos[new] = axis, angle, cos
+        u = self.u[new.start - self.n: new.stop - self.n]
         if self.brightest:
-            take_left = sa >= sb
+            # Equal within float64 rounding of the sums of equal intensities.
+            tie = np.abs(sa - sb) <= 1e-9 * total
+            take_left = np.where(tie, u < 0.5, sa > sb)
         else:
             p_left = np.divide(sa, total, out=np.full(k, 0.5), where=total > 0)
-            take_left = self.u[new.start - self.n: new.stop - self.n] < p_left
+            take_left = u < p_left
         self.rep[new] = np.where(take_left, *pair(self.rep))
         self.rep_child[new] = np.where(take_left, 0, 1)
         return np.arange(new.start, new.stop)

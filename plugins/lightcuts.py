@@ -44,8 +44,9 @@ traced together.
    - As for ``linear``.
  * - stats
    - |bool|
-   - Add the AOV channels ``cut_size`` and ``shadow_rays``; ``integrator.stats`` then also
-     holds the mean and max cut size (default: false).
+   - Add the AOV channels ``cut_size`` (the largest cut among a sample's shading points)
+     and ``shadow_rays`` (all of them); ``integrator.stats`` then also holds the mean and max
+     cut size (default: false).
 """
 from __future__ import annotations
 
@@ -55,6 +56,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from lightcuts import errors
 from lightcuts.arrays import floats
 from lightcuts.cut import CRITERIA, Refiner, refine
 from lightcuts.forest import LightForest
@@ -65,6 +67,7 @@ from lightcuts.render import ManyLightIntegrator
 class LightcutsIntegrator(ManyLightIntegrator):
     PLUGIN = "lightcuts"
     STATS_AOVS = ("cut_size", "shadow_rays")
+    STATS_MAX = ("cut_size",)
 
     def parse(self, p):
         super().parse(p)
@@ -106,6 +109,7 @@ class LightcutsIntegrator(ManyLightIntegrator):
             return mi.Float(self.threshold)
         return dr.gather(mi.Float, self._threshold_map[1], pixel)
 
+    @errors.reported
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]

@@ -29,7 +29,79 @@ BSDFS = {
               "a": {"type": "diffuse"},
               "b": {"type": "roughconductor", "distribution": "ggx", "alpha": 0.2}},
     "twosided": {"type": "twosided", "a": {"type": "roughplastic", "alpha": 0.1}},
+    "plastic": {"type": "plastic", "diffuse_reflectance": {"type": "rgb", "value": [0.7, 0.2, 0.1]}},
+    "plastic_nonlinear": {"type": "plastic", "nonlinear": True, "int_ior": 1.9},
+    "roughdielectric_ggx": {"type": "roughdielectric", "distribution": "ggx", "alpha": 0.1},
+    "roughdielectric_beckmann": {"type": "roughdielectric", "distribution": "beckmann",
+                                 "alpha": 0.35, "int_ior": 1.33},
+    "roughdielectric_aniso": {"type": "roughdielectric", "distribution": "ggx", "alpha_u": 0.05,
+                              "alpha_v": 0.4, "int_ior": 2.0},
+    "thin_blend": {"type": "blendbsdf", "weight": 0.5, "a": {"type": "thindielectric"},
+                   "b": {"type": "diffuse"}},
+    "blend_two_lobes": {"type": "blendbsdf", "weight": 0.5,
+                        "a": {"type": "roughconductor", "distribution": "ggx", "alpha": 0.05},
+                        "b": {"type": "roughplastic", "distribution": "beckmann", "alpha": 0.4}},
+    "textured_roughness": {"type": "roughconductor", "distribution": "ggx",
+                           "alpha": {"type": "checkerboard", "color0": 0.02, "color1": 0.4}},
+    "textured_roughness_beckmann": {"type": "roughdielectric", "distribution": "beckmann",
+                                    "alpha": {"type": "checkerboard", "color0": 0.05,
+                                              "color1": 0.3}},
+    "mask": {"type": "mask", "opacity": {"type": "checkerboard", "color0": 0.2, "color1": 0.9},
+             "bsdf": {"type": "roughplastic", "alpha": 0.05}},
+    "bumpmap": {"type": "bumpmap", "scale": 0.3,
+                "arbitrary": {"type": "bitmap", "raw": True, "bitmap": "heights"},
+                "bsdf": {"type": "roughplastic", "distribution": "ggx", "alpha": 0.05}},
+    "normalmap": {"type": "normalmap",
+                  "normalmap": {"type": "bitmap", "raw": True, "bitmap": "normals"},
+                  "bsdf": {"type": "roughconductor", "distribution": "ggx", "alpha": 0.08}},
+    "twosided_bumpmap": {"type": "twosided", "a": {
+        "type": "bumpmap", "scale": 0.3,
+        "arbitrary": {"type": "bitmap", "raw": True, "bitmap": "heights"},
+        "bsdf": {"type": "roughplastic", "alpha": 0.1}}},
+    "bumpmap_twosided": {"type": "bumpmap", "scale": 0.3,
+                         "arbitrary": {"type": "bitmap", "raw": True, "bitmap": "heights"},
+                         "bsdf": {"type": "twosided", "a": {"type": "roughplastic",
+                                                              "alpha": 0.1}}},
+    "bumpmap_roughdielectric": {"type": "bumpmap", "scale": 0.3,
+                                "arbitrary": {"type": "bitmap", "raw": True, "bitmap": "heights"},
+                                "bsdf": {"type": "roughdielectric", "alpha": 0.15}},
+    "principled": {"type": "principled", "base_color": {"type": "rgb", "value": [0.8, 0.3, 0.2]},
+                   "roughness": 0.3, "specular": 0.6},
+    "principled_metal_textured": {"type": "principled", "roughness": 0.15,
+                                  "metallic": {"type": "checkerboard", "color0": 0.0,
+                                               "color1": 1.0},
+                                  "spec_tint": 0.5, "anisotropic": 0.6},
+    "principled_glass": {"type": "principled", "spec_trans": 0.9, "roughness": 0.2,
+                         "eta": 1.45},
+    "principled_coat_sheen": {"type": "principled", "clearcoat": 1.0, "clearcoat_gloss": 0.8,
+                              "sheen": 1.0, "sheen_tint": 0.5, "flatness": 0.5,
+                              "roughness": 0.6},
 }
+
+#: the BSDFs the light kinds other than omni and directional are checked with (the material
+#: bound does not depend on the kind; the geometric box it receives does)
+EVERY_KIND = ("diffuse", "roughplastic_ggx", "roughconductor_beckmann_aniso", "phong", "blend",
+              "twosided", "roughdielectric_ggx", "bumpmap")
+CASES = [(k, b) for b in BSDFS for k in (Kind.OMNI, Kind.COSINE, Kind.ORIENTED, Kind.SPOT,
+                                         Kind.DIRECTIONAL)
+         if b in EVERY_KIND or k in (Kind.OMNI, Kind.DIRECTIONAL)]
+
+
+def _textures(d):
+    """Replaces the placeholder bitmaps with generated ones: a random height field and a
+    random normal map (tangent-space normals within 60° of +z)."""
+    rng = np.random.default_rng(7)
+    if isinstance(d, dict):
+        out = {k: _textures(v) for k, v in d.items()}
+        if out.get("bitmap") == "heights":
+            out["bitmap"] = mi.Bitmap(rng.uniform(0, 1, (16, 16, 1)).astype(np.float32))
+        elif out.get("bitmap") == "normals":
+            n = rng.normal(size=(16, 16, 3))
+            n[..., 2] = np.abs(n[..., 2]) + 0.6
+            n /= np.linalg.norm(n, axis=2, keepdims=True)
+            out["bitmap"] = mi.Bitmap(((n + 1) / 2).astype(np.float32))
+        return out
+    return d
 
 
 def random_lights(kind: Kind, n: int, rng) -> PointLights:
@@ -82,12 +154,10 @@ def member_pairs(tree):
     return np.array(nodes, np.uint32), np.array(leaves, np.uint32)
 
 
-@pytest.mark.parametrize("bsdf", list(BSDFS))
-@pytest.mark.parametrize("kind", [Kind.OMNI, Kind.COSINE, Kind.ORIENTED, Kind.SPOT,
-                                  Kind.DIRECTIONAL], ids=lambda k: k.label)
+@pytest.mark.parametrize("kind,bsdf", CASES, ids=[f"{k.label}-{b}" for k, b in CASES])
 def test_bound_covers_every_member(kind, bsdf):
     rng = np.random.default_rng(hash((int(kind), bsdf)) % 2**32)
-    scene = plane_scene(BSDFS[bsdf])
+    scene = plane_scene(_textures(BSDFS[bsdf]))
     table = MaterialTable(scene)
     worst = 0.0
     for trial in range(3):

@@ -117,16 +117,26 @@ def test_brightest_representative_meets_the_criterion():
     assert rel.mean() < 0.02
 
 
+class UserBsdf(mi.BSDF):
+    """A user's own BSDF plugin, which lightcuts cannot know a bound for."""
+
+    def __init__(self, props):
+        super().__init__(props)
+
+
 def test_unbounded_bsdf_is_refused_by_name():
-    d = scene({"type": "lightcuts"}, perspective(8), light=point_light(),
-              **objects_on_floor({"type": "plastic"}))
-    s = lightcuts.load_dict(d)
-    with pytest.raises(ValueError, match="lastic"):
-        lightcuts.render(s)
-    d = scene({"type": "lightcuts"}, perspective(8), light=point_light(),
-              **objects_on_floor({"type": "roughdielectric"}))
-    with pytest.raises(ValueError, match="RoughDielectric"):
-        lightcuts.render(lightcuts.load_dict(d))
+    """A BSDF without a bound (Mitsuba's hair, a user's own plugin) is refused with its name
+    and the list of what is supported, before anything renders."""
+    mi.register_bsdf("user_bsdf", lambda props: UserBsdf(props))
+    for bsdf, name in (({"type": "hair"}, "Hair"), ({"type": "user_bsdf"}, "UserBsdf"),
+                       ({"type": "blendbsdf", "weight": 0.5, "a": {"type": "diffuse"},
+                         "b": {"type": "hair"}},
+                        "Hair")):
+        d = scene({"type": "lightcuts"}, perspective(8), light=point_light(),
+                  **objects_on_floor(bsdf))
+        with pytest.raises(ValueError, match=rf"BSDF {name} has no lightcuts error bound "
+                                             r"\(supported: diffuse, plastic"):
+            lightcuts.render(lightcuts.load_dict(d))
 
 
 def test_fast_tree_cuts_are_as_small_as_the_exact_greedy_trees():
