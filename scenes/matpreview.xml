@@ -116,6 +116,9 @@
         <bsdf type="diffuse"><rgb name="reflectance" value="0.60, 0.25, 0.50"/></bsdf>
         <bsdf type="conductor"><string name="material" value="Cu"/></bsdf>
     </bsdf>
+    <!-- blendbsdf's two children alone (tests: a blend is linear in its weight) -->
+    <bsdf type="diffuse" id="blend_diffuse"><rgb name="reflectance" value="0.60, 0.25, 0.50"/></bsdf>
+    <bsdf type="conductor" id="blend_mirror"><string name="material" value="Cu"/></bsdf>
     <bsdf type="twosided" id="twosided">
         <bsdf type="roughplastic">
             <string name="distribution" value="ggx"/>

@@ -201,3 +201,58 @@ def test_room_linear_converges_to_path():
     assert np.isfinite(img).all()
     err = rel_mse(img[ok], ref[ok])
     assert err < 1e-3, f"relMSE {err:.2e}"
+
+
+def _pane_scene(integrator: dict, res: int = 24) -> "mi.Scene":
+    """A pane of rough glass (one interface, GGX α 0.25) facing the camera, an area light
+    behind it facing the pane and tilted: all the light the camera sees is transmitted."""
+    return lightcuts.load_dict({
+        "type": "scene", "integrator": integrator,
+        "sensor": {"type": "perspective", "fov": 40,
+                   "to_world": mi.ScalarTransform4f().look_at([0, 0, 3], [0, 0, 0], [0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": res, "height": res,
+                            "rfilter": {"type": "box"}},
+                   "sampler": {"type": "stratified", "sample_count": 16}},
+        "pane": {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale(1.5),
+                 "bsdf": {"type": "roughdielectric", "distribution": "ggx", "alpha": 0.25}},
+        "light": {"type": "rectangle",
+                  "to_world": mi.ScalarTransform4f().translate([0.3, 0.2, -1.0])
+                  .rotate([1, 0, 0], 20).scale(0.5),
+                  "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [4, 3, 2]}}}})
+
+
+def test_rough_glass_transmits_the_lights_behind_it():
+    """Lights behind a rough dielectric reach the camera through its transmission lobe: linear
+    converges to path at max_depth 2 (direct light at the pane: NEE through the glass, and
+    BSDF samples that hit the light, exactly what linear sums), and lightcuts meets the
+    criterion against linear — its bound must cover the back hemisphere for that. Measured:
+    relMSE 9.4e-5 (two path references differ by 1.2e-4; 16 area samples instead of 4,096
+    give 0.21), lightcuts 100% within 2·t, mean 0.15%."""
+    lights = {"area_samples": 4096}
+    ref = np.array(lightcuts.render(_pane_scene({"type": "path", "max_depth": 2}), spp=1024,
+                                    seed=1))[..., :3]
+    lin = np.array(lightcuts.render(_pane_scene({"type": "linear", **lights}), seed=4))[..., :3]
+    assert (ref @ LUMINANCE).mean() > 0.05  # the pane is visibly lit from behind
+    err = rel_mse(blocks(lin), blocks(ref))
+    assert err < 5e-4, f"relMSE {err:.2e}"
+    lc = np.array(lightcuts.render(_pane_scene({"type": "lightcuts", "threshold": THRESHOLD,
+                                                **lights}), seed=4))[..., :3]
+    y_lin = lin @ LUMINANCE
+    lit = y_lin > 0.01 * y_lin.mean()
+    rel = np.abs(lc @ LUMINANCE - y_lin)[lit] / y_lin[lit]
+    assert (rel < 2 * THRESHOLD).mean() >= 0.99, f"p99 {np.percentile(rel, 99):.4f}"
+
+
+def test_a_blend_of_a_mirror_and_a_diffuse_is_linear_in_its_weight():
+    """``blendbsdf`` is linear in its children, so linear's image of matpreview's blend (40%
+    copper mirror, 60% diffuse) must be 0.4 × its image of the mirror + 0.6 × that of the
+    diffuse — an answer independent of how the delta part is sampled (one child per sample,
+    by weight). Mitsuba's own path tracer is not the reference here: on a convex ball under
+    the soft sky, a 50/50 blend of a mirror and a diffuse rendered with it came out 3.8% darker
+    than the mean of its renders of the two children (2,048 spp; linear: +0.02%). Measured:
+    relMSE 7.7e-5; against the wrong weights (0.5 / 0.5) 1.2e-3."""
+    mirror, diffuse, blend = (blocks(_linear_preview(b, spp=64))
+                              for b in ("blend_mirror", "blend_diffuse", "blendbsdf"))
+    err = rel_mse(blend, 0.4 * mirror + 0.6 * diffuse)
+    assert err < 1e-3, f"relMSE {err:.2e}"
+    assert rel_mse(blend, 0.5 * mirror + 0.5 * diffuse) > 2 * err  # the weight is resolved
