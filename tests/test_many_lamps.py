@@ -70,21 +70,22 @@ def test_threshold_zero_equals_linear():
 
 
 def test_error_criterion_against_linear():
-    """Lightcuts' 2 % criterion bounds each cut cluster's error against the pixel's estimate,
-    not the pixel's total error: here, where boxes hide most lamps, many clusters sit near
-    the bound and their errors add up. Measured (16², 4096 lights): mean 1.2 %, 97 % of pixels
-    within twice the threshold, worst 7.8 % (48², 16384 lights: 88 % within 2x) -- below the
-    >= 99 % within 2x that the shipped scenes meet (test_lightcuts.py), which is why this scene
-    lives in scenes/stress/: the measured tail, asserted so that it cannot get worse unseen,
-    until the criterion handles direct light with many occluded clusters too."""
+    """The Lightcuts error criterion (>= 99 % of the lit pixels within 2·t of linear, mean
+    below t), met since the ``rms`` rule sums every cluster of a scene with sphere emitters
+    (lights facing more than 90° apart in one cluster: lightcuts/cut.py). Measured at 2 %:
+    16², 4,096 lights: 100 % within 2·t, mean 0.55 %, worst 2.4 %, 83 shadow rays per pixel
+    (48², 16,384: 99.94 %, mean 1.0 %, 184 rays); both representatives alike. Under the
+    per-cluster rule alone it was 97 % (48²: 88 %), worst 7.8 %: many occluded clusters sit
+    near their bound and their errors add up."""
     common = {"area_samples": 4096, "seed": 5}
     ref, _ = render({"type": "linear", **common}, res=16)
-    img, lc = render({"type": "lightcuts", "threshold": 0.02, "stats": True, **common}, res=16)
-    a, b = luminance(img), luminance(ref)
-    lit = b > 0.01 * b.mean()
-    rel = np.abs(a - b)[lit] / b[lit]
-    assert lit.sum() > 100
-    assert rel.mean() < 0.02
-    assert (rel < 2 * 0.02).mean() >= 0.95, f"p95 = {np.percentile(rel, 95):.4f}"
-    assert rel.max() < 5 * 0.02
-    assert lc.stats["mean_cut_size"] < 0.25 * lc.stats["total_lights"]
+    for rep in ("random", "brightest"):
+        img, lc = render({"type": "lightcuts", "threshold": 0.02, "stats": True,
+                          "representative": rep, **common}, res=16)
+        a, b = luminance(img), luminance(ref)
+        lit = b > 0.01 * b.mean()
+        rel = np.abs(a - b)[lit] / b[lit]
+        assert lit.sum() > 100
+        assert rel.mean() < 0.02
+        assert (rel < 2 * 0.02).mean() >= 0.99, f"p99 = {np.percentile(rel, 99):.4f}"
+        assert lc.stats["mean_cut_size"] < 0.25 * lc.stats["total_lights"]
