@@ -17,7 +17,9 @@ light set, and the reference every approximation in this package is measured aga
    - Seed of the light-set sampling; the same seed gives the same set (default: 0).
  * - max_depth
    - |int|
-   - Longest chain of delta (mirror, glass) bounces followed from the camera (default: 8).
+   - Most delta bounces followed from the camera: through mirrors and glass, and out of
+     BSDFs with a delta part besides a smooth one (``plastic``'s coat, a ``mask``'s holes),
+     whose smooth part is shaded at every vertex (default: 8).
  * - hide_emitters
    - |bool|
    - Hide directly visible emitters (default: false).

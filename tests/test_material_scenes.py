@@ -256,3 +256,19 @@ def test_a_blend_of_a_mirror_and_a_diffuse_is_linear_in_its_weight():
     err = rel_mse(blend, 0.4 * mirror + 0.6 * diffuse)
     assert err < 1e-3, f"relMSE {err:.2e}"
     assert rel_mse(blend, 0.5 * mirror + 0.5 * diffuse) > 2 * err  # the weight is resolved
+
+
+@pytest.mark.parametrize("scene, params", [
+    pytest.param(MATPREVIEW, preview_params(b), id=b) for b in ("plastic", "mask", "blendbsdf",
+                                                                "roughdielectric")]
+    + [pytest.param(ROOM, {}, id="room")])
+def test_threshold_zero_agrees_with_linear_through_delta_paths(scene, params):
+    """The delta paths out of mixed BSDFs are the render loop's, shared by the three
+    integrators: at threshold 0 (and a cut limit above the light count) lightcuts and ward
+    are linear's sum at every shading point of every path."""
+    lights = {"area_samples": 1024, "env_samples": 1024}
+    lin = render(scene, {"type": "linear", **lights}, 16, 2, **params)
+    for kind, extra in (("lightcuts", {"max_cut": 4096}), ("ward", {"sorted_lights": 4096})):
+        img = render(scene, {"type": kind, "threshold": 0.0, **lights, **extra}, 16, 2,
+                     **params)
+        np.testing.assert_allclose(img, lin, rtol=1e-4, atol=1e-5 * lin.max(), err_msg=kind)
