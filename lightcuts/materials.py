@@ -139,8 +139,18 @@ def _children(obj) -> dict:
     return cb.objects
 
 
+#: textures whose traversed values (texels, constants) bound everything they return
+#: (bilinear filtering stays within the texels)
+BOUNDED_TEXTURES = ("UniformSpectrum", "SRGBReflectanceSpectrum", "Checkerboard",
+                    "BitmapTexture")
+
+
 def _texture_range(tex, what: str):
     """(lo, hi) RGB over every value a texture can return (its texels or constants)."""
+    if not tex.class_name().startswith(BOUNDED_TEXTURES):
+        raise ValueError(f"{what}: texture {tex.class_name()} has no lightcuts bound (a "
+                         "roughness, weight or reflectance lightcuts bounds must be a "
+                         "constant, bitmap or checkerboard)")
     values = []
     for key, value in mi.traverse(tex).items():
         if key.endswith("to_uv"):
@@ -148,9 +158,6 @@ def _texture_range(tex, what: str):
         a = np.array(value, np.float64)
         a = a.reshape(-1, a.shape[-1]) if a.ndim >= 2 else a.reshape(-1, 1)
         values.append(np.broadcast_to(a[:, :3], (a.shape[0], 3)) if a.shape[1] < 3 else a[:, :3])
-    if not values:
-        raise ValueError(f"{what}: texture {tex.class_name()} has no values lightcuts can "
-                         "bound (use a constant, bitmap or checkerboard)")
     a = np.concatenate(values)
     return a.min(0), a.max(0)
 

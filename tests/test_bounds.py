@@ -227,3 +227,16 @@ def test_half_vector_angle_bound():
     theta_h = np.arccos(np.clip(h[:, 2], -1, 1))
     delta = np.arccos(np.clip((wo * r).sum(1), -1, 1))
     assert np.all(theta_h >= delta / 2 - 1e-6)
+
+
+def test_a_parameter_texture_without_bound_is_refused_by_name():
+    """A weight, roughness or opacity lightcuts must bound has to be a texture whose values
+    it can read (constant, bitmap, checkerboard); a per-vertex attribute is refused, naming
+    the parameter and the texture."""
+    from lightcuts.materials import describe
+    bsdf = mi.load_dict({"type": "blendbsdf",
+                         "weight": {"type": "mesh_attribute", "name": "vertex_color"},
+                         "a": {"type": "diffuse"}, "b": {"type": "roughconductor"}})
+    with pytest.raises(ValueError, match="BlendBSDF.weight: texture MeshAttribute has no "
+                                         "lightcuts bound"):
+        describe(bsdf)
