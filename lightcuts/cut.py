@@ -100,38 +100,49 @@ class Refiner:
         """Scalar (luminance) error bound of the node's cluster; 0 for leaves."""
         f = self.forest
         inner = active & (dr.gather(mi.UInt32, f.other, node, active) != INVALID)
-        bmin = dr.gather(mi.Point3f, f.bmin, node, inner)
-        bmax = dr.gather(mi.Point3f, f.bmax, node, inner)
-        kind = dr.gather(mi.UInt32, f.kind, node, inner) if len(f.kinds) > 1 else None
-        axis = cone = None
-        if any(k.has_axis for k in f.kinds):
-            axis = dr.gather(mi.Vector3f, f.axis, node, inner)
-            cone = dr.gather(mi.Float, f.cone_cos, node, inner)
-        beam = dr.gather(mi.Float, f.beam, node, inner) if f.has_spot else None
-        cutoff = dr.gather(mi.Float, f.cutoff, node, inner) if f.has_spot else None
-        g, dmin, dmax = None, None, None
-        for k in f.kinds:
-            gk, (lo, hi) = geometric_bound(k, self.si.p, bmin, bmax, axis, cone, beam, cutoff,
-                                           self.atten)
-            if g is None:
-                g, dmin, dmax = gk, lo, hi
-            else:
-                m = kind == int(k)
-                g, dmin, dmax = dr.select(m, gk, g), dr.select(m, lo, dmin), dr.select(m, hi, dmax)
-        mi_ = self.mat.bound(dmin, dmax) * dr.gather(mi.Color3f, f.intensity, node, inner)
-        y = mi.luminance(mi_)
+        c = ClusterGeometry(f, self.si.p, node, inner, self.atten)
+        y = mi.luminance(self.mat.bound(c.dmin, c.dmax) * c.intensity)
         # Lights that share one position and one axis have one M·G·V: the representative's
         # estimate of such a cluster is exact, its error bound 0 (spots may differ in angles).
-        exact = dr.all(bmin == bmax)
-        if cone is not None:
-            exact &= cone >= 1.0
+        exact = dr.all(c.bmin == c.bmax)
+        if c.cone is not None:
+            exact &= c.cone >= 1.0
         if f.has_spot:
-            exact &= kind != int(Kind.SPOT) if kind is not None else False
+            exact &= c.kind != int(Kind.SPOT) if c.kind is not None else False
         # inf · 0 must read as 0 (nothing to refine), never NaN.
-        return dr.select(inner & ~exact & (y > 0) & (g > 0), y * g, 0.0)
+        return dr.select(inner & ~exact & (y > 0) & (c.g > 0), y * c.g, 0.0)
 
     def visible(self, ray, active):
         return active & ~self.scene.ray_test(ray, active)
+
+
+class ClusterGeometry:
+    """What the bounds of a node's cluster need at each lane's point ``x``: its box, kind,
+    cone and intensity, G^bound (per kind, selected per lane) and the box of light directions
+    ``[dmin, dmax]`` the material bound takes (shared by lightcuts' error bound and the
+    stochastic cut's importance)."""
+
+    def __init__(self, f: LightForest, x, node, m, atten: Attenuation):
+        self.bmin = dr.gather(mi.Point3f, f.bmin, node, m)
+        self.bmax = dr.gather(mi.Point3f, f.bmax, node, m)
+        self.kind = dr.gather(mi.UInt32, f.kind, node, m) if len(f.kinds) > 1 else None
+        axis = self.cone = None
+        if any(k.has_axis for k in f.kinds):
+            axis = dr.gather(mi.Vector3f, f.axis, node, m)
+            self.cone = dr.gather(mi.Float, f.cone_cos, node, m)
+        beam = dr.gather(mi.Float, f.beam, node, m) if f.has_spot else None
+        cutoff = dr.gather(mi.Float, f.cutoff, node, m) if f.has_spot else None
+        self.g = self.dmin = self.dmax = None
+        for k in f.kinds:
+            gk, (lo, hi) = geometric_bound(k, x, self.bmin, self.bmax, axis, self.cone, beam,
+                                           cutoff, atten)
+            if self.g is None:
+                self.g, self.dmin, self.dmax = gk, lo, hi
+            else:
+                s = self.kind == int(k)
+                self.g = dr.select(s, gk, self.g)
+                self.dmin, self.dmax = dr.select(s, lo, self.dmin), dr.select(s, hi, self.dmax)
+        self.intensity = dr.gather(mi.Color3f, f.intensity, node, m)
 
 
 def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,

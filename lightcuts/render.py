@@ -227,11 +227,13 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         throughput = mi.Color3f(1.0)
         active = mi.Bool(si.is_valid())
         depth = dr.zeros(mi.UInt32, dr.width(active))
-        si, L, throughput, active, depth = self._delta_chain(scene, sampler, si, L, throughput,
-                                                             active, depth)
+        delta, mixed = _delta_bsdfs(scene)
+        if delta:
+            si, L, throughput, active, depth = self._delta_chain(scene, sampler, si, L,
+                                                                 throughput, active, depth)
         Ls, stats = self.shade(scene, si, si.bsdf(), active, pixel)
         L += throughput * Ls
-        if not _has_mixed_bsdf(scene):
+        if not mixed:
             return L, stats
         # One wave per delta bounce out of a mixed vertex (a Python loop bounded by max_depth,
         # each wave one set of kernels, ended early when no lane goes on).
@@ -296,7 +298,11 @@ def _mixed(si):
     return mi.has_flag(flags, mi.BSDFFlags.Delta) & mi.has_flag(flags, mi.BSDFFlags.Smooth)
 
 
-def _has_mixed_bsdf(scene) -> bool:
-    return any(mi.has_flag(b.flags(), mi.BSDFFlags.Delta) and
-               mi.has_flag(b.flags(), mi.BSDFFlags.Smooth)
-               for b in (shape.bsdf() for shape in scene.shapes()) if b is not None)
+def _delta_bsdfs(scene) -> tuple[bool, bool]:
+    """Whether some BSDF of the scene has a delta component, and whether one has both delta
+    and smooth ones. A scene without delta BSDFs skips the delta chain: its loop traces a
+    call to every BSDF's ``flags()`` (0.4 s of a render with 1,300 shapes)."""
+    flags = [b.flags() for b in (shape.bsdf() for shape in scene.shapes()) if b is not None]
+    has = lambda f, flag: mi.has_flag(f, flag)
+    delta = [f for f in flags if has(f, mi.BSDFFlags.Delta)]
+    return bool(delta), any(has(f, mi.BSDFFlags.Smooth) for f in delta)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-INTEGRATORS = ("linear", "lightcuts", "ward")
+INTEGRATORS = ("linear", "lightcuts", "ward", "stochastic_lightcuts", "light_tree_path")
 BSDFS = ("phong",)
 
 

@@ -1,6 +1,7 @@
 """Small programmatic test scenes (Python dicts for ``mi.load_dict``)."""
 from __future__ import annotations
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 
@@ -128,3 +129,40 @@ def render(scene_dict, spp=None, seed=0):
 def rel_mse(a, ref, eps=1e-3):
     a, ref = np.asarray(a, np.float64)[..., :3], np.asarray(ref, np.float64)[..., :3]
     return float(np.mean((a - ref) ** 2 / (ref ** 2 + eps)))
+
+
+class UserBsdf(mi.BSDF):
+    """A user's own BSDF plugin (Lambert with a cosine-lobe sheen) that lightcuts refuses."""
+
+    def __init__(self, props):
+        super().__init__(props)
+        self.m_flags = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
+        self.m_components = [self.m_flags]
+
+    def eval(self, ctx, si, wo, active=True):
+        cos_o, cos_i = mi.Frame3f.cos_theta(wo), mi.Frame3f.cos_theta(si.wi)
+        value = (0.5 / dr.pi) * (1.0 + dr.square(dr.maximum(dr.dot(-wo, si.wi), 0.0))) * cos_o
+        return dr.select(active & (cos_o > 0) & (cos_i > 0), mi.Color3f(0.9, 0.6, 0.3) * value,
+                         0.0)
+
+    def pdf(self, ctx, si, wo, active=True):
+        return mi.warp.square_to_cosine_hemisphere_pdf(wo)
+
+    def sample(self, ctx, si, sample1, sample2, active=True):
+        bs = mi.BSDFSample3f()
+        bs.wo = mi.warp.square_to_cosine_hemisphere(sample2)
+        bs.pdf = self.pdf(ctx, si, bs.wo, active)
+        bs.eta, bs.sampled_type = 1.0, +mi.BSDFFlags.DiffuseReflection
+        bs.sampled_component = mi.UInt32(0)  # a vcall may not return an uninitialised field
+        return bs, self.eval(ctx, si, bs.wo, active) / dr.maximum(bs.pdf, 1e-8)
+
+    def eval_pdf(self, ctx, si, wo, active=True):
+        return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
+
+    def to_string(self):
+        return "UserBsdf[]"
+
+
+def register_user_bsdf() -> None:
+    """Registers :class:`UserBsdf` as ``type="user_bsdf"``."""
+    mi.register_bsdf("user_bsdf", lambda props: UserBsdf(props))

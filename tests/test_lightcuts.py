@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import lightcuts
-from scenes import area_rect, objects_on_floor, perspective, point_light, render, scene
+from scenes import (area_rect, objects_on_floor, perspective, point_light, register_user_bsdf,
+                    render, scene)
 
 SCENES = sorted(p.name for p in (pathlib.Path(__file__).parents[1] / "scenes").glob("*.xml"))
 
@@ -117,17 +118,10 @@ def test_brightest_representative_meets_the_criterion():
     assert rel.mean() < 0.02
 
 
-class UserBsdf(mi.BSDF):
-    """A user's own BSDF plugin, which lightcuts cannot know a bound for."""
-
-    def __init__(self, props):
-        super().__init__(props)
-
-
 def test_unbounded_bsdf_is_refused_by_name():
     """A BSDF without a bound (Mitsuba's hair, a user's own plugin) is refused with its name
     and the list of what is supported, before anything renders."""
-    mi.register_bsdf("user_bsdf", lambda props: UserBsdf(props))
+    register_user_bsdf()
     for bsdf, name in (({"type": "hair"}, "Hair"), ({"type": "user_bsdf"}, "UserBsdf"),
                        ({"type": "blendbsdf", "weight": 0.5, "a": {"type": "diffuse"},
                          "b": {"type": "hair"}},

@@ -1,0 +1,337 @@
+"""A light tree over a scene's Mitsuba emitters, for next-event estimation in a path tracer.
+
+Implements the light-tree NEE of beyond.md ("Light-tree next-event estimation": pbrt-v4's
+BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`lightcuts.tree`):
+
+- **Leaves** are the scene's finite emitters themselves (one leaf per Mitsuba emitter: an
+  emitter mesh is *not* split into triangles, because Mitsuba samples a mesh emitter as a whole
+  and offers no per-triangle ``sample_direction``/``pdf_direction``). A leaf stores the
+  emitter's bounding box, its power Φ (the mean weight of ``emitter.sample_ray``, whose
+  expectation is the emitted flux) and its emission cone (axis w, spread θ_o of the normals or
+  spot axis, falloff θ_e beyond it: π/2 for area lights, the cutoff for spot lights).
+- **Inner nodes**: the topology comes from :func:`lightcuts.tree.build_tree` on the emitters'
+  box centres weighted by power; the node bounds are then unions of the leaves' (boxes, Φ
+  summed, cones by the builder's exact cone union, θ_e the largest).
+- **Importance** of a node at a shading point x with normal n is pbrt-v4's
+  ``LightBounds::Importance``: Φ · cos θ' · cos θ_i' / d², θ' = max(0, θ_w − θ_o − θ_b), zero
+  beyond θ_e; d² is clamped below by the squared half-diagonal (so a point inside the box gets
+  a finite value) and |cos θ_i| is used (lights behind a transmissive surface count).
+- **Sampling** descends from the root, going left with probability
+  p_L = (1 − mix) · I_L / (I_L + I_R) + mix · n_L / (n_L + n_R) (n: emitters below a child),
+  re-using the one uniform number by rescaling. The ``mix`` term is a floor: every emitter has
+  a nonzero probability wherever it could contribute, even where the importance (a bound built
+  from approximate cones, e.g. of a curved mesh's shading normals) says zero; ``mix = 1`` is
+  Mitsuba's uniform emitter choice. Where both children have zero importance the split follows
+  the counts.
+- **Infinite emitters** (``envmap``, ``constant``, ``directional``) are not in the tree: each
+  is chosen with probability 1 / (n_infinite + 1) and the tree with the rest (pbrt-v4's split:
+  the tree counts as one light).
+- **The probability of a given emitter** (for MIS, when a BSDF sample hits an emitter) walks
+  from the emitter's leaf up to the root through the parent array, multiplying the same
+  per-node p_L / 1 − p_L that sampling used (:meth:`LightTreeSampler.pmf`); the product is
+  the same as the descent's up to float rounding (the factors come in the other order).
+
+The selected emitter is sampled by Mitsuba itself (``emitter.sample_direction`` through an
+``EmitterPtr`` gathered from ``scene.emitters_dr()``), so the estimate is unbiased for the
+scene's emitters, not for a point-light approximation.
+"""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .tree import _cone_union, build_tree, reduce_up
+
+#: Samples of ``emitter.sample_ray`` per emitter for its power (only steers sampling).
+POWER_SAMPLES = 1024
+#: Widening (radians) of a measured normal cone: covers float rounding of the normals.
+_CONE_SLACK = 1e-4
+_NONE = 0xFFFFFFFF
+#: Cap of one node's importance: the sum of two stays far from float32's overflow.
+_MAX_IMPORTANCE = 1e30
+
+
+class LightTreeSampler:
+    """Emitter selection through a light tree at a shading point (see module doc).
+
+    ``mix`` in [0, 1] is the share of the uniform choice mixed in at every node."""
+
+    def __init__(self, scene: mi.Scene, mix: float = 0.01):
+        if not (0.0 <= mix <= 1.0):
+            raise ValueError(f"light tree: mix = {mix!r} is invalid; allowed: [0, 1]")
+        self.mix = float(mix)
+        ids = np.array(dr.reinterpret_array(mi.UInt32, scene.emitters_dr()), np.int64)
+        emitters = _in_dr_order(scene, ids)
+        self.n_emitters = len(emitters)
+        infinite = [i for i, e in enumerate(emitters)
+                    if mi.has_flag(e.flags(), mi.EmitterFlags.Infinite)]
+        finite = [i for i in range(len(emitters)) if i not in set(infinite)]
+        self.n_infinite, self.n_finite = len(infinite), len(finite)
+        self.p_infinite = 0.0 if not infinite else \
+            (1.0 if not finite else len(infinite) / (len(infinite) + 1.0))
+        # Registry id of an EmitterPtr -> its index in scene.emitters_dr() (ids of hits).
+        lut = np.full(int(ids.max(initial=0)) + 1, _NONE, np.uint32)
+        lut[ids] = np.arange(len(ids), dtype=np.uint32)
+        self._id_to_index = mi.UInt32(lut)
+        self._infinite = mi.UInt32(np.array(infinite, np.uint32))
+        leaf_of = np.full(len(emitters), _NONE, np.uint32)
+        leaf_of[finite] = np.arange(len(finite), dtype=np.uint32)
+        self._leaf_of = mi.UInt32(leaf_of)
+        self._finite = mi.UInt32(np.array(finite, np.uint32))
+        self.depth = 0
+        if finite:
+            self._build(scene, emitters, finite)
+
+    # -- build (host) ---------------------------------------------------------------------
+    def _build(self, scene, emitters, finite):
+        leaves = [_leaf_bounds(emitters[i]) for i in finite]
+        lo = np.array([b[0] for b in leaves])
+        hi = np.array([b[1] for b in leaves])
+        axis = np.array([b[2] for b in leaves])
+        angle = np.array([b[3] for b in leaves])
+        cos_e = np.array([b[4] for b in leaves])
+        power = _powers(scene, finite)
+        tree = build_tree(0.5 * (lo + hi), np.repeat(power[:, None], 3, 1))
+        cone = reduce_up(tree, np.concatenate([axis, angle[:, None]], 1), _union_cones)
+        self.depth, self.root, n = tree.depth, int(tree.root), len(finite)
+        self._root = mi.UInt32(self.root)
+        # The root's parent -1 becomes 0: the walk up stops at the root before reading it.
+        self._left, self._right, self._parent = (mi.UInt32(np.maximum(a, 0).astype(np.uint32))
+                                                 for a in (tree.left, tree.right, tree.parent))
+        self._lo = _vec3(reduce_up(tree, lo, np.minimum))
+        self._hi = _vec3(reduce_up(tree, hi, np.maximum))
+        self._phi = mi.Float(reduce_up(tree, power, np.add).astype(np.float32))
+        self._count = mi.Float(reduce_up(tree, np.ones(n), np.add).astype(np.float32))
+        self._axis = _vec3(cone[:, :3])
+        self._cos_o = mi.Float(np.cos(cone[:, 3]).astype(np.float32))
+        self._cos_e = mi.Float(reduce_up(tree, cos_e, np.minimum).astype(np.float32))
+        self._n_leaves = mi.UInt32(n)
+
+    # -- per node (device) ------------------------------------------------------------------
+    def importance(self, node, x, n, active=True):
+        """pbrt-v4's LightBounds::Importance of ``node`` at point x with normal n."""
+        lo = dr.gather(mi.Vector3f, self._lo, node, active)
+        hi = dr.gather(mi.Vector3f, self._hi, node, active)
+        phi = dr.gather(mi.Float, self._phi, node, active)
+        axis = dr.gather(mi.Vector3f, self._axis, node, active)
+        cos_o = dr.gather(mi.Float, self._cos_o, node, active)
+        cos_e = dr.gather(mi.Float, self._cos_e, node, active)
+        v = x - 0.5 * (lo + hi)
+        dist2 = dr.squared_norm(v)
+        r2 = 0.25 * dr.squared_norm(hi - lo)
+        wi = v * dr.rsqrt(dr.maximum(dist2, 1e-30))
+        cos_w = dr.dot(axis, wi)
+        # Half-angle of the box's bounding sphere seen from x (everything if x is inside).
+        cos_b = dr.select(dist2 > r2, dr.safe_sqrt(1.0 - r2 / dr.maximum(dist2, 1e-30)), -1.0)
+        sin_b = dr.safe_sqrt(1.0 - cos_b * cos_b)
+        cos_x, sin_x = _sub_clamped(cos_w, dr.safe_sqrt(1.0 - cos_w * cos_w), cos_o,
+                                    dr.safe_sqrt(1.0 - cos_o * cos_o))
+        cos_p, _ = _sub_clamped(cos_x, sin_x, cos_b, sin_b)
+        cos_i = dr.abs(dr.dot(wi, n))
+        cos_ip, _ = _sub_clamped(cos_i, dr.safe_sqrt(1.0 - cos_i * cos_i), cos_b, sin_b)
+        imp = phi * cos_p * cos_ip / dr.maximum(dr.maximum(dist2, r2), 1e-30)
+        # Finite even at a point light's own position, so that I_L / (I_L + I_R) is no NaN.
+        imp = dr.clip(imp, 0.0, _MAX_IMPORTANCE)
+        return dr.select(active & (cos_p > cos_e), imp, 0.0)
+
+    def p_left(self, node, x, n, active=True):
+        """Probability of going to ``node``'s left child at x (see module doc)."""
+        left = dr.gather(mi.UInt32, self._left, node, active)
+        right = dr.gather(mi.UInt32, self._right, node, active)
+        wl = self.importance(left, x, n, active)
+        wr = self.importance(right, x, n, active)
+        share = dr.gather(mi.Float, self._count, left, active) / \
+            dr.gather(mi.Float, self._count, node, active)
+        w = wl + wr
+        p = dr.select(w > 0, wl / w, share)
+        return (1.0 - self.mix) * p + self.mix * share
+
+    # -- selection ---------------------------------------------------------------------------
+    @dr.syntax
+    def _descend(self, x, n, u, active):
+        """Leaf chosen by the descent with the uniform number u, and its probability."""
+        node = dr.full(mi.UInt32, self.root, dr.width(u))
+        prob = dr.full(mi.Float, 1.0, dr.width(u))
+        active = mi.Bool(active)
+        while active & (node >= self._n_leaves):
+            pl = self.p_left(node, x, n)
+            go_left = u < pl
+            u = dr.select(go_left, u / pl, (u - pl) / (1.0 - pl))
+            u = dr.clip(u, 0.0, dr.one_minus_epsilon(mi.Float))
+            prob *= dr.select(go_left, pl, 1.0 - pl)
+            node = dr.select(go_left, dr.gather(mi.UInt32, self._left, node),
+                             dr.gather(mi.UInt32, self._right, node))
+        return node, prob
+
+    @dr.syntax
+    def _leaf_pmf(self, leaf, x, n, active):
+        """Probability that the descent at x ends in ``leaf``: the walk up to the root."""
+        node = mi.UInt32(leaf)
+        prob = dr.full(mi.Float, 1.0, dr.width(node))
+        active = mi.Bool(active)
+        while active & (node != self._root):
+            parent = dr.gather(mi.UInt32, self._parent, node)
+            pl = self.p_left(parent, x, n)
+            is_left = dr.gather(mi.UInt32, self._left, parent) == node
+            prob *= dr.select(is_left, pl, 1.0 - pl)
+            node = parent
+        return dr.select(active, prob, 0.0)
+
+    def sample(self, x, n, u, active=True):
+        """Index into ``scene.emitters_dr()`` chosen at x (normal n) with the uniform number
+        u, and the probability of that choice (0 where nothing was chosen)."""
+        active = mi.Bool(active)
+        index = dr.full(mi.UInt32, _NONE, dr.width(u))
+        prob = dr.zeros(mi.Float, dr.width(u))
+        if self.n_infinite:
+            pick = active & (u < self.p_infinite)
+            k = dr.minimum(mi.UInt32(u / self.p_infinite * self.n_infinite), self.n_infinite - 1)
+            index[pick] = dr.gather(mi.UInt32, self._infinite, k, pick)
+            prob[pick] = self.p_infinite / self.n_infinite
+            active &= ~pick
+        if self.n_finite:
+            u = dr.clip((u - self.p_infinite) / (1.0 - self.p_infinite), 0.0,
+                        dr.one_minus_epsilon(mi.Float))
+            leaf, p = self._descend(x, n, u, active)
+            index[active] = dr.gather(mi.UInt32, self._finite, leaf, active)
+            prob[active] = (1.0 - self.p_infinite) * p
+        return index, prob
+
+    def pmf(self, x, n, index, active=True):
+        """Probability that :meth:`sample` at x picks emitter ``index`` (0 for _NONE)."""
+        active = mi.Bool(active) & (index < self.n_emitters)
+        prob = dr.zeros(mi.Float, dr.width(index))
+        if self.n_infinite:
+            inf = active & (dr.gather(mi.UInt32, self._leaf_of, index, active) == _NONE)
+            prob[inf] = self.p_infinite / self.n_infinite
+        if self.n_finite:
+            leaf = dr.gather(mi.UInt32, self._leaf_of, index, active)
+            fin = active & (leaf != _NONE)
+            prob[fin] = (1.0 - self.p_infinite) * self._leaf_pmf(leaf, x, n, fin)
+        return prob
+
+    def emitter_index(self, emitter):
+        """Index into ``scene.emitters_dr()`` of an ``EmitterPtr`` (_NONE for null)."""
+        ids = dr.reinterpret_array(mi.UInt32, emitter)
+        ok = ids < dr.width(self._id_to_index)
+        return dr.select(ok, dr.gather(mi.UInt32, self._id_to_index, ids, ok), _NONE)
+
+    # -- what the path tracer calls -------------------------------------------------------
+    def sample_emitter_direction(self, scene, si, u, sample, active):
+        """Like ``scene.sample_emitter_direction(si, sample, True, active)`` with the emitter
+        chosen through the tree by ``u``: (DirectionSample3f with the pdf including the
+        choice, emitter radiance / pdf, visibility tested)."""
+        if not self.n_emitters:
+            return dr.zeros(mi.DirectionSample3f, dr.width(u)), dr.zeros(mi.Spectrum, dr.width(u))
+        index, prob = self.sample(si.p, si.sh_frame.n, u, active)
+        active = active & (prob > 0)
+        emitter = dr.gather(mi.EmitterPtr, scene.emitters_dr(), index, active)
+        ds, weight = emitter.sample_direction(si, sample, active)
+        active &= ds.pdf != 0
+        occluded = scene.ray_test(si.spawn_ray_to(ds.p), active)
+        weight = dr.select(active & ~occluded, weight / prob, 0.0)
+        ds.pdf = dr.select(active, ds.pdf * prob, 0.0)
+        return ds, weight
+
+    def pdf_emitter_direction(self, si, ds, active):
+        """Like ``scene.pdf_emitter_direction(si, ds, active)`` for the tree's choice at si."""
+        index = self.emitter_index(ds.emitter)
+        prob = self.pmf(si.p, si.sh_frame.n, index, active)
+        return dr.select(prob > 0, prob * ds.emitter.pdf_direction(si, ds, active & (prob > 0)),
+                         0.0)
+
+
+def _in_dr_order(scene, ids):
+    """The scene's emitter objects in the order of ``scene.emitters_dr()`` (the indices that
+    ``sample`` returns), matched by their registry ids."""
+    by_id = {int(dr.reinterpret_array(mi.UInt32, mi.EmitterPtr(e))[0]): e
+             for e in scene.emitters()}
+    return [by_id[int(i)] for i in ids]
+
+
+def _vec3(a):
+    return mi.Vector3f(*(mi.Float(a[:, k].astype(np.float32)) for k in range(3)))
+
+
+def _sub_clamped(cos_a, sin_a, cos_b, sin_b):
+    """cos and sin of max(a − b, 0)."""
+    inside = cos_a > cos_b
+    return (dr.select(inside, 1.0, cos_a * cos_b + sin_a * sin_b),
+            dr.select(inside, 0.0, sin_a * cos_b - cos_a * sin_b))
+
+
+def _union_cones(a, b):
+    axis, angle, _ = _cone_union(a[:, :3], a[:, 3], b[:, :3], b[:, 3])
+    return np.concatenate([axis.astype(np.float64), angle[:, None]], 1)
+
+
+def _leaf_bounds(emitter):
+    """(box min, box max, cone axis, cone half-angle θ_o, cos θ_e) of one finite emitter."""
+    bb = emitter.bbox()
+    lo = np.array(bb.min, np.float64).reshape(3)
+    hi = np.array(bb.max, np.float64).reshape(3)
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+        raise ValueError(f"light tree: emitter {emitter.class_name()} has no finite bounding "
+                         f"box ({lo}, {hi})")
+    sphere = (np.array([0.0, 0.0, 1.0]), math.pi, 0.0)
+    if emitter.class_name() == "SpotLight":
+        params = mi.traverse(emitter)
+        m = np.array(params["to_world"].matrix, np.float64).reshape(4, 4)
+        axis = m[:3, :3] @ np.array([0.0, 0.0, 1.0])
+        cutoff = math.radians(float(params["cutoff_angle"][0]))
+        return lo, hi, axis / np.linalg.norm(axis), 0.0, math.cos(cutoff)
+    shape = emitter.get_shape()
+    if shape is None:  # point lights and any other finite emitter: every direction
+        return (lo, hi) + sphere
+    normals = _shape_normals(shape)
+    if normals is None:
+        return (lo, hi) + sphere
+    axis = normals.mean(0)
+    norm = np.linalg.norm(axis)
+    if norm < 1e-6:
+        return (lo, hi) + sphere
+    axis /= norm
+    spread = float(np.arccos(np.clip(normals @ axis, -1.0, 1.0)).max()) + _CONE_SLACK
+    # Area lights emit on the front side only: cosine falloff to zero at π/2 beyond the cone.
+    return (lo, hi, axis, spread, 0.0) if spread < math.pi / 2 else (lo, hi) + sphere
+
+
+def _shape_normals(shape):
+    """Every normal an emitting shape can have (its faces' and vertices'), or None where they
+    are not enumerable (spheres, cylinders: the tree then treats them as emitting everywhere)."""
+    params = mi.traverse(shape)
+    if "vertex_positions" in params and "faces" in params:
+        v = np.array(params["vertex_positions"], np.float64).reshape(-1, 3)
+        f = np.array(params["faces"], np.int64).reshape(-1, 3)
+        nrm = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        length = np.linalg.norm(nrm, axis=1)
+        nrm = nrm[length > 0] / length[length > 0, None]
+        if shape.has_vertex_normals() and "vertex_normals" in params:
+            vn = np.array(params["vertex_normals"], np.float64).reshape(-1, 3)
+            nrm = np.concatenate([nrm, vn / np.linalg.norm(vn, axis=1, keepdims=True)])
+        return nrm if len(nrm) else None
+    if shape.class_name() in ("Rectangle", "Disk"):
+        ps = shape.sample_position(0.0, mi.Point2f(0.5, 0.5))
+        return np.array(ps.n, np.float64).reshape(1, 3)
+    return None
+
+
+def _powers(scene, finite) -> np.ndarray:
+    """Emitted flux of each finite emitter: the mean ``sample_ray`` weight over a fixed
+    stratified set of samples (float64 host array; a floor keeps every leaf's power > 0)."""
+    m = POWER_SAMPLES
+    rng = np.random.default_rng(0x17E3)
+    u = ((np.arange(m)[:, None] + rng.random((m, 5))) / m)
+    u = np.stack([rng.permutation(u[:, k]) for k in range(5)], 1).astype(np.float32)
+    u = np.tile(u, (len(finite), 1))
+    idx = mi.UInt32(np.repeat(np.array(finite, np.uint32), m))
+    ptr = dr.gather(mi.EmitterPtr, scene.emitters_dr(), idx)
+    _, w = ptr.sample_ray(0.0, mi.Float(u[:, 0]), mi.Point2f(u[:, 1], u[:, 2]),
+                          mi.Point2f(u[:, 3], u[:, 4]), True)
+    w = np.array(w, np.float64).reshape(3, -1).T
+    w = np.where(np.isfinite(w), w, 0.0).mean(1).reshape(len(finite), m).mean(1)
+    floor = 1e-6 * max(float(w.max()), 1e-30)
+    return np.maximum(w, floor)

@@ -1,0 +1,296 @@
+"""Stochastic lightcuts: an unbiased many-light estimator on the light trees (beyond.md
+"Stochastic lightcuts (Yuksel 2019, HPG)").
+
+Per shading point (a lane):
+
+1. **Cut.** Starting from the roots of the forest's trees, the cut node of largest
+   *importance* is split into its children until the cut holds ``cut_size`` nodes or only
+   leaves are left (at most ``SPLIT_STEPS_PER_NODE × cut_size`` splits). The cut lives in a
+   per-lane max-heap in local memory (:class:`lightcuts.heap.Heap`), all lanes of a batch in
+   one symbolic loop. With fewer ``cut_size`` slots than trees the cut is one virtual node
+   above the roots.
+2. **Sampling.** In every cut node one light is drawn by descending its subtree: at each inner
+   node the child is chosen with probability :func:`choice_probabilities` of the children's
+   importances, with a random number from the render's sampler per level (no re-used bits).
+3. **Estimate.** ``Σ_cut M·G·V·I(light) / p(light)``, ``p`` the product of the branch
+   probabilities: one shadow ray per cut node, so a pixel never traces more than
+   ``cut_size`` rays per sample, lit or shadowed.
+
+Importance (:class:`Importance`) is the cluster's conservative bound M^bound·G^bound·I of
+Lightcuts (:mod:`lightcuts.bounds`, :mod:`lightcuts.materials`), luminance, *without*
+Lightcuts' zeros for leaves and single-position clusters: there it is an error bound, here an
+estimate of the contribution. Where the material bounds do not cover a BSDF (``hair``,
+``measured``, a user's Python plugin; :func:`lightcuts.materials.describe` refuses it), the
+importance is G^bound·I alone (M taken as a constant, 1): any Mitsuba BSDF renders, the
+sampling is just less well steered there.
+
+Unbiasedness: the estimate's expectation is Σ M·G·V·I over every light whose probability is
+positive. Both bounds are conservative, so a child of zero importance holds no light with a
+non-zero M·G·I and may get probability 0; every other child gets at least ``FLOOR / k`` of a
+split among k, whatever the floating-point ratio of the importances (an infinite importance —
+the shading point inside a cluster's box — or a ratio that underflows), so the estimator is
+unbiased for the light set: its mean is ``linear``'s sum (tests/test_stochastic_lightcuts.py).
+VPL clamping is not: a cap relative to the pixel's total cannot be applied to a sample
+without knowing that total, so the integrator refuses ``clamp`` > 0.
+"""
+from __future__ import annotations
+
+import functools
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .arrays import uints
+from .cut import ClusterGeometry
+from .forest import INVALID, LightForest
+from .heap import Heap
+from .materials import MaterialTable, describe
+from .shading import Attenuation, sample_any
+
+#: Share of every split handed out uniformly among the children of non-zero importance (the
+#: rest ∝ importance). It keeps every probability of a child that can contribute ≥ FLOOR/2,
+#: whatever the rounding of the importances. Measured (cut_size 16, 16², 4 spp, 16 seeds) on
+#: the Cornell box and on a scene with point, spot, directional, area and envmap lights: the
+#: summed per-pixel variance changes by ≤ 4% between 0.005 and 0.05; 0.2 costs 2.1× / 1.2×.
+FLOOR = 0.02
+#: Heap key of a leaf in the cut: below every inner node's importance, so never split.
+LEAF_KEY = -1.0
+#: Bound on the cut loop: a split that drops a child of zero importance does not grow the
+#: cut, so splits can outnumber cut nodes; a lane whose cut stops there just has fewer nodes.
+SPLIT_STEPS_PER_NODE = 4
+
+
+class ImportanceTable:
+    """The material bounds of the scene's BSDFs that Lightcuts can bound, and which BSDFs (by
+    registry id) those are; the others get the geometric importance alone."""
+
+    def __init__(self, scene):
+        bsdfs = {}
+        for shape in scene.shapes():
+            if shape.bsdf() is not None:
+                bsdfs[_registry_id(shape.bsdf())] = shape
+        known = {}
+        for i, shape in bsdfs.items():
+            try:
+                describe(shape.bsdf())
+                known[i] = shape
+            except ValueError:
+                pass  # no material bound: importance without M (module doc)
+        flags = np.zeros(max(bsdfs, default=0) + 1, np.uint32)
+        flags[list(known)] = 1
+        self.known = uints(flags)
+        self.any_known = bool(known)
+        self.all_known = len(known) == len(bsdfs)
+        self.materials = MaterialTable(_Shapes(list(known.values())))
+
+    def at(self, si, bsdf, active):
+        """(MaterialBound or None, per-lane Bool: the lane's BSDF has a material bound)."""
+        if not self.any_known:
+            return None, mi.Bool(False)
+        if self.all_known:
+            return self.materials.at(si, bsdf, active), mi.Bool(True)
+        idx = dr.reinterpret_array(mi.UInt32, bsdf)
+        known = active & (dr.gather(mi.UInt32, self.known, idx, active) == 1)
+        return self.materials.at(si, bsdf, known), known
+
+
+class _Shapes:
+    """The part of a scene :class:`MaterialTable` reads: its shapes (here those whose BSDF
+    has a bound)."""
+
+    def __init__(self, shapes):
+        self._shapes = shapes
+
+    def shapes(self):
+        return self._shapes
+
+
+def _registry_id(bsdf) -> int:
+    return int(dr.reinterpret_array(mi.UInt32, mi.BSDFPtr(bsdf))[0])
+
+
+class Importance:
+    """Luminance of M^bound·G^bound·I of a node's cluster at each lane's shading point: 0
+    only where no light of the cluster can contribute, +inf where the point is inside the
+    cluster's box."""
+
+    def __init__(self, forest: LightForest, table: ImportanceTable, si, bsdf, active,
+                 atten: Attenuation):
+        self.forest, self.si, self.atten = forest, si, atten
+        self.mat, self.known = table.at(si, bsdf, active)
+
+    def __call__(self, node, active):
+        c = ClusterGeometry(self.forest, self.si.p, node, active, self.atten)
+        y = mi.luminance(c.intensity)
+        if self.mat is not None:
+            y = dr.select(self.known, mi.luminance(self.mat.bound(c.dmin, c.dmax) * c.intensity),
+                          y)
+        g = c.g
+        # inf · 0 (a point inside a box that the material sees nothing of) must read as 0.
+        return dr.select(active & (y > 0) & (g > 0), y * g, 0.0)
+
+
+def choice_probabilities(weights: list) -> list:
+    """Probabilities of choosing among k options of importances ``weights`` (per-lane Floats,
+    ≥ 0, +inf allowed): ``(1 − FLOOR)·w_i/Σw + FLOOR·[w_i > 0]/#{w > 0}``; infinite weights
+    share the proportional part equally; all zero: uniform. They sum to 1."""
+    k = len(weights)
+    infinite = [w == dr.inf for w in weights]
+    any_inf = functools.reduce(lambda a, b: a | b, infinite)
+    finite = [dr.select(any_inf, dr.select(i, 1.0, 0.0), w) for w, i in zip(weights, infinite)]
+    # Scaled by the largest first, so that the sum of two huge bounds cannot overflow.
+    top = functools.reduce(dr.maximum, finite)
+    scaled = [w / dr.select(top > 0, top, 1.0) for w in finite]
+    total = sum(scaled[1:], scaled[0])
+    positive = [dr.select(w > 0, 1.0, 0.0) for w in weights]
+    n_positive = sum(positive[1:], positive[0])
+    out = []
+    for s, nz in zip(scaled, positive):
+        ratio = dr.select(total > 0, s / total, 1.0 / k)
+        share = dr.select(n_positive > 0, nz / dr.maximum(n_positive, 1.0), 1.0 / k)
+        out.append((1.0 - FLOOR) * ratio + FLOOR * share)
+    return out
+
+
+class StochasticCut:
+    """One estimate of the reflected radiance per lane (module doc)."""
+
+    def __init__(self, scene, forest: LightForest, table: ImportanceTable, si, bsdf, active,
+                 sampler, atten: Attenuation = Attenuation()):
+        self.scene, self.forest, self.si, self.bsdf = scene, forest, si, bsdf
+        self.active, self.sampler, self.atten = active, sampler, atten
+        self.importance = Importance(forest, table, si, bsdf, active, atten)
+        self.ctx = mi.BSDFContext()
+        self.max_depth = max(t.depth for t in forest.trees.values())
+
+    def estimate(self, cut_size: int):
+        """(L, cut nodes, shadow rays) per lane."""
+        if cut_size < len(self.forest.roots):
+            return self._estimate_over_roots()
+        key, val, count = self.select_cut(cut_size)
+        return self._estimate_cut(key, val, count)
+
+    # -- cut selection ------------------------------------------------------------------------
+    def select_cut(self, cut_size: int):
+        """(heap keys, heap nodes, count): each lane's cut, leaves keyed LEAF_KEY."""
+        f, active, n = self.forest, self.active, dr.width(self.active)
+        heap = Heap.alloc(cut_size, lambda k1, v1, k2, v2: k1 > k2)
+        count = dr.zeros(mi.UInt32, n)
+        none = dr.zeros(mi.Color3f, n)  # the heap's payload slot, unused here
+        for root in f.roots:
+            node = dr.full(mi.UInt32, root, n)
+            k, keep = self._entry(node, active)
+            heap = heap.sift_up((k, node, none), count, keep)
+            count = dr.select(keep, count + 1, count)
+        zero = dr.zeros(mi.UInt32, n)
+        max_steps = SPLIT_STEPS_PER_NODE * cut_size
+
+        def should_split(key, count, steps):
+            return active & (count > 0) & (count < cut_size) & (steps < max_steps) & \
+                (key.read(zero, count > 0) > 0)
+
+        def body(key, val, pay, count, steps, go):
+            h = heap.with_locals(key, val, pay)
+            node = val.read(zero, go)
+            a = dr.gather(mi.UInt32, f.shared, node, go)
+            b = dr.gather(mi.UInt32, f.other, node, go)
+            ka, push_a = self._entry(a, go)
+            kb, push_b = self._entry(b, go)
+            # As in lightcuts.cut.refine: the first child takes the root's place (sift-down),
+            # a second one is pushed; with none, the last entry takes the root's place.
+            last = h.read(count - 1, go)
+            count[go & ~push_a & ~push_b] = count - 1
+            first = tuple(dr.select(push_a, x, dr.select(push_b, y, z))
+                          for x, y, z in zip((ka, a, none), (kb, b, none), last))
+            h = h.sift_down(first, count, go & (count > 0))
+            both = push_a & push_b
+            h = h.sift_up((kb, b, none), count, both)
+            count[both] = count + 1
+            steps = steps + 1
+            return (*h.locals(), count, steps, should_split(h.key, count, steps))
+
+        steps = dr.zeros(mi.UInt32, n)
+        key, val, _, count, _, _ = dr.while_loop(
+            (*heap.locals(), count, steps, should_split(heap.key, count, steps)),
+            lambda *state: state[-1], body, label="stochastic_cut")
+        return key, val, count
+
+    def _entry(self, node, m):
+        """(heap key, whether the node enters the cut): a node of zero importance holds no
+        light that can contribute and is left out."""
+        w = self.importance(node, m)
+        leaf = dr.gather(mi.UInt32, self.forest.other, node, m) == INVALID
+        return dr.select(leaf, LEAF_KEY, w), m & (w > 0)
+
+    # -- sampling -------------------------------------------------------------------------------
+    def _estimate_cut(self, key, val, count):
+        n = dr.width(self.active)
+
+        def cond(sampler, key, val, i, L, rays):
+            return self.active & (i < count)
+
+        def body(sampler, key, val, i, L, rays):
+            m = self.active & (i < count)
+            node = val.read(i, m)
+            c, traced = self._sample_node(node, dr.full(mi.Float, 1.0, n), m)
+            L[m] = L + c
+            rays[traced] = rays + 1
+            return sampler, key, val, i + 1, L, rays
+
+        _, _, _, _, L, rays = dr.while_loop(
+            (self.sampler, key, val, dr.zeros(mi.UInt32, n), dr.zeros(mi.Color3f, n),
+             dr.zeros(mi.UInt32, n)), cond, body, label="stochastic_sample")
+        return L, dr.select(self.active, count, 0), rays
+
+    def _estimate_over_roots(self):
+        """The cut is one virtual node above the roots: a tree is drawn first."""
+        f, n = self.forest, dr.width(self.active)
+        roots = [dr.full(mi.UInt32, r, n) for r in f.roots]
+        probs = choice_probabilities([self.importance(r, self.active) for r in roots])
+        u = self.sampler.next_1d(self.active)
+        node, p, below = roots[-1], probs[-1], mi.Float(0.0)
+        # The last tree takes what rounding leaves above the cumulative sum.
+        for r, q in zip(roots[:-1], probs[:-1]):
+            pick = (u >= below) & (u < below + q)
+            node, p = dr.select(pick, r, node), dr.select(pick, q, p)
+            below += q
+        c, traced = self._sample_node(node, p, self.active & (p > 0))
+        return c, dr.select(self.active, 1, 0) + dr.zeros(mi.UInt32, n), \
+            dr.select(traced, 1, 0) + dr.zeros(mi.UInt32, n)
+
+    def _sample_node(self, node, p, m):
+        """(M·G·V·I / p of one light drawn below ``node``, whether a shadow ray was traced);
+        ``p`` is the probability of having reached ``node``."""
+        leaf, p = self._descend(node, p, m)
+        light = dr.gather(mi.UInt32, self.forest.rep, leaf, m)
+        s = sample_any(self.forest.lights, light, self.si, m, self.atten)
+        fval = self.bsdf.eval(self.ctx, self.si, self.si.to_local(s.wo), m)
+        c = dr.select(m & (p > 0), fval * s.g * s.intensity / p, 0.0)
+        trace = m & dr.any(c > 0)
+        visible = trace & ~self.scene.ray_test(s.ray, trace)
+        return dr.select(visible, c, 0.0), trace
+
+    def _descend(self, node, p, m):
+        """(leaf, probability of the path to it) below ``node`` (bounded by the deepest tree)."""
+        f = self.forest
+
+        def go(node, depth):
+            return m & (depth < self.max_depth) & \
+                (dr.gather(mi.UInt32, f.other, node, m) != INVALID)
+
+        def body(sampler, node, p, depth):
+            g = go(node, depth)
+            a = dr.gather(mi.UInt32, f.shared, node, g)
+            b = dr.gather(mi.UInt32, f.other, node, g)
+            pa, _ = choice_probabilities([self.importance(a, g), self.importance(b, g)])
+            take_a = sampler.next_1d(g) < pa
+            node[g] = dr.select(take_a, a, b)
+            p[g] = p * dr.select(take_a, pa, 1.0 - pa)
+            return sampler, node, p, depth + 1
+
+        depth = dr.zeros(mi.UInt32, dr.width(m))
+        _, node, p, _ = dr.while_loop((self.sampler, node, p, depth),
+                                      lambda s, node, p, depth: go(node, depth), body,
+                                      label="stochastic_descend")
+        return node, p

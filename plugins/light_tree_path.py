@@ -1,0 +1,166 @@
+"""Many-light path tracer (``type="light_tree_path"``): Mitsuba's ``path`` with next-event
+estimation through a light tree (beyond.md, "Light-tree next-event estimation").
+
+The loop is Mitsuba's unidirectional path tracer (``path``; written after its Python sibling
+``prb``): emission seen along the path weighted by MIS against emitter sampling, next-event
+estimation at every vertex with a smooth BSDF component, BSDF sampling of the next direction,
+Russian roulette from ``rr_depth`` on, any Mitsuba BSDF. One change: the emitter of each
+next-event estimate is chosen by :class:`lightcuts.light_sampler.LightTreeSampler` at the
+shading point — ∝ each light cluster's bounded importance (power · cos / d²) instead of
+Mitsuba's uniform (or ``sampling_weight``) choice — and sampled continuously by Mitsuba's
+``emitter.sample_direction``; when a BSDF sample hits an emitter, the MIS weight uses the
+probability the tree would have chosen that emitter from the previous vertex. The expected
+image is the same as ``path``'s (tests/test_light_tree_path.py).
+
+.. pluginparameters::
+
+ * - max_depth
+   - |int|
+   - Longest path, in segments, as in ``path``: 1 shows only emitters seen directly, -1 is
+     unbounded (default: -1).
+ * - rr_depth
+   - |int|
+   - Depth from which Russian roulette may end a path (default: 5).
+ * - hide_emitters
+   - |bool|
+   - Hide directly visible emitters (default: false).
+ * - mix
+   - |float|
+   - Share of the uniform choice mixed into every node's child probability, in [0, 1]: keeps
+     every emitter's probability above zero where the importance bound is approximate; 1 is
+     Mitsuba's uniform emitter choice (default: 0.01).
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from lightcuts import errors
+from lightcuts.light_sampler import LightTreeSampler
+from lightcuts.params import Params
+
+_UNBOUNDED = 0xFFFFFFFF
+
+
+class LightTreePathIntegrator(mi.SamplingIntegrator):
+    PLUGIN = "light_tree_path"
+
+    def __init__(self, props):
+        if "hide_emitters" in props and not isinstance(props.get("hide_emitters"), bool):
+            raise ValueError(f"{self.PLUGIN}: parameter 'hide_emitters' = "
+                             f"{props.get('hide_emitters')!r} is invalid; allowed: true or false")
+        super().__init__(props)
+        p = Params(props, self.PLUGIN)
+        depth = p.int("max_depth", -1, -1, 2**31 - 1)
+        self.max_depth = _UNBOUNDED if depth < 0 else depth
+        self.rr_depth = p.int("rr_depth", 5, 1, 2**31 - 1)
+        self.mix = p.float("mix", 0.01, 0.0, 1.0)
+        p.bool("hide_emitters", False)
+        p.known.update({"samples_per_pass", "timeout"})  # read by mi.SamplingIntegrator
+        p.check_unknown()
+        self._tree, self._tree_key = None, None
+
+    def light_tree(self, scene) -> LightTreeSampler:
+        """The scene's light tree, built once per scene (call :meth:`invalidate` after
+        editing its emitters)."""
+        key = (id(scene), len(scene.emitters()))
+        if self._tree_key != key:
+            self._tree, self._tree_key = LightTreeSampler(scene, self.mix), key
+        return self._tree
+
+    def invalidate(self) -> None:
+        self._tree_key = None
+
+    @errors.reported
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        self.light_tree(scene)  # host-side build, outside Mitsuba's traced render
+        return super().render(scene, sensor, seed, spp, develop, evaluate)
+
+    def to_string(self) -> str:
+        return (f"LightTreePathIntegrator[max_depth={self.max_depth}, "
+                f"rr_depth={self.rr_depth}, mix={self.mix}]")
+
+    @dr.syntax
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        tree = self.light_tree(scene)
+        ctx = mi.BSDFContext()
+        ray = mi.Ray3f(ray)
+        L = mi.Spectrum(0.0)
+        beta = mi.Spectrum(1.0)
+        eta = mi.Float(1.0)
+        depth = mi.UInt32(0)
+        active = mi.Bool(active) & (self.max_depth > 0)
+        valid_ray = mi.Bool(self._environment_shown(scene))
+        si_prev = dr.zeros(mi.SurfaceInteraction3f)
+        bsdf_pdf_prev = mi.Float(1.0)
+        bsdf_delta_prev = mi.Bool(True)
+
+        si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)
+        if dr.hint(self.hide_emitters, mode="scalar"):
+            si = self._skip_emitters(scene, ray, si, active)
+
+        while active:
+            bsdf = si.bsdf(ray)
+            # Emission reached by the previous BSDF sample, MIS-weighted against the tree.
+            shown = mi.Bool(active)
+            if dr.hint(self.hide_emitters, mode="scalar"):
+                shown &= ~((depth == 0) & ~si.is_valid())
+            ds = mi.DirectionSample3f(scene, si=si, ref=si_prev)
+            em_pdf = tree.pdf_emitter_direction(si_prev, ds, shown & ~bsdf_delta_prev)
+            L += beta * _mis(bsdf_pdf_prev, em_pdf) * ds.emitter.eval(si, shown)
+
+            active_next = active & (depth + 1 < self.max_depth) & si.is_valid()
+            # Next-event estimation with the emitter chosen through the tree.
+            active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+            ds, em_weight = tree.sample_emitter_direction(scene, si, sampler.next_1d(),
+                                                          sampler.next_2d(), active_em)
+            active_em &= ds.pdf != 0
+            bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), active_em)
+            mis_em = dr.select(ds.delta, 1.0, _mis(ds.pdf, bsdf_pdf))
+            L[active_em] += beta * mis_em * bsdf_val * em_weight
+
+            bs, bsdf_weight = bsdf.sample(ctx, si, sampler.next_1d(), sampler.next_2d(),
+                                          active_next)
+            ray = si.spawn_ray(si.to_world(bs.wo))
+            eta *= bs.eta
+            beta *= bsdf_weight
+            valid_ray |= active & si.is_valid() & \
+                ~mi.has_flag(bs.sampled_type, mi.BSDFFlags.Null)
+            si_prev = dr.detach(si, True)
+            bsdf_pdf_prev = bs.pdf
+            bsdf_delta_prev = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+            depth[si.is_valid()] += 1
+
+            # Russian roulette as in ``path``: keep path weights near one, cancelling η².
+            beta_max = dr.max(mi.unpolarized_spectrum(beta))
+            active_next &= beta_max != 0
+            rr_prob = dr.minimum(beta_max * eta * eta, 0.95)
+            rr_active = depth >= self.rr_depth
+            beta[rr_active] *= dr.rcp(rr_prob)
+            active_next &= ~rr_active | (sampler.next_1d() < rr_prob)
+
+            si = scene.ray_intersect(ray, mi.RayFlags.All, False, active_next)
+            active = active_next
+        return dr.select(valid_ray, L, 0.0), valid_ray, []
+
+    def _environment_shown(self, scene) -> bool:
+        return not self.hide_emitters and scene.environment() is not None
+
+    def _skip_emitters(self, scene, ray, si, active):
+        """With hide_emitters, the camera ray passes through area emitters (as ``path``)."""
+        skip = active & si.is_valid() & (si.shape.emitter() != None)  # noqa: E711
+        ray_skip = si.spawn_ray(ray.d)
+        pi = self.skip_area_emitters(scene, ray_skip, True, skip)
+        si_skip = pi.compute_surface_interaction(ray_skip, mi.RayFlags.All, skip)
+        return dr.select(skip, si_skip, si)
+
+
+def _mis(pdf_a, pdf_b):
+    """Power heuristic, 0 where undefined (Mitsuba's mis_weight)."""
+    a2, b2 = pdf_a * pdf_a, pdf_b * pdf_b
+    w = a2 / (a2 + b2)
+    return dr.select(dr.isfinite(w), w, 0.0)
+
+
+def create(props):
+    return LightTreePathIntegrator(props)

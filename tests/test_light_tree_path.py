@@ -1,0 +1,299 @@
+"""Light-tree path tracer (plugins/light_tree_path.py, lightcuts/light_sampler.py).
+
+- The tree's emitter probabilities: the descent's probability equals the walk-up pmf of the
+  chosen emitter, the pmf sums to one over the emitters, the empirical choice frequencies
+  follow it (chi-square), ``mix = 1`` is the uniform choice, and with ``mix = 0`` the
+  importance bound never excludes an emitter that reaches the point.
+- Same expected image as Mitsuba's ``path``: block means of K independent renders of each
+  integrator compared with Welch's t statistic and the measured variance of every block,
+  Bonferroni-corrected so that a correct integrator fails with probability below 1e-3.
+- Every BSDF Mitsuba ships renders finite, and matches ``path`` the same way.
+"""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import lightcuts
+from lightcuts.light_sampler import LightTreeSampler
+from scenes import diffuse, perspective
+
+T = mi.ScalarTransform4f
+FAMILY_ALPHA = 1e-3  # probability that a correct integrator fails one comparison
+
+
+def _area(rgb, shape):
+    return dict(shape, emitter={"type": "area", "radiance": {"type": "rgb", "value": rgb}})
+
+
+def many_kinds(res=32, spp=16):
+    """Floor, back wall, a cube and a sphere lit by every kind of emitter the tree handles:
+    two rectangles (one facing down, one sideways), a sphere light, a point and a spot light
+    (in the tree), a directional light and an environment map (the infinite choice)."""
+    return {
+        "type": "scene",
+        "sensor": perspective(res, origin=(0, 1.5, 4.0), target=(0, 0.5, 0), spp=spp),
+        "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(3),
+                  "bsdf": diffuse((0.6, 0.6, 0.6))},
+        "wall": {"type": "rectangle", "to_world": T().translate([0, 1.5, -1.5]).scale(3),
+                 "bsdf": diffuse((0.5, 0.6, 0.7))},
+        "cube": {"type": "cube", "to_world": T().translate([-0.6, 0.35, 0]).scale(0.35),
+                 "bsdf": diffuse((0.7, 0.5, 0.3))},
+        "ball": {"type": "sphere", "center": [0.6, 0.4, 0.2], "radius": 0.4,
+                 "bsdf": {"type": "roughconductor", "alpha": 0.3}},
+        "down": _area([6, 6, 5], {"type": "rectangle", "to_world": T().translate([0, 2.4, 0])
+                                  .rotate([1, 0, 0], 90).scale(0.4)}),
+        "side": _area([2, 4, 8], {"type": "rectangle", "to_world": T().translate([-2.0, 0.8, 0.5])
+                                  .rotate([0, 1, 0], 90).scale(0.3)}),
+        "bulb": _area([20, 10, 4], {"type": "sphere", "center": [1.4, 1.2, -0.6],
+                                    "radius": 0.08}),
+        "point": {"type": "point", "position": [-1.0, 1.6, 1.0],
+                  "intensity": {"type": "rgb", "value": [2, 2, 3]}},
+        "spot": {"type": "spot", "to_world": T().look_at(origin=[1.5, 2.0, 1.5],
+                                                         target=[0.3, 0, 0], up=[0, 1, 0]),
+                 "intensity": {"type": "rgb", "value": [8, 6, 4]}, "cutoff_angle": 25},
+        "sun": {"type": "directional", "direction": [-0.3, -1, -0.4],
+                "irradiance": {"type": "rgb", "value": [0.5, 0.45, 0.4]}},
+        "sky": {"type": "envmap", "filename": "scenes/textures/sky_soft.exr", "scale": 0.3},
+    }
+
+
+@pytest.fixture(scope="module")
+def kinds_scene(repo, monkeypatch_module):
+    monkeypatch_module.chdir(repo)
+    return mi.load_dict(many_kinds())
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    mp = pytest.MonkeyPatch()
+    yield mp
+    mp.undo()
+
+
+def _points(n, seed=1):
+    """Random shading points in the scene's volume with random unit normals."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform([-2.5, 0.0, -1.4], [2.5, 2.5, 2.5], (n, 3)).astype(np.float32)
+    nrm = rng.normal(size=(n, 3))
+    nrm = (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)).astype(np.float32)
+    return mi.Point3f(*(mi.Float(x[:, k]) for k in range(3))), \
+        mi.Vector3f(*(mi.Float(nrm[:, k]) for k in range(3)))
+
+
+def _pmf_table(tree, x, n, n_points):
+    """(n_points, n_emitters) pmf of every emitter at every point."""
+    m = tree.n_emitters
+    lane = dr.arange(mi.UInt32, n_points * m)
+    point, index = lane // m, lane % m
+    p = tree.pmf(dr.gather(mi.Point3f, x, point), dr.gather(mi.Vector3f, n, point), index)
+    return np.array(p).reshape(n_points, m)
+
+
+# -- the tree's probabilities -------------------------------------------------------------------
+def test_pmf_sums_to_one_and_matches_descent(kinds_scene):
+    tree = LightTreeSampler(kinds_scene, mix=0.01)
+    assert tree.n_finite == 5 and tree.n_infinite == 2
+    n_points = 4096
+    x, n = _points(n_points)
+    table = _pmf_table(tree, x, n, n_points)
+    np.testing.assert_allclose(table.sum(1), 1.0, rtol=1e-5)
+    u = mi.Float(np.random.default_rng(2).random(n_points).astype(np.float32))
+    index, prob = tree.sample(x, n, u)
+    index = np.array(index)
+    assert (index < tree.n_emitters).all()
+    np.testing.assert_allclose(np.array(prob), table[np.arange(n_points), index], rtol=1e-5)
+
+
+def test_choice_frequencies_follow_pmf(kinds_scene):
+    """200k choices at one point: chi-square against the pmf, 1e-3 false-alarm level."""
+    tree = LightTreeSampler(kinds_scene, mix=0.01)
+    x, n = mi.Point3f(0.3, 0.1, 0.5), mi.Vector3f(0, 1, 0)
+    pmf = _pmf_table(tree, x, n, 1)[0]
+    draws = 200_000
+    u = mi.Float(np.random.default_rng(3).random(draws).astype(np.float32))
+    index, _ = tree.sample(dr.gather(mi.Point3f, x, dr.zeros(mi.UInt32, draws)),
+                           dr.gather(mi.Vector3f, n, dr.zeros(mi.UInt32, draws)), u)
+    counts = np.bincount(np.array(index), minlength=tree.n_emitters)
+    expected = pmf * draws
+    assert expected.min() > 5  # every cell usable by the chi-square approximation
+    chi2 = float(((counts - expected) ** 2 / expected).sum())
+    # chi-square with 6 dof: P(chi2 > 22.46) = 1e-3
+    assert chi2 < 22.46, (counts, expected)
+
+
+def test_uniform_mix_is_uniform(kinds_scene):
+    tree = LightTreeSampler(kinds_scene, mix=1.0)
+    x, n = _points(64)
+    table = _pmf_table(tree, x, n, 64)
+    finite = np.array(tree._leaf_of) != 0xFFFFFFFF
+    # pbrt's split: each infinite light 1/(n_inf + 1), the tree the rest, here uniform.
+    np.testing.assert_allclose(table[:, ~finite], 1 / 3, rtol=1e-6)
+    np.testing.assert_allclose(table[:, finite], (1 / 3) / 5, rtol=1e-5)
+
+
+def test_bound_never_excludes_a_reaching_emitter(kinds_scene):
+    """mix = 0: wherever an emitter sends light towards a point (Mitsuba's own
+    sample_direction gives a nonzero weight), the tree's probability is > 0; and the
+    side-facing rectangle, seen from behind, gets exactly 0."""
+    tree = LightTreeSampler(kinds_scene, mix=0.0)
+    n_points = 2048
+    x, n = _points(n_points, seed=4)
+    table = _pmf_table(tree, x, n, n_points)
+    emitters = kinds_scene.emitters()
+    rng = np.random.default_rng(5)
+    for i, e in enumerate(emitters):
+        it = dr.zeros(mi.Interaction3f, n_points)
+        it.p = x
+        u = rng.random((n_points, 2)).astype(np.float32)
+        ds, w = e.sample_direction(it, mi.Point2f(u[:, 0], u[:, 1]))
+        reaches = np.array(dr.max(w) > 0) & (np.abs(np.array(dr.dot(ds.d, n))) > 1e-3)
+        assert (table[reaches, i] > 0).all(), e
+    # Points 1 behind the side rectangle (it faces +x from x = -2): outside its cone.
+    side = [i for i, e in enumerate(emitters)
+            if e.get_shape() is not None and float(e.get_shape().bbox().min.x) < -1.9][0]
+    yz = rng.uniform(-0.3, 0.3, (256, 2)).astype(np.float32)
+    x = mi.Point3f(-3.0, mi.Float(0.8 + yz[:, 0]), mi.Float(0.5 + yz[:, 1]))
+    assert (_pmf_table(tree, x, dr.gather(mi.Vector3f, n, dr.arange(mi.UInt32, 256)),
+                       256)[:, side] == 0).all()
+
+
+def test_bad_parameters():
+    with pytest.raises(ValueError, match="'mix' = 1.5"):
+        lightcuts.load_dict({"type": "light_tree_path", "mix": 1.5})
+    with pytest.raises(ValueError, match="'max_depth' = -2"):
+        lightcuts.load_dict({"type": "light_tree_path", "max_depth": -2})
+    with pytest.raises(ValueError, match="unknown parameter"):
+        lightcuts.load_dict({"type": "light_tree_path", "max_detph": 4})
+
+
+# -- same expected image as Mitsuba's path ------------------------------------------------------
+def _t_critical(alpha, dof):
+    """Two-sided critical value of Student's t (numerical integration of its density)."""
+    t = np.linspace(0.0, 60.0, 600_001)
+    log_c = math.lgamma((dof + 1) / 2) - math.lgamma(dof / 2) - 0.5 * math.log(dof * math.pi)
+    pdf = np.exp(log_c - (dof + 1) / 2 * np.log1p(t * t / dof))
+    cdf = np.concatenate([[0.0], np.cumsum((pdf[1:] + pdf[:-1]) / 2 * (t[1] - t[0]))])
+    tail = 2.0 * (0.5 - cdf)
+    return float(t[np.argmax(tail < alpha)])
+
+
+def _block_means(scene, integrator, seeds, block):
+    imgs = np.stack([np.array(mi.render(scene, integrator=integrator, seed=s)) for s in seeds])
+    assert np.isfinite(imgs).all()
+    k, h, w, c = imgs.shape
+    return imgs.reshape(k, h // block, block, w // block, block, c).mean((2, 4)).reshape(k, -1)
+
+
+def assert_same_expectation(scene, max_depth=6, seeds=16, block=8, **params):
+    """Welch's t on every block mean (and channel) of ``seeds`` renders per integrator; the
+    critical value is Bonferroni-corrected over all blocks for FAMILY_ALPHA. ``params`` go
+    to both integrators."""
+    ours = mi.load_dict({"type": "light_tree_path", "max_depth": max_depth, **params})
+    path = mi.load_dict({"type": "path", "max_depth": max_depth, **params})
+    a = _block_means(scene, ours, range(seeds), block)
+    b = _block_means(scene, path, range(1000, 1000 + seeds), block)
+    se = np.sqrt(a.var(0, ddof=1) / seeds + b.var(0, ddof=1) / seeds)
+    live = se > 0
+    # Blocks with no variance in either are exact in both: they must agree to rounding.
+    np.testing.assert_allclose(a.mean(0)[~live], b.mean(0)[~live], rtol=1e-5, atol=1e-7)
+    t = np.abs(a.mean(0) - b.mean(0))[live] / se[live]
+    crit = _t_critical(FAMILY_ALPHA / max(live.sum(), 1), 2 * seeds - 2)
+    assert t.max() < crit, (t.max(), crit, int(np.argmax(t)))
+    return t.max(), crit
+
+
+def test_matches_path_cornell_box(repo):
+    scene = mi.load_file(str(repo / "scenes/cornell_box.xml"), res=32, spp=16)
+    assert_same_expectation(scene)
+
+
+def test_matches_path_many_kinds(kinds_scene):
+    assert_same_expectation(kinds_scene)
+
+
+# -- every BSDF Mitsuba ships ------------------------------------------------------------------
+def _bsdfs():
+    d = diffuse((0.6, 0.4, 0.3))
+    tex = {"type": "bitmap", "filename": "scenes/textures/tiles_height.exr", "raw": True}
+    ntex = {"type": "bitmap", "filename": "scenes/textures/dimples_normal.exr", "raw": True}
+    return {
+        "diffuse": d,
+        "plastic": {"type": "plastic"},
+        "roughplastic": {"type": "roughplastic", "alpha": 0.2},
+        "conductor": {"type": "conductor", "material": "Au"},
+        "roughconductor": {"type": "roughconductor", "alpha": 0.25},
+        "dielectric": {"type": "dielectric"},
+        "roughdielectric": {"type": "roughdielectric", "alpha": 0.2},
+        "thindielectric": {"type": "thindielectric"},
+        "principled": {"type": "principled", "metallic": 0.3, "roughness": 0.4,
+                       "spec_trans": 0.2, "clearcoat": 0.5, "sheen": 0.3},
+        "principledthin": {"type": "principledthin", "roughness": 0.4, "spec_trans": 0.5},
+        "pplastic": {"type": "pplastic", "alpha": 0.2},
+        "blendbsdf": {"type": "blendbsdf", "weight": 0.4, "a": d, "b": {"type": "conductor"}},
+        "mask": {"type": "mask", "opacity": 0.5, "bsdf": d},
+        "twosided": {"type": "twosided", "bsdf": {"type": "roughconductor", "alpha": 0.3}},
+        "bumpmap": {"type": "bumpmap", "texture": tex, "scale": 0.5, "bsdf": d},
+        "normalmap": {"type": "normalmap", "normalmap": ntex, "bsdf": d},
+        "hair": {"type": "hair"},
+        "null": {"type": "null"},
+    }
+
+
+def bsdf_scene(res=36, spp=16):
+    """A 6 × 3 grid of small spheres, one per BSDF, on a floor under two area lights, a point
+    light and an environment map."""
+    scene = {"type": "scene", "sensor": perspective(res, origin=(0, 4.0, 3.2),
+                                                     target=(0, 0, 0), spp=spp, fov=50),
+             "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(4),
+                       "bsdf": diffuse((0.5, 0.5, 0.5))},
+             "lamp": _area([8, 8, 7], {"type": "rectangle", "to_world": T().translate([0, 3, 0])
+                                       .rotate([1, 0, 0], 90).scale(0.6)}),
+             "bulb": _area([30, 20, 10], {"type": "sphere", "center": [2, 1.5, 1],
+                                          "radius": 0.1}),
+             "point": {"type": "point", "position": [-2, 2, 1],
+                       "intensity": {"type": "rgb", "value": [3, 3, 3]}},
+             "sky": {"type": "envmap", "filename": "scenes/textures/sky_soft.exr", "scale": 0.2}}
+    for k, (name, bsdf) in enumerate(_bsdfs().items()):
+        col, row = k % 6, k // 6
+        scene[name] = {"type": "sphere", "center": [-2.0 + 0.8 * col, 0.35, -0.9 + 0.9 * row],
+                       "radius": 0.33, "bsdf": bsdf}
+    return scene
+
+
+def test_every_bsdf_matches_path(repo, monkeypatch):
+    monkeypatch.chdir(repo)
+    scene = mi.load_dict(bsdf_scene())
+    assert_same_expectation(scene, block=6)
+
+
+def test_hide_emitters_matches_path(kinds_scene):
+    assert_same_expectation(kinds_scene, seeds=8, hide_emitters=True)
+
+
+@pytest.mark.parametrize("lights", ["none", "envmap", "point"])
+def test_degenerate_light_sets(repo, monkeypatch, lights):
+    """No emitter renders black; a single emitter (infinite, or the tree's only leaf) is
+    always chosen."""
+    monkeypatch.chdir(repo)
+    d = {"type": "scene", "sensor": perspective(8, spp=4),
+         "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(2),
+                   "bsdf": diffuse()}}
+    if lights == "envmap":
+        d["sky"] = {"type": "envmap", "filename": "scenes/textures/sky_soft.exr"}
+    elif lights == "point":
+        d["lamp"] = {"type": "point", "position": [0, 1, 0]}
+    scene = mi.load_dict(d)
+    img = np.array(mi.render(scene, integrator=mi.load_dict({"type": "light_tree_path"})))
+    assert np.isfinite(img).all()
+    if lights == "none":
+        assert (img == 0).all()
+    else:
+        assert img.max() > 0
+        tree = LightTreeSampler(scene)
+        x, n = _points(16)
+        np.testing.assert_allclose(_pmf_table(tree, x, n, 16), 1.0, rtol=1e-6)

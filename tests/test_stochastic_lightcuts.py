@@ -1,0 +1,227 @@
+"""Stochastic lightcuts (issue 12): unbiased for the light set (its mean over seeds is
+``linear``'s image), less noisy than uniform light sampling at equal shadow rays, never more
+than ``cut_size`` rays a sample, and any BSDF.
+
+Statistics: render ``linear`` and ``stochastic_lightcuts`` with the same render seed, so both
+see the same camera rays and the per-pixel difference is the light sampling's error alone.
+Over n seeds, a block of pixels' mean difference is compared with its standard error, pooled
+from the per-pixel sample variances (pixels are independent: ~16·(n−1) degrees of freedom, so
+the normal quantile applies). Every block must be within Z_BLOCK (Bonferroni: family-wise false
+alarm 1e-3 over 16 blocks → 4.0σ each) and the whole image within Z_IMAGE = 4σ (6e-5). The
+test's power is checked on the same data: a bias of 2% (5% for the noisier one-light-a-sample
+and few-seed cases) must be rejected. Luminance is tested; the colour channels follow the same
+code.
+"""
+import pathlib
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import lightcuts
+from lightcuts.render import ManyLightIntegrator
+from lightcuts.shading import sample_any
+from scenes import (area_rect, diffuse, directional_light, envmap, objects_on_floor,
+                    perspective, point_light, register_user_bsdf, scene, smooth_envmap,
+                    spot_light)
+
+SCENES = pathlib.Path(__file__).parents[1] / "scenes"
+LIGHTS = {"area_samples": 1024, "env_samples": 1024}
+Z_BLOCK = 4.0
+Z_IMAGE = 4.0
+BLOCK = 4  # pixels a side: 16 blocks of a 16² image
+LUMINANCE = np.array([0.212671, 0.715160, 0.072169])
+
+
+def cornell(res=16, spp=4):
+    return lightcuts.load_file(str(SCENES / "cornell_box.xml"), res=res, spp=spp)
+
+
+def all_kinds(res=16, spp=4, bsdf=None):
+    """Point, spot, directional, area and an environment map: four light trees."""
+    return lightcuts.load_dict(scene(
+        {"type": "linear"}, perspective(res, spp=spp), point=point_light(), spot=spot_light(),
+        sun=directional_light(irradiance=(0.5, 0.45, 0.4)), lamp=area_rect(center=(-0.4, 1.2, 0.3)),
+        sky=envmap(smooth_envmap(), 0.3), **objects_on_floor(bsdf)))
+
+
+def luminance(img):
+    return np.asarray(img)[..., :3] @ LUMINANCE
+
+
+def paired_differences(s, integrator: dict, seeds=16, reference=None):
+    """(estimate − linear) and linear, per seed and pixel (luminance)."""
+    ref = lightcuts.load_dict(reference or {"type": "linear", **LIGHTS})
+    est = lightcuts.load_dict(integrator)
+    d, r = [], []
+    for seed in range(seeds):
+        r.append(luminance(lightcuts.render(s, integrator=ref, seed=seed)))
+        d.append(luminance(lightcuts.render(s, integrator=est, seed=seed)) - r[-1])
+    return np.array(d), np.array(r)
+
+
+def z_scores(d, ref):
+    """(per-block z, whole-image z) of the mean difference. The standard error has a floor of
+    1e-6 of the reference: where the estimate is exact (a cut of single lights) only float
+    rounding is left, whose sample variance is ~0."""
+    n, h, w = d.shape
+    mean, var = d.mean(0), d.var(0, ddof=1) / n
+    floor = (1e-6 * ref.mean(0)) ** 2
+
+    def blocks(a):
+        return a.reshape(h // BLOCK, BLOCK, w // BLOCK, BLOCK).sum((1, 3)).ravel()
+
+    z_blocks = blocks(mean) / np.sqrt(blocks(var) + blocks(floor) + 1e-30)
+    z_image = mean.sum() / np.sqrt(var.sum() + floor.sum() + 1e-30)
+    return z_blocks, z_image
+
+
+def assert_unbiased(d, ref, detectable=0.02):
+    """Unbiased within the stated confidence, and a bias of ``detectable`` (relative) in the
+    same data would have been rejected (the test's power)."""
+    z_blocks, z_image = z_scores(d, ref)
+    assert np.abs(z_blocks).max() < Z_BLOCK, z_blocks
+    assert abs(z_image) < Z_IMAGE, z_image
+    _, z_biased = z_scores(d + detectable * (ref + d), ref)
+    assert abs(z_biased) > Z_IMAGE, z_biased
+
+
+@pytest.mark.parametrize("cut_size", [1, 16])
+def test_mean_equals_linear_on_the_cornell_box(cut_size):
+    d, ref = paired_differences(cornell(), {"type": "stochastic_lightcuts", **LIGHTS,
+                                            "cut_size": cut_size})
+    assert_unbiased(d, ref)
+
+
+@pytest.mark.parametrize("cut_size, detectable", [(2, 0.05), (8, 0.02), (64, 0.02)])
+def test_mean_equals_linear_with_every_light_kind(cut_size, detectable):
+    """cut_size 2 is below the number of trees (4): the one-node cut above them, one light a
+    sample, whose noise only resolves a 5% bias at this sample count."""
+    d, ref = paired_differences(all_kinds(), {"type": "stochastic_lightcuts", **LIGHTS,
+                                              "cut_size": cut_size})
+    assert_unbiased(d, ref, detectable)
+
+
+def test_mean_equals_linear_for_vpls():
+    """Indirect light as VPLs (with linear's clamping off: clamping is biased). The bounded
+    attenuation 1/(1 + 20·d²) keeps the variance finite; under the physical 1/d² a VPL next
+    to the receiver gives the estimate an unbounded variance (unbiased, but no z-test holds)."""
+    vpls = {**LIGHTS, "vpls": 256, "indirect_only": True, "clamp": 0.0, "atten_c": 20.0}
+    d, ref = paired_differences(cornell(), {"type": "stochastic_lightcuts", **vpls,
+                                            "cut_size": 32},
+                                reference={"type": "linear", **vpls})
+    assert_unbiased(d, ref)
+
+
+def test_variance_falls_as_one_over_spp():
+    """Samples are independent (each draws its own random numbers from the render's
+    sampler): 4× the spp gives a quarter of the variance (16 seeds × 256 pixels: the ratio's
+    own spread is ~±10%)."""
+    variance = {}
+    for spp in (1, 4):
+        d, _ = paired_differences(cornell(spp=spp), {"type": "stochastic_lightcuts", **LIGHTS,
+                                                     "cut_size": 4})
+        variance[spp] = d.var(0, ddof=1).sum()
+    assert 3.0 < variance[1] / variance[4] < 5.3, variance
+
+
+class UniformLights(ManyLightIntegrator):
+    """The comparison of issue 12: ``rays`` lights per shading point drawn uniformly (with
+    replacement) from the same light set, each weighted N / rays — the same shadow-ray budget
+    as a cut of ``rays`` nodes."""
+
+    PLUGIN = "uniform_lights"
+
+    def parse(self, p):
+        super().parse(p)
+        self.rays = p.int("rays", 16, 1)
+
+    def radiance(self, scene, sampler, ray, pixel):
+        self._sampler = sampler
+        return super().radiance(scene, sampler, ray, pixel)
+
+    def shade(self, scene, si, bsdf, active, pixel):
+        lights = self.light_set(scene)
+        n, ctx = len(lights), mi.BSDFContext()
+
+        def body(sampler, i, L, rays):
+            m = active & (i < self.rays)
+            index = mi.UInt32(dr.minimum(sampler.next_1d(m) * n, n - 1))
+            s = sample_any(lights, index, si, m, self.atten)
+            c = bsdf.eval(ctx, si, si.to_local(s.wo), m) * s.g * s.intensity * (n / self.rays)
+            trace = m & dr.any(c > 0)
+            L[trace & ~scene.ray_test(s.ray, trace)] = L + c
+            rays[trace] = rays + 1
+            return sampler, i + 1, L, rays
+
+        w = dr.width(active)
+        _, _, L, rays = dr.while_loop(
+            (self._sampler, dr.zeros(mi.UInt32, w), dr.zeros(mi.Color3f, w), dr.zeros(mi.Float, w)),
+            lambda sampler, i, L, rays: active & (i < self.rays), body)
+        return L, [rays]
+
+
+@pytest.fixture(scope="module")
+def uniform_lights():
+    mi.register_integrator("uniform_lights", lambda props: UniformLights(props))
+
+
+@pytest.mark.parametrize("make, factor", [(cornell, 4.0), (all_kinds, 100.0)],
+                         ids=["cornell", "all_kinds"])
+def test_variance_below_uniform_light_sampling_at_equal_rays(make, factor, uniform_lights):
+    """Both trace at most 8 shadow rays a sample; the per-pixel variance (summed over the
+    image) must be lower by ``factor`` (measured: 11.7× on the Cornell box's one area light,
+    2000× with every kind, where a uniform choice mostly lands on dim sky directions)."""
+    s = make()
+    d_slc, _ = paired_differences(s, {"type": "stochastic_lightcuts", **LIGHTS, "cut_size": 8},
+                                  seeds=8)
+    d_uni, ref = paired_differences(s, {"type": "uniform_lights", **LIGHTS, "rays": 8},
+                                    seeds=8)
+    ratio = d_uni.var(0, ddof=1).sum() / d_slc.var(0, ddof=1).sum()
+    assert ratio > factor, ratio
+
+
+def test_uniform_comparison_is_unbiased_too(uniform_lights):
+    """The comparison estimator is a fair one: its mean is linear's as well."""
+    d, ref = paired_differences(cornell(), {"type": "uniform_lights", **LIGHTS, "rays": 8})
+    assert_unbiased(d, ref, detectable=0.05)
+
+
+def test_shadow_rays_never_exceed_the_cut_size():
+    """No max_cut explosion in shadow: every sample traces at most cut_size rays, lit or
+    occluded, and a lit Cornell-box pixel's cut is full (1024 lights, cut 12)."""
+    s = cornell(res=32, spp=1)
+    integ = lightcuts.load_dict({"type": "stochastic_lightcuts", **LIGHTS, "cut_size": 12,
+                                 "stats": True})
+    img = np.array(lightcuts.render(s, integrator=integ))
+    cut, rays = img[..., 3], img[..., 4]
+    assert rays.max() <= 12 and cut.max() == 12
+    assert integ.stats["max_cut_size"] == 12
+    hit = cut > 0
+    assert np.median(cut[hit]) == 12 and (rays[hit] <= cut[hit]).all()
+
+
+@pytest.mark.parametrize("bsdf", [{"type": "user_bsdf"}, {"type": "hair"},
+                                  {"type": "blendbsdf", "weight": 0.5, "a": diffuse(),
+                                   "b": {"type": "user_bsdf"}}],
+                         ids=["user", "hair", "blend_with_user"])
+def test_any_bsdf_renders_unbiased(bsdf):
+    """BSDFs without a material bound (lightcuts refuses them, tests/test_lightcuts.py) get
+    the geometric importance: finite, and still linear's mean."""
+    register_user_bsdf()
+    d, ref = paired_differences(all_kinds(bsdf=bsdf), {"type": "stochastic_lightcuts",
+                                                       **LIGHTS, "cut_size": 16}, seeds=8)
+    assert np.isfinite(d).all() and ref.max() > 0
+    assert_unbiased(d, ref, detectable=0.05)
+
+
+@pytest.mark.parametrize("params, match", [
+    ({"cut_size": 0}, r"'cut_size' = 0 is invalid; allowed: \[1, 1024\]"),
+    ({"cut_size": 1025}, r"'cut_size' = 1025 is invalid; allowed: \[1, 1024\]"),
+    ({"cut_size": "many"}, r"'cut_size' = 'many' is invalid; allowed: an integer"),
+    ({"clamp": 0.01}, r"'clamp' = 0.01 is invalid; allowed: 0 \(VPL clamping is biased"),
+])
+def test_bad_parameters_are_refused(params, match):
+    with pytest.raises(ValueError, match=match):
+        lightcuts.load_dict({"type": "stochastic_lightcuts", **params})
