@@ -17,7 +17,7 @@ import time
 
 
 #: the plugins ``--integrator`` can put in place of the scene's own integrator
-INTEGRATORS = ("lightcuts", "linear", "ward")
+INTEGRATORS = ("lightcuts", "linear", "ward", "stochastic_lightcuts", "light_tree_path")
 
 
 def _parse_pairs(items: list[str], flag: str) -> dict[str, str]:
@@ -158,11 +158,13 @@ def cmd_render(args) -> int:
 def cmd_compare(args) -> int:
     from . import compare
 
+    if args.integrator is None:
+        args.integrator = ",".join(compare.COMPARED)
     integrators = tuple(v for v in args.integrator.split(",") if v)
-    unknown = [v for v in integrators if v not in compare.MANY_LIGHT]
+    unknown = [v for v in integrators if v not in compare.COMPARED]
     if unknown or not integrators:
         raise ValueError(f"--integrator {args.integrator!r}: expected a comma-separated "
-                         f"subset of {','.join(compare.MANY_LIGHT)}")
+                         f"subset of {','.join(compare.COMPARED)}")
     params = parse_params(args.param)
     started = []
 
@@ -215,8 +217,9 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--lc-lights", default="", metavar="N,N,...",
                    help="also lightcuts at 2%% with these light counts")
     c.add_argument("-D", dest="define", action="append", default=[], metavar="KEY=VALUE")
-    c.add_argument("--integrator", default="linear,ward,lightcuts", metavar="NAME,...",
-                   help="which of linear, ward, lightcuts run besides path (default: all)")
+    c.add_argument("--integrator", default=None, metavar="NAME,...",
+                   help="which of linear, ward, lightcuts, stochastic_lightcuts, light_tree_path "
+                        "run besides path (default: all)")
     c.add_argument("-P", dest="param", action="append", default=[],
                    metavar="[PLUGIN.]KEY=VALUE",
                    help="a parameter of every compared plugin (prefixed: of PLUGIN's only)")

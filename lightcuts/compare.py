@@ -1,8 +1,9 @@
 """Error against run time (issue "Global illumination …, error against run time"; thesis ch. 5).
 
 ``lightcuts compare SCENE.xml`` renders one scene with Mitsuba's path tracer at a sweep of
-sample counts, ``linear``, ``ward`` at a few thresholds and ``lightcuts`` at thresholds
-0.5 %–8 %, and measures each against a high-spp path-traced reference: wall time (median of
+sample counts, ``linear``, ``ward`` at a few thresholds, ``lightcuts`` at thresholds
+0.5 %–8 %, the unbiased ``stochastic_lightcuts`` (cut size 16) and ``light_tree_path`` (the
+light-tree path tracer, at the path tracer's depth) at sweeps of sample counts, and measures each against a high-spp path-traced reference: wall time (median of
 ``repeats`` runs after one warm-up run, whose extra time is reported as compile time), shadow
 rays, relMSE, mean relative error and FLIP (``flip-evaluator``). Every run loads a fresh
 integrator, so a time is the whole frame from a loaded scene — light set, VPLs and trees
@@ -16,7 +17,7 @@ with its spp, seconds and the Mitsuba version in a JSON sidecar, and reused when
 
 The scene's own integrator is never used. ``params`` (the CLI's ``-P key=value``) are added
 to every many-light configuration, ``plugin.key`` to that plugin's only; ``integrators``
-(``--integrator``) picks which of ``linear``, ``ward``, ``lightcuts`` run besides ``path``;
+(``--integrator``) picks which of :data:`COMPARED` run besides ``path``;
 ``sensor`` (``--sensor``) which of the scene's sensors renders.
 """
 from __future__ import annotations
@@ -41,7 +42,13 @@ LC_THRESHOLDS = (0.005, 0.01, 0.02, 0.04, 0.08)
 #: extra sample counts for lightcuts at 2%: many-light methods have an error floor set by
 #: pixel sampling (edges, visible emitters), which more camera samples lower
 LC_SPP = (16,)
-MANY_LIGHT = ("linear", "ward", "lightcuts")
+#: stochastic lightcuts' sample counts (cut size 16): unbiased for the light set, its noise
+#: falls as 1/spp
+SLC_SPP = (1, 4, 16, 64)
+#: the integrators over the point-light set (they share its parameters)
+MANY_LIGHT = ("linear", "ward", "lightcuts", "stochastic_lightcuts")
+#: what compare can run besides path
+COMPARED = MANY_LIGHT + ("light_tree_path",)
 #: parameters the sweep sets itself, and the option that sets them instead
 SWEPT = {"threshold": "the sweep's thresholds", "area_samples": "--lights",
          "env_samples": "--lights", "vpls": "--vpls",
@@ -131,19 +138,21 @@ def reference(scene_path: str, scene, defines: dict, out: pathlib.Path, spp: int
 
 
 def plugin_params(params: dict, integrators) -> dict[str, dict]:
-    """``params`` split per plugin: a bare key goes to every plugin in ``integrators``,
-    ``plugin.key`` to that one; a key the sweep sets itself is refused (see SWEPT)."""
+    """``params`` split per plugin: a bare key goes to every light-set plugin in
+    ``integrators`` (:data:`MANY_LIGHT`), ``plugin.key`` to that one; a key the sweep sets
+    itself is refused (see SWEPT)."""
     out = {kind: {} for kind in integrators}
     for name, value in params.items():
         kind, _, key = name.rpartition(".")
-        if kind and kind not in MANY_LIGHT:
-            raise ValueError(f"-P {name}: {kind!r} is not one of {', '.join(MANY_LIGHT)}")
+        if kind and kind not in COMPARED:
+            raise ValueError(f"-P {name}: {kind!r} is not one of {', '.join(COMPARED)}")
         if kind and kind not in integrators:
             raise ValueError(f"-P {name}: {kind} is not compared (integrators: "
                              f"{', '.join(integrators)})")
         if key in SWEPT:
             raise ValueError(f"-P {name}: compare sets '{key}' itself ({SWEPT[key]})")
-        for k in (kind,) if kind else integrators:
+        # A bare key is a light-set integrator's: light_tree_path takes only its own.
+        for k in (kind,) if kind else [i for i in integrators if i in MANY_LIGHT]:
             out[k][key] = value
     return out
 
@@ -151,7 +160,7 @@ def plugin_params(params: dict, integrators) -> dict[str, dict]:
 def configurations(vpls: int, lights: int, vpl_max_depth: int, path_depth: int,
                    path_spp=PATH_SPP, ward_thresholds=WARD_THRESHOLDS,
                    lc_thresholds=LC_THRESHOLDS, lc_spp=LC_SPP, lc_lights=(),
-                   integrators=MANY_LIGHT, params=None):
+                   slc_spp=SLC_SPP, integrators=COMPARED, params=None):
     common = {"area_samples": lights, "env_samples": lights, "stats": True}
     if vpls:
         common.update(vpls=vpls, vpl_max_depth=vpl_max_depth)
@@ -160,22 +169,27 @@ def configurations(vpls: int, lights: int, vpl_max_depth: int, path_depth: int,
     def plugin(kind, **swept):
         return {"type": kind, **swept, **common, **extra[kind]}
 
-    yield "path", f"spp={path_spp[0]}", {"type": "path", "max_depth": path_depth}, path_spp
+    yield "path", "", {"type": "path", "max_depth": path_depth}, path_spp
     if "linear" in integrators:
         yield "linear", "", plugin("linear"), None
     if "ward" in integrators:
         for t in ward_thresholds:
             yield "ward", f"threshold={t}", plugin("ward", threshold=t), None
-    if "lightcuts" not in integrators:
-        return
-    for t in lc_thresholds:
-        yield "lightcuts", f"threshold={t}", plugin("lightcuts", threshold=t), None
-    if lc_spp:
-        yield "lightcuts", "threshold=0.02", plugin("lightcuts", threshold=0.02), lc_spp
-    for count in lc_lights:  # the discretisation: more point lights, same threshold
-        yield "lightcuts", f"threshold=0.02 lights={count}", {
-            **plugin("lightcuts", threshold=0.02), "area_samples": count,
-            "env_samples": count}, None
+    if "lightcuts" in integrators:
+        for t in lc_thresholds:
+            yield "lightcuts", f"threshold={t}", plugin("lightcuts", threshold=t), None
+        if lc_spp:
+            yield "lightcuts", "threshold=0.02", plugin("lightcuts", threshold=0.02), lc_spp
+        for count in lc_lights:  # the discretisation: more point lights, same threshold
+            yield "lightcuts", f"threshold=0.02 lights={count}", {
+                **plugin("lightcuts", threshold=0.02), "area_samples": count,
+                "env_samples": count}, None
+    if "stochastic_lightcuts" in integrators:
+        slc = plugin("stochastic_lightcuts", cut_size=16)
+        yield "stochastic_lightcuts", f"cut_size={slc['cut_size']}", slc, slc_spp
+    if "light_tree_path" in integrators:
+        yield "light_tree_path", "", {"type": "light_tree_path", "max_depth": path_depth,
+                                      **extra["light_tree_path"]}, path_spp
 
 
 def compare(scene_path: str, out: str, defines: dict | None = None, vpls: int = 0,
@@ -203,7 +217,7 @@ def compare(scene_path: str, out: str, defines: dict | None = None, vpls: int = 
     rows, images = [], {}
     for kind, param, integrator, spp_sweep in configs:
         for s in (spp_sweep or (spp,)):
-            swept = f"spp={s}" if kind == "path" else f"{param} spp={s}"
+            swept = f"{param} spp={s}".strip()
             label = f"{kind} {param if spp_sweep is None else swept}".strip()
             img, integ, sec, compile_s = _timed_renders(scene, integrator, s, repeats, sensor)
             st = getattr(integ, "stats", {}) or {}
@@ -246,7 +260,8 @@ def _write(out: pathlib.Path, rows, images, ref, scene_path):
     except ImportError:  # plots are a bonus; the tables are the result
         return
     fig, ax = plt.subplots(figsize=(6, 4.5), constrained_layout=True)
-    for kind, marker in (("path", "o"), ("linear", "s"), ("ward", "^"), ("lightcuts", "D")):
+    for kind, marker in (("path", "o"), ("light_tree_path", "v"), ("stochastic_lightcuts", "x"),
+                         ("linear", "s"), ("ward", "^"), ("lightcuts", "D")):
         pts = [(r.seconds, r.rel_mse, r.parameter) for r in rows if r.integrator == kind]
         if pts:
             ax.loglog([p[0] for p in pts], [p[1] for p in pts], marker=marker, label=kind)

@@ -78,3 +78,11 @@ def _range(lo, hi, lo_open=False) -> str:
     if lo is not None:
         return f"{'>' if lo_open else '>='} {lo}"
     return f"<= {hi}"
+
+
+def check_hide_emitters(props, plugin: str) -> None:
+    """Mitsuba's integrator constructor reads ``hide_emitters`` itself and fails with a bare
+    type error on a non-boolean; this names the parameter first."""
+    if "hide_emitters" in props and not isinstance(props.get("hide_emitters"), bool):
+        raise ValueError(f"{plugin}: parameter 'hide_emitters' = "
+                         f"{props.get('hide_emitters')!r} is invalid; allowed: true or false")

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from . import errors, memory
 from .emitters import MAX_SAMPLES, light_set_from_scene
 from .lights import Kind, LightSet
-from .params import Params
+from .params import Params, check_hide_emitters
 from .shading import Attenuation
 from .vpl import generate_vpls
 
@@ -40,10 +40,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
     STATS_MAX: tuple[str, ...] = ()
 
     def __init__(self, props):
-        # Mitsuba's constructor reads these itself and fails with a bare type error.
-        if "hide_emitters" in props and not isinstance(props.get("hide_emitters"), bool):
-            raise ValueError(f"{self.PLUGIN}: parameter 'hide_emitters' = "
-                             f"{props.get('hide_emitters')!r} is invalid; allowed: true or false")
+        check_hide_emitters(props, self.PLUGIN)
         super().__init__(props)
         p = Params(props, self.PLUGIN)
         self.parse(p)

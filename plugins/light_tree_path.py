@@ -37,7 +37,7 @@ import mitsuba as mi
 
 from lightcuts import errors
 from lightcuts.light_sampler import LightTreeSampler
-from lightcuts.params import Params
+from lightcuts.params import Params, check_hide_emitters
 
 _UNBOUNDED = 0xFFFFFFFF
 
@@ -46,9 +46,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
     PLUGIN = "light_tree_path"
 
     def __init__(self, props):
-        if "hide_emitters" in props and not isinstance(props.get("hide_emitters"), bool):
-            raise ValueError(f"{self.PLUGIN}: parameter 'hide_emitters' = "
-                             f"{props.get('hide_emitters')!r} is invalid; allowed: true or false")
+        check_hide_emitters(props, self.PLUGIN)
         super().__init__(props)
         p = Params(props, self.PLUGIN)
         depth = p.int("max_depth", -1, -1, 2**31 - 1)

@@ -166,3 +166,57 @@ class UserBsdf(mi.BSDF):
 def register_user_bsdf() -> None:
     """Registers :class:`UserBsdf` as ``type="user_bsdf"``."""
     mi.register_bsdf("user_bsdf", lambda props: UserBsdf(props))
+
+
+def _area_light(rgb, shape):
+    return dict(shape, emitter={"type": "area", "radiance": {"type": "rgb", "value": rgb}})
+
+
+def shipped_bsdfs() -> dict:
+    """One instance of every BSDF Mitsuba ships but ``measured`` (it needs a data file);
+    texture paths relative to the repository root."""
+    d = diffuse((0.6, 0.4, 0.3))
+    tex = {"type": "bitmap", "filename": "scenes/textures/tiles_height.exr", "raw": True}
+    ntex = {"type": "bitmap", "filename": "scenes/textures/dimples_normal.exr", "raw": True}
+    return {
+        "diffuse": d,
+        "plastic": {"type": "plastic"},
+        "roughplastic": {"type": "roughplastic", "alpha": 0.2},
+        "conductor": {"type": "conductor", "material": "Au"},
+        "roughconductor": {"type": "roughconductor", "alpha": 0.25},
+        "dielectric": {"type": "dielectric"},
+        "roughdielectric": {"type": "roughdielectric", "alpha": 0.2},
+        "thindielectric": {"type": "thindielectric"},
+        "principled": {"type": "principled", "metallic": 0.3, "roughness": 0.4,
+                       "spec_trans": 0.2, "clearcoat": 0.5, "sheen": 0.3},
+        "principledthin": {"type": "principledthin", "roughness": 0.4, "spec_trans": 0.5},
+        "pplastic": {"type": "pplastic", "alpha": 0.2},
+        "blendbsdf": {"type": "blendbsdf", "weight": 0.4, "a": d, "b": {"type": "conductor"}},
+        "mask": {"type": "mask", "opacity": 0.5, "bsdf": d},
+        "twosided": {"type": "twosided", "bsdf": {"type": "roughconductor", "alpha": 0.3}},
+        "bumpmap": {"type": "bumpmap", "texture": tex, "scale": 0.5, "bsdf": d},
+        "normalmap": {"type": "normalmap", "normalmap": ntex, "bsdf": d},
+        "hair": {"type": "hair"},
+        "null": {"type": "null"},
+    }
+
+
+def bsdf_grid_scene(res=36, spp=16) -> dict:
+    """A 6 × 3 grid of small spheres, one per BSDF, on a floor under two area lights, a point
+    light and an environment map."""
+    scene = {"type": "scene", "sensor": perspective(res, origin=(0, 4.0, 3.2),
+                                                     target=(0, 0, 0), spp=spp, fov=50),
+             "floor": {"type": "rectangle", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(4),
+                       "bsdf": diffuse((0.5, 0.5, 0.5))},
+             "lamp": _area_light([8, 8, 7], {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 3, 0])
+                                       .rotate([1, 0, 0], 90).scale(0.6)}),
+             "bulb": _area_light([30, 20, 10], {"type": "sphere", "center": [2, 1.5, 1],
+                                          "radius": 0.1}),
+             "point": {"type": "point", "position": [-2, 2, 1],
+                       "intensity": {"type": "rgb", "value": [3, 3, 3]}},
+             "sky": {"type": "envmap", "filename": "scenes/textures/sky_soft.exr", "scale": 0.2}}
+    for k, (name, bsdf) in enumerate(shipped_bsdfs().items()):
+        col, row = k % 6, k // 6
+        scene[name] = {"type": "sphere", "center": [-2.0 + 0.8 * col, 0.35, -0.9 + 0.9 * row],
+                       "radius": 0.33, "bsdf": bsdf}
+    return scene

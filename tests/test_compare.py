@@ -14,8 +14,12 @@ def test_compare_writes_the_report_and_reuses_the_reference(tmp_path, capsys):
     assert cli.main(args) == 0
     rows = list(csv.DictReader(open(tmp_path / "results.csv")))
     kinds = {r["integrator"] for r in rows}
-    assert kinds == {"path", "linear", "ward", "lightcuts"}
-    assert len([r for r in rows if r["integrator"] == "path"]) == len(compare.PATH_SPP)
+    assert kinds == {"path", "linear", "ward", "lightcuts", "stochastic_lightcuts",
+                     "light_tree_path"}
+    for kind in ("path", "light_tree_path"):
+        assert len([r for r in rows if r["integrator"] == kind]) == len(compare.PATH_SPP)
+    assert len([r for r in rows if r["integrator"] == "stochastic_lightcuts"]) == \
+        len(compare.SLC_SPP)
     assert all(float(r["rel_mse"]) >= 0 and float(r["flip"]) >= 0 for r in rows)
     assert (tmp_path / "error_vs_time.png").exists()
     meta_path = next(tmp_path.glob("reference_*.json"))

@@ -22,9 +22,9 @@ import pytest
 import lightcuts
 from lightcuts.render import ManyLightIntegrator
 from lightcuts.shading import sample_any
-from scenes import (area_rect, diffuse, directional_light, envmap, objects_on_floor,
-                    perspective, point_light, register_user_bsdf, scene, smooth_envmap,
-                    spot_light)
+from scenes import (area_rect, bsdf_grid_scene, diffuse, directional_light, envmap,
+                    objects_on_floor, perspective, point_light, register_user_bsdf, scene,
+                    smooth_envmap, spot_light)
 
 SCENES = pathlib.Path(__file__).parents[1] / "scenes"
 LIGHTS = {"area_samples": 1024, "env_samples": 1024}
@@ -225,3 +225,18 @@ def test_any_bsdf_renders_unbiased(bsdf):
 def test_bad_parameters_are_refused(params, match):
     with pytest.raises(ValueError, match=match):
         lightcuts.load_dict({"type": "stochastic_lightcuts", **params})
+
+
+def test_every_bsdf_mitsuba_ships_renders_unbiased(monkeypatch):
+    """One sphere per BSDF Mitsuba ships (tests/scenes.py; lightcuts refuses hair,
+    principledthin, pplastic and null, which get the geometric importance here) under area,
+    sphere, point and environment lights: finite, and linear's mean per 4 × 4 block (36
+    blocks at 4σ; 16 seeds, since a highlight's pixel can dominate a block's variance and
+    leave it few degrees of freedom: with 8 seeds a t-tail reached 4.3σ, measured max 2.5σ
+    with 16)."""
+    monkeypatch.chdir(SCENES.parent)
+    s = lightcuts.load_dict(bsdf_grid_scene(res=24, spp=2))
+    d, ref = paired_differences(s, {"type": "stochastic_lightcuts", **LIGHTS, "cut_size": 16},
+                                seeds=16)
+    assert np.isfinite(d).all()
+    assert_unbiased(d, ref, detectable=0.05)
