@@ -97,7 +97,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         if dr.hint(self.hide_emitters, mode="scalar"):
             si = self._skip_emitters(scene, ray, si, active)
 
-        while active:
+        while dr.hint(active, exclude=[self, scene, tree, ctx]):
             bsdf = si.bsdf(ray)
             # Emission reached by the previous BSDF sample, MIS-weighted against the tree.
             shown = mi.Bool(active)

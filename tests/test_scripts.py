@@ -1,6 +1,7 @@
 """Every script in benchmarks/ runs at tiny sizes (so that the scripts cannot rot); their
 numbers are in the README, not asserted here. gi_accuracy.py and mlaa.py have their smoke
-tests beside their other tests (test_gi_accuracy.py, test_mlaa.py)."""
+tests beside their other tests (test_gi_accuracy.py, test_mlaa.py); the scene generators in
+scenes/ reproduce the shipped files (make_many_lamps.py in test_many_lamps.py)."""
 import pathlib
 import subprocess
 import sys
@@ -85,3 +86,24 @@ def test_readme_figures_runs(tmp_path):
     assert (tmp_path / "cornell_box_lightcuts.png").stat().st_size > 0
     assert "mean cut" in out
     assert "nan" not in out.lower()
+
+
+def test_scene_asset_generator_reproduces_the_shipped_assets(tmp_path):
+    """scenes/make_assets.py writes every texture and mesh the scenes use, bit for bit."""
+    p = subprocess.run([sys.executable, str(ROOT / "scenes" / "make_assets.py"), "--out",
+                        str(tmp_path)], capture_output=True, text=True, timeout=240, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-3000:]
+    written = sorted(f.relative_to(tmp_path) for f in tmp_path.rglob("*") if f.is_file())
+    assert written, "nothing written"
+    for rel in written:
+        assert (tmp_path / rel).read_bytes() == (ROOT / "scenes" / rel).read_bytes(), \
+            f"{rel} differs: rerun python scenes/make_assets.py"
+
+
+def test_glossy_plates_generator_writes_the_shipped_scene(tmp_path):
+    out = tmp_path / "plates.xml"
+    p = subprocess.run([sys.executable, str(ROOT / "scenes" / "make_glossy_plates.py"), "--out",
+                        str(out)], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert out.read_text() == (ROOT / "scenes" / "glossy_plates.xml").read_text(), \
+        "rerun python scenes/make_glossy_plates.py"
