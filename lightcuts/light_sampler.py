@@ -45,8 +45,10 @@ import numpy as np
 
 from .tree import _cone_union, build_tree, reduce_up
 
-#: Samples of ``emitter.sample_ray`` per emitter for its power (only steers sampling).
-POWER_SAMPLES = 1024
+#: Samples of ``emitter.sample_ray`` per non-area emitter for its power (only steers sampling).
+RAY_SAMPLES = 1024
+#: Side of the uv grid on which an area emitter's mean radiance is taken for its power.
+UV_GRID = 8
 #: Widening (radians) of a measured normal cone: covers float rounding of the normals.
 _CONE_SLACK = 1e-4
 _NONE = 0xFFFFFFFF
@@ -93,7 +95,7 @@ class LightTreeSampler:
         axis = np.array([b[2] for b in leaves])
         angle = np.array([b[3] for b in leaves])
         cos_e = np.array([b[4] for b in leaves])
-        power = _powers(scene, finite)
+        power = _powers(scene, emitters, finite)
         tree = build_tree(0.5 * (lo + hi), np.repeat(power[:, None], 3, 1))
         cone = reduce_up(tree, np.concatenate([axis, angle[:, None]], 1), _union_cones)
         self.depth, self.root, n = tree.depth, int(tree.root), len(finite)
@@ -156,7 +158,7 @@ class LightTreeSampler:
         node = dr.full(mi.UInt32, self.root, dr.width(u))
         prob = dr.full(mi.Float, 1.0, dr.width(u))
         active = mi.Bool(active)
-        while active & (node >= self._n_leaves):
+        while dr.hint(active & (node >= self._n_leaves), exclude=[self]):
             pl = self.p_left(node, x, n)
             go_left = u < pl
             u = dr.select(go_left, u / pl, (u - pl) / (1.0 - pl))
@@ -172,7 +174,7 @@ class LightTreeSampler:
         node = mi.UInt32(leaf)
         prob = dr.full(mi.Float, 1.0, dr.width(node))
         active = mi.Bool(active)
-        while active & (node != self._root):
+        while dr.hint(active & (node != self._root), exclude=[self]):
             parent = dr.gather(mi.UInt32, self._parent, node)
             pl = self.p_left(parent, x, n)
             is_left = dr.gather(mi.UInt32, self._left, parent) == node
@@ -302,7 +304,8 @@ def _leaf_bounds(emitter):
 def _shape_normals(shape):
     """Every normal an emitting shape can have (its faces' and vertices'), or None where they
     are not enumerable (spheres, cylinders: the tree then treats them as emitting everywhere)."""
-    params = mi.traverse(shape)
+    # mi.traverse costs ~50 µs a shape (50 ms for 1,000 lamps): only where vertices can be.
+    params = mi.traverse(shape) if shape.is_mesh() else {}
     if "vertex_positions" in params and "faces" in params:
         v = np.array(params["vertex_positions"], np.float64).reshape(-1, 3)
         f = np.array(params["faces"], np.int64).reshape(-1, 3)
@@ -319,19 +322,56 @@ def _shape_normals(shape):
     return None
 
 
-def _powers(scene, finite) -> np.ndarray:
-    """Emitted flux of each finite emitter: the mean ``sample_ray`` weight over a fixed
-    stratified set of samples (float64 host array; a floor keeps every leaf's power > 0)."""
-    m = POWER_SAMPLES
+def _powers(scene, emitters, finite) -> np.ndarray:
+    """Emitted flux of each finite emitter (float64 host array; a floor keeps every leaf's
+    power > 0). It only steers sampling, so it is cheap rather than exact: a Dr.Jit call over
+    N emitters traces every one of them, and ``sample_ray`` traces ~6× slower than ``eval``
+    (95 ms against 17 ms for the 1,000 lamps of scenes/stress/many_lamps.xml), so area
+    emitters take π · area · their mean radiance on a uv grid (exact for uniform radiance) and
+    only the others (point, spot, …) the mean ``sample_ray`` weight."""
+    area = [k for k, i in enumerate(finite) if emitters[i].get_shape() is not None]
+    other = sorted(set(range(len(finite))) - set(area))
+    power = np.zeros(len(finite))
+    if area:
+        power[area] = _area_powers(scene, emitters, [finite[k] for k in area])
+    if other:
+        power[other] = _ray_powers(scene, [finite[k] for k in other])
+    floor = 1e-6 * max(float(power.max()), 1e-30)
+    return np.maximum(power, floor)
+
+
+def _area_powers(scene, emitters, index) -> np.ndarray:
+    """π · area · mean radiance over a UV_GRID² grid of each area emitter's surface."""
+    g = UV_GRID
+    uv = (np.stack(np.meshgrid(np.arange(g), np.arange(g)), -1).reshape(-1, 2) + 0.5) / g
+    m = len(uv)
+    si = dr.zeros(mi.SurfaceInteraction3f, m * len(index))
+    si.uv = mi.Point2f(*(mi.Float(np.tile(uv[:, k], len(index)).astype(np.float32))
+                         for k in range(2)))
+    si.wi = mi.Vector3f(0.0, 0.0, 1.0)  # local frame: the emitting side
+    ptr = dr.gather(mi.EmitterPtr, scene.emitters_dr(),
+                    mi.UInt32(np.repeat(np.array(index, np.uint32), m)))
+    radiance = _mean_per_emitter(ptr.eval(si), len(index), m)
+    areas = np.array([float(emitters[i].get_shape().surface_area()[0]) for i in index])
+    return math.pi * areas * radiance
+
+
+def _ray_powers(scene, index) -> np.ndarray:
+    """The mean ``sample_ray`` weight (its expectation is the flux) over a fixed stratified
+    set of RAY_SAMPLES samples per emitter."""
+    m = RAY_SAMPLES
     rng = np.random.default_rng(0x17E3)
     u = ((np.arange(m)[:, None] + rng.random((m, 5))) / m)
     u = np.stack([rng.permutation(u[:, k]) for k in range(5)], 1).astype(np.float32)
-    u = np.tile(u, (len(finite), 1))
-    idx = mi.UInt32(np.repeat(np.array(finite, np.uint32), m))
-    ptr = dr.gather(mi.EmitterPtr, scene.emitters_dr(), idx)
+    u = np.tile(u, (len(index), 1))
+    ptr = dr.gather(mi.EmitterPtr, scene.emitters_dr(),
+                    mi.UInt32(np.repeat(np.array(index, np.uint32), m)))
     _, w = ptr.sample_ray(0.0, mi.Float(u[:, 0]), mi.Point2f(u[:, 1], u[:, 2]),
                           mi.Point2f(u[:, 3], u[:, 4]), True)
-    w = np.array(w, np.float64).reshape(3, -1).T
-    w = np.where(np.isfinite(w), w, 0.0).mean(1).reshape(len(finite), m).mean(1)
-    floor = 1e-6 * max(float(w.max()), 1e-30)
-    return np.maximum(w, floor)
+    return _mean_per_emitter(w, len(index), m)
+
+
+def _mean_per_emitter(spectrum, n, m) -> np.ndarray:
+    """Mean over channels and over each emitter's m consecutive lanes (non-finite → 0)."""
+    w = np.array(spectrum, np.float64).reshape(3, -1).T
+    return np.where(np.isfinite(w), w, 0.0).mean(1).reshape(n, m).mean(1)

@@ -54,11 +54,11 @@ _NAMES = {"diffuse": DIFFUSE, "uniform": UNIFORM, "phong": PHONG, "ggx": GGX,
           "beckmann": BECKMANN, "gtr1": GTR1}
 
 #: BSDF classes with only delta components: the camera path goes through them.
-DELTA_CLASSES = {"SmoothConductor", "SmoothDielectric", "ThinDielectric"}
+DELTA_CLASSES = {"SmoothConductor", "SmoothDielectric", "ThinDielectric", "Null"}
 #: what :func:`describe` bounds, for the refusal message
 SUPPORTED_NAMES = ("diffuse, plastic, roughplastic, conductor, roughconductor, dielectric, "
                    "thindielectric, roughdielectric, phong, principled, blendbsdf, twosided, "
-                   "mask, bumpmap, normalmap")
+                   "mask, bumpmap, normalmap, null")
 
 
 @dataclasses.dataclass

@@ -72,7 +72,8 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
     @errors.reported
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         self.light_tree(scene)  # host-side build, outside Mitsuba's traced render
-        return super().render(scene, sensor, seed, spp, develop, evaluate)
+        with dr.scoped_set_flag(dr.JitFlag.OptimizeLoops, False):
+            return super().render(scene, sensor, seed, spp, develop, evaluate)
 
     def to_string(self) -> str:
         return (f"LightTreePathIntegrator[max_depth={self.max_depth}, "
@@ -83,6 +84,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         tree = self.light_tree(scene)
         ctx = mi.BSDFContext()
         ray = mi.Ray3f(ray)
+        ray.time = ray.time + dr.zeros(mi.Float, dr.width(ray.o))
         L = mi.Spectrum(0.0)
         beta = mi.Spectrum(1.0)
         eta = mi.Float(1.0)

@@ -147,3 +147,26 @@ def test_fast_tree_cuts_are_as_small_as_the_exact_greedy_trees():
         lightcuts.render(s, integrator=integ)
         sizes[method] = integ.stats["mean_cut_size"]
     assert abs(sizes["ploc"] / sizes["greedy"] - 1) < 0.10, sizes
+
+
+def test_a_null_bsdf_surface_is_passed_through():
+    """A ``null`` BSDF (an invisible boundary) between the camera and the scene, out of every
+    shadow ray's way: all three integrators render what they render without it, up to the ray
+    re-spawned at the veil (hit points move by ~1e-6, which flips a few point lights' shadow
+    rays on shadow edges: measured ≤ 3e-4 relative but on 3% of the pixels, ≤ 0.6%)."""
+    lights = {"area_samples": 256}
+    veil = {"type": "rectangle", "bsdf": {"type": "null"},
+            "to_world": mi.ScalarTransform4f().translate([0, 2.2, 3.5])}
+    for kind, extra in (("linear", {}), ("lightcuts", {"threshold": 0.0, "max_cut": 4096}),
+                        ("ward", {"threshold": 0.0})):
+        integ = {"type": kind, **lights, **extra}
+        content = dict(light=area_rect(), **objects_on_floor())
+        bare, _ = render(scene(integ, perspective(16), **content))
+        veiled, s = render(scene(integ, perspective(16), veil=veil, **content))
+        ray, _ = s.sensors()[0].sample_ray(0.0, 0.5, mi.Point2f(0.5, 0.5), mi.Point2f(0.5))
+        hit = s.ray_intersect(ray)
+        flags = hit.bsdf().flags()  # the camera looks through the veil
+        assert bool(mi.has_flag(flags, mi.BSDFFlags.Null)[0])
+        rel = np.abs(veiled - bare) / np.maximum(bare, 1e-3 * bare.max())
+        assert (rel < 1e-3).mean() > 0.95 and rel.max() < 0.02, (kind, rel.max())
+        assert abs(veiled.mean() / bare.mean() - 1) < 1e-3, kind
