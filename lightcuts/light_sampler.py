@@ -6,8 +6,10 @@ BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`l
 - **Leaves** are the scene's finite emitters themselves (one leaf per Mitsuba emitter: an
   emitter mesh is *not* split into triangles, because Mitsuba samples a mesh emitter as a whole
   and offers no per-triangle ``sample_direction``/``pdf_direction``). A leaf stores the
-  emitter's bounding box, its power Φ (the mean weight of ``emitter.sample_ray``, whose
-  expectation is the emitted flux) and its emission cone (axis w, spread θ_o of the normals or
+  emitter's bounding box, its power Φ (area lights: π · area · mean radiance on a uv grid;
+  others: the mean weight of ``emitter.sample_ray``, whose expectation is the emitted flux;
+  it only steers sampling, so it is chosen cheap to trace — see :func:`_powers`) and its
+  emission cone (axis w, spread θ_o of the normals or
   spot axis, falloff θ_e beyond it: π/2 for area lights, the cutoff for spot lights).
 - **Inner nodes**: the topology comes from :func:`lightcuts.tree.build_tree` on the emitters'
   box centres weighted by power; the node bounds are then unions of the leaves' (boxes, Φ
@@ -158,7 +160,7 @@ class LightTreeSampler:
         node = dr.full(mi.UInt32, self.root, dr.width(u))
         prob = dr.full(mi.Float, 1.0, dr.width(u))
         active = mi.Bool(active)
-        while dr.hint(active & (node >= self._n_leaves), exclude=[self]):
+        while active & (node >= self._n_leaves):
             pl = self.p_left(node, x, n)
             go_left = u < pl
             u = dr.select(go_left, u / pl, (u - pl) / (1.0 - pl))
@@ -174,7 +176,7 @@ class LightTreeSampler:
         node = mi.UInt32(leaf)
         prob = dr.full(mi.Float, 1.0, dr.width(node))
         active = mi.Bool(active)
-        while dr.hint(active & (node != self._root), exclude=[self]):
+        while active & (node != self._root):
             parent = dr.gather(mi.UInt32, self._parent, node)
             pl = self.p_left(parent, x, n)
             is_left = dr.gather(mi.UInt32, self._left, parent) == node
@@ -273,8 +275,9 @@ def _union_cones(a, b):
 def _leaf_bounds(emitter):
     """(box min, box max, cone axis, cone half-angle θ_o, cos θ_e) of one finite emitter."""
     bb = emitter.bbox()
-    lo = np.array(bb.min, np.float64).reshape(3)
-    hi = np.array(bb.max, np.float64).reshape(3)
+    # through a tuple: 1.6 µs instead of 6.9 µs for np.array of a ScalarPoint3f
+    lo = np.array(tuple(bb.min), np.float64)
+    hi = np.array(tuple(bb.max), np.float64)
     if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
         raise ValueError(f"light tree: emitter {emitter.class_name()} has no finite bounding "
                          f"box ({lo}, {hi})")

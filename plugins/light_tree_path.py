@@ -72,6 +72,8 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
     @errors.reported
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         self.light_tree(scene)  # host-side build, outside Mitsuba's traced render
+        # Dr.Jit's loop optimisation re-traces a loop to drop its unchanged state; tracing
+        # twice cost more (~0.3 s a frame) than the few unchanged variables do in the kernel.
         with dr.scoped_set_flag(dr.JitFlag.OptimizeLoops, False):
             return super().render(scene, sensor, seed, spp, develop, evaluate)
 
@@ -84,14 +86,19 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         tree = self.light_tree(scene)
         ctx = mi.BSDFContext()
         ray = mi.Ray3f(ray)
-        ray.time = ray.time + dr.zeros(mi.Float, dr.width(ray.o))
+        # Loop state that stays width 1 while the loop is wider makes Dr.Jit trace the loop
+        # body a second time (with 1,000 emitters a trace costs ~0.3 s a frame, mostly their
+        # traced sample_direction/eval/pdf_direction): the time, which no bounce changes, and
+        # the previous vertex (the MIS walk's loop reads it) start at the loop's width.
+        width = dr.width(ray.o)
+        ray.time = ray.time + dr.zeros(mi.Float, width)
         L = mi.Spectrum(0.0)
         beta = mi.Spectrum(1.0)
         eta = mi.Float(1.0)
         depth = mi.UInt32(0)
         active = mi.Bool(active) & (self.max_depth > 0)
         valid_ray = mi.Bool(self._environment_shown(scene))
-        si_prev = dr.zeros(mi.SurfaceInteraction3f)
+        si_prev = dr.zeros(mi.SurfaceInteraction3f, width)
         bsdf_pdf_prev = mi.Float(1.0)
         bsdf_delta_prev = mi.Bool(True)
 
@@ -99,7 +106,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         if dr.hint(self.hide_emitters, mode="scalar"):
             si = self._skip_emitters(scene, ray, si, active)
 
-        while dr.hint(active, exclude=[self, scene, tree, ctx]):
+        while active:
             bsdf = si.bsdf(ray)
             # Emission reached by the previous BSDF sample, MIS-weighted against the tree.
             shown = mi.Bool(active)

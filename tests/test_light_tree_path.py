@@ -4,6 +4,8 @@
   chosen emitter, the pmf sums to one over the emitters, the empirical choice frequencies
   follow it (chi-square), ``mix = 1`` is the uniform choice, and with ``mix = 0`` the
   importance bound never excludes an emitter that reaches the point.
+- The leaf powers equal the closed-form flux of each emitter kind; a frame traces its path
+  loop (and so every emitter's sample_direction) once.
 - Same expected image as Mitsuba's ``path``: block means of K independent renders of each
   integrator compared with Welch's t statistic and the measured variance of every block,
   Bonferroni-corrected so that a correct integrator fails with probability below 1e-3.
@@ -19,6 +21,7 @@ import numpy as np
 import pytest
 
 import lightcuts
+from lightcuts import light_sampler
 from lightcuts.light_sampler import LightTreeSampler
 from scenes import bsdf_grid_scene, diffuse, perspective
 
@@ -160,6 +163,50 @@ def test_bound_never_excludes_a_reaching_emitter(kinds_scene):
     x = mi.Point3f(-3.0, mi.Float(0.8 + yz[:, 0]), mi.Float(0.5 + yz[:, 1]))
     assert (_pmf_table(tree, x, dr.gather(mi.Vector3f, n, dr.arange(mi.UInt32, 256)),
                        256)[:, side] == 0).all()
+
+
+def test_leaf_powers_are_the_emitted_flux(kinds_scene):
+    """The powers that steer the tree against closed forms: a one-sided rectangle of area A
+    and radiance L emits π A L, a sphere of radius r 4π² r² L, a point light 4π I (mean over
+    RGB). Area lights take the uv-grid route, the point and spot light sample_ray's."""
+    emitters = light_sampler._in_dr_order(kinds_scene, np.array(
+        dr.reinterpret_array(mi.UInt32, kinds_scene.emitters_dr()), np.int64))
+    finite = [i for i, e in enumerate(emitters)
+              if not mi.has_flag(e.flags(), mi.EmitterFlags.Infinite)]
+    power = light_sampler._powers(kinds_scene, emitters, finite)
+    expected = {"down": math.pi * 0.8 ** 2 * 17 / 3, "side": math.pi * 0.6 ** 2 * 14 / 3,
+                "bulb": 4 * math.pi ** 2 * 0.08 ** 2 * 34 / 3, "point": 4 * math.pi * 7 / 3}
+    got = {}
+    for k, i in enumerate(finite):
+        e = emitters[i]
+        if e.class_name() == "PointLight":
+            got["point"] = power[k]
+        elif e.get_shape() is not None:
+            lo = np.array(e.get_shape().bbox().min)
+            got["bulb" if e.get_shape().class_name() == "Sphere" else
+                "side" if lo[0] < -1.9 else "down"] = power[k]
+    for name, value in expected.items():
+        # uv grid: exact for uniform radiance; sample_ray: 1,024 stratified samples
+        assert got[name] == pytest.approx(value, rel=1e-3 if name == "point" else 1e-5), name
+
+
+def test_render_traces_its_loop_once(kinds_scene):
+    """Every emitter's sample_direction is traced once per frame (twice cost ~0.3 s a frame
+    on scenes/stress/many_lamps.xml): no width-1 loop state makes Dr.Jit re-trace the loop."""
+    calls = []
+    original = LightTreeSampler.sample_emitter_direction
+
+    def counted(self, *args):
+        calls.append(1)
+        return original(self, *args)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(LightTreeSampler, "sample_emitter_direction", counted)
+    try:
+        mi.render(kinds_scene, integrator=mi.load_dict({"type": "light_tree_path"}), spp=1)
+    finally:
+        mp.undo()
+    assert len(calls) == 1
 
 
 def test_bad_parameters():
