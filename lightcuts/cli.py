@@ -1,9 +1,9 @@
 """Command line: ``lightcuts render SCENE.xml -o out.exr [--spp N] [-D key=value ...]
-[--integrator lightcuts|linear|ward [-P key=value ...]] [--sensor K]``.
+[--integrator NAME [-P key=value ...]] [--sensor K]``.
 
 Renders with the scene's own integrator (the shipped scenes default to ``lightcuts``) or,
-with ``--integrator``, with a many-light integrator built from the ``-P`` parameters in its
-place — the scene file is not touched, so a downloaded scene with ``<integrator
+with ``--integrator``, with one of :data:`INTEGRATORS` built from the ``-P`` parameters in
+its place — the scene file is not touched, so a downloaded scene with ``<integrator
 type="path">`` renders as it is, with its own sensor, film and sampler. Writes the image (EXR
 with every film channel; a PNG preview with ``--png`` or a ``.png`` output) and prints a
 one-line summary.
@@ -49,16 +49,6 @@ def typed_value(text: str) -> bool | int | float | str:
 
 def parse_params(items: list[str]) -> dict[str, bool | int | float | str]:
     return {k: typed_value(v) for k, v in _parse_pairs(items, "-P").items()}
-
-
-def build_integrator(name: str, params: dict):
-    """The ``name`` plugin with ``params``; the plugin's own ValueError (naming the
-    parameter, its value and the allowed range) for a value it refuses."""
-    import lightcuts
-
-    if name not in INTEGRATORS:
-        raise ValueError(f"--integrator {name!r} is not one of {', '.join(INTEGRATORS)}")
-    return lightcuts.load_dict({"type": name, **params})
 
 
 def sensor_index(scene, index: int) -> int:
@@ -136,7 +126,8 @@ def cmd_render(args) -> int:
                          "--integrator the scene's own integrator is used as written")
     scene = lightcuts.load_file(args.scene, **_parse_defines(args.define))
     sensor = scene.sensors()[sensor_index(scene, args.sensor)]
-    integrator = (build_integrator(args.integrator, params) if args.integrator
+    # The plugin's own ValueError names a parameter it refuses (argparse checks the name).
+    integrator = (lightcuts.load_dict({"type": args.integrator, **params}) if args.integrator
                   else scene.integrator())
     if args.stats:
         if not hasattr(integrator, "collect_stats"):
@@ -206,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--sensor", type=int, default=0, metavar="K",
                    help="render the scene's K-th sensor (default 0)")
     r.set_defaults(func=cmd_render)
-    c = sub.add_parser("compare", help="error against run time: path, linear, ward, lightcuts")
+    c = sub.add_parser("compare", help="error against run time: path and the many-light "
+                                       "integrators")
     c.add_argument("scene")
     c.add_argument("--out", default="compare_out", help="output folder (reference cached there)")
     c.add_argument("--vpls", type=int, default=0, help="light paths for VPLs (0: direct only)")
@@ -222,7 +214,8 @@ def main(argv: list[str] | None = None) -> int:
                         "run besides path (default: all)")
     c.add_argument("-P", dest="param", action="append", default=[],
                    metavar="[PLUGIN.]KEY=VALUE",
-                   help="a parameter of every compared plugin (prefixed: of PLUGIN's only)")
+                   help="a parameter of every compared light-set plugin (prefixed: of "
+                        "PLUGIN's only)")
     c.add_argument("--sensor", type=int, default=0, metavar="K", help="the scene's K-th sensor")
     c.set_defaults(func=cmd_compare)
     # commands of layers built on the engine (e.g. `animate`), which the engine never imports

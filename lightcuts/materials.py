@@ -276,7 +276,8 @@ def _walk(obj, weight, info: BsdfInfo, in_twosided: bool) -> None:
                          f"{SUPPORTED_NAMES})")
 
 
-def _registry_id(bsdf) -> int:
+def registry_id(bsdf) -> int:
+    """The id by which a lane's ``BSDFPtr`` names ``bsdf``."""
     return int(dr.reinterpret_array(mi.UInt32, mi.BSDFPtr(bsdf))[0])
 
 
@@ -295,15 +296,29 @@ class _Slot:
 
 class MaterialTable:
     """Per-BSDF bound parameters of a scene, indexed by the BSDF's registry id so that a lane
-    finds its own with one gather per parameter."""
+    finds its own with one gather per parameter.
 
-    def __init__(self, scene):
-        infos = {}
+    A BSDF without a bound is refused (ValueError), or with ``skip_unbounded`` left out of
+    the table: ``bounded`` then says per registry id which BSDFs have one (the stochastic
+    cut's importance, which works without M)."""
+
+    def __init__(self, scene, skip_unbounded: bool = False):
+        infos, ids = {}, set()
         for shape in scene.shapes():
             bsdf = shape.bsdf()
-            if bsdf is not None:
-                infos[_registry_id(bsdf)] = describe(bsdf)
-        size = max(infos, default=0) + 1
+            if bsdf is None or registry_id(bsdf) in ids:
+                continue
+            ids.add(registry_id(bsdf))
+            try:
+                infos[registry_id(bsdf)] = describe(bsdf)
+            except ValueError:
+                if not skip_unbounded:
+                    raise
+        size = max(ids, default=0) + 1
+        bounded = np.zeros(size, bool)
+        bounded[list(infos)] = True
+        self.bounded = mi.Bool(bounded)
+        self.any_bounded, self.all_bounded = bool(infos), len(infos) == len(ids)
         self.measured = floats(np.array([float(infos[i].measured) if i in infos else 0.0
                                          for i in range(size)]))
         self.perturbations = [i.perturbation for i in infos.values() if i.perturbation]

@@ -180,9 +180,13 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         return image
 
     def summarize(self, lights, totals, maxima, n_samples, **times) -> dict:
-        return {"lights": lights.counts(), "total_lights": len(lights),
-                "shadow_rays": int(totals["shadow_rays"]),
-                "mean_shadow_rays": totals["shadow_rays"] / max(n_samples, 1), **times}
+        out = {"lights": lights.counts(), "total_lights": len(lights),
+               "shadow_rays": int(totals["shadow_rays"]),
+               "mean_shadow_rays": totals["shadow_rays"] / max(n_samples, 1), **times}
+        if "cut_size" in totals:  # the cut-based integrators
+            out["mean_cut_size"] = totals["cut_size"] / max(n_samples, 1)
+            out["max_cut_size"] = int(maxima["cut_size"])
+        return out
 
     def _render_batch(self, scene, sensor, sampler, block, start, count, spp):
         film = sensor.film()

@@ -39,13 +39,11 @@ import functools
 
 import drjit as dr
 import mitsuba as mi
-import numpy as np
 
-from .arrays import uints
 from .cut import ClusterGeometry
 from .forest import INVALID, LightForest
 from .heap import Heap
-from .materials import MaterialTable, describe
+from .materials import MaterialTable
 from .shading import Attenuation, sample_any
 
 #: Share of every split handed out uniformly among the children of non-zero importance (the
@@ -66,48 +64,18 @@ class ImportanceTable:
     registry id) those are; the others get the geometric importance alone."""
 
     def __init__(self, scene):
-        bsdfs = {}
-        for shape in scene.shapes():
-            if shape.bsdf() is not None:
-                bsdfs[_registry_id(shape.bsdf())] = shape
-        known = {}
-        for i, shape in bsdfs.items():
-            try:
-                describe(shape.bsdf())
-                known[i] = shape
-            except ValueError:
-                pass  # no material bound: importance without M (module doc)
-        flags = np.zeros(max(bsdfs, default=0) + 1, np.uint32)
-        flags[list(known)] = 1
-        self.known = uints(flags)
-        self.any_known = bool(known)
-        self.all_known = len(known) == len(bsdfs)
-        self.materials = MaterialTable(_Shapes(list(known.values())))
+        self.materials = MaterialTable(scene, skip_unbounded=True)
 
     def at(self, si, bsdf, active):
         """(MaterialBound or None, per-lane Bool: the lane's BSDF has a material bound)."""
-        if not self.any_known:
+        m = self.materials
+        if not m.any_bounded:
             return None, mi.Bool(False)
-        if self.all_known:
-            return self.materials.at(si, bsdf, active), mi.Bool(True)
+        if m.all_bounded:
+            return m.at(si, bsdf, active), mi.Bool(True)
         idx = dr.reinterpret_array(mi.UInt32, bsdf)
-        known = active & (dr.gather(mi.UInt32, self.known, idx, active) == 1)
-        return self.materials.at(si, bsdf, known), known
-
-
-class _Shapes:
-    """The part of a scene :class:`MaterialTable` reads: its shapes (here those whose BSDF
-    has a bound)."""
-
-    def __init__(self, shapes):
-        self._shapes = shapes
-
-    def shapes(self):
-        return self._shapes
-
-
-def _registry_id(bsdf) -> int:
-    return int(dr.reinterpret_array(mi.UInt32, mi.BSDFPtr(bsdf))[0])
+        known = active & dr.gather(mi.Bool, m.bounded, idx, active)
+        return m.at(si, bsdf, known), known
 
 
 class Importance:

@@ -128,12 +128,6 @@ class LightcutsIntegrator(ManyLightIntegrator):
                      self.criterion)
         return res.L, [mi.Float(res.cut_size), mi.Float(res.shadow_rays)]
 
-    def summarize(self, lights, totals, maxima, n_samples, **times):
-        out = super().summarize(lights, totals, maxima, n_samples, **times)
-        out["mean_cut_size"] = totals["cut_size"] / max(n_samples, 1)
-        out["max_cut_size"] = int(maxima["cut_size"])
-        return out
-
 
 def load_threshold_map(path: str) -> np.ndarray:
     if not os.path.isfile(path):

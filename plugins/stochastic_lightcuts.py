@@ -69,12 +69,6 @@ class StochasticLightcutsIntegrator(ManyLightIntegrator):
         L, size, rays = cut.estimate(self.cut_size)
         return L, [mi.Float(size), mi.Float(rays)]
 
-    def summarize(self, lights, totals, maxima, n_samples, **times):
-        out = super().summarize(lights, totals, maxima, n_samples, **times)
-        out["mean_cut_size"] = totals["cut_size"] / max(n_samples, 1)
-        out["max_cut_size"] = int(maxima["cut_size"])
-        return out
-
 
 def create(props):
     return StochasticLightcutsIntegrator(props)
