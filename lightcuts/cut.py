@@ -115,6 +115,12 @@ class Refiner:
     def visible(self, ray, active):
         return active & ~self.scene.ray_test(ray, active)
 
+    def visibility(self, node, est, ray, active):
+        """(whether the node's representative is visible, whether a shadow ray was traced)
+        where ``active``; ``est`` is its unoccluded estimate I·M·G. Reconstruction cuts
+        (:mod:`lightcuts.reconstruction`) answer some queries without a ray."""
+        return self.visible(ray, active), active
+
 
 class ClusterGeometry:
     """What the bounds of a node's cluster need at each lane's point ``x``: its box, kind,
@@ -196,9 +202,10 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         mg, ray = refiner.evaluate(node, active)
         inten = dr.gather(mi.Color3f, f.intensity, node, active)
         trace = active & dr.any(mg * inten > 0)
-        c = dr.select(refiner.visible(ray, trace), mg, 0.0)
+        vis, traced = refiner.visibility(node, inten * mg, ray, trace)
+        c = dr.select(vis, mg, 0.0)
         L += inten * c
-        rays += dr.select(trace, 1, 0)
+        rays += dr.select(traced, 1, 0)
         b, keep, spike = entry(node, refiner.bound(node, active), c, inten, active, spike)
         if rms and kind in rms_kinds:
             squares = _VplSquares.add(squares, b, 1, keep)
@@ -236,8 +243,9 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         # The shared child keeps the parent's M·G·V; only the other child traces a ray.
         mg, ray = refiner.evaluate(other, go)
         trace = go & dr.any(mg * i_other > 0)
-        other_mgv = dr.select(refiner.visible(ray, trace), mg, 0.0)
-        rays[trace] = rays + 1
+        vis, traced = refiner.visibility(other, i_other * mg, ray, trace)
+        other_mgv = dr.select(vis, mg, 0.0)
+        rays[traced] = rays + 1
         L[go] = L + i_shared * parent_mgv + i_other * other_mgv - i_parent * parent_mgv
 
         b_shared, push_s, spike = entry(shared, refiner.bound(shared, go), parent_mgv, i_shared,

@@ -162,6 +162,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         for b, start in enumerate(starts):
             count = min(pixels_per_batch, n_pixels - start)
             # Batch 0 is seeded like Mitsuba's single-pass render.
+            self.prepare_batch(scene, sensor, start, count)
             sampler.seed(seed if b == 0 else mi.sample_tea_32(seed, b)[0], count * spp)
             stats = self._render_batch(scene, sensor, sampler, block, start, count, spp)
             dr.eval(block.tensor(), *stats)
@@ -178,6 +179,10 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         self.stats = self.summarize(lights, totals, maxima, n_pixels * spp,
                                     build_seconds=build_seconds, render_seconds=render_seconds)
         return image
+
+    def prepare_batch(self, scene, sensor, start: int, count: int) -> None:
+        """Hook before the batch of pixels [start, start + count) (row-major in the film's
+        crop) renders: reconstruction cuts compute their sparse samples here."""
 
     def summarize(self, lights, totals, maxima, n_samples, **times) -> dict:
         out = {"lights": lights.counts(), "total_lights": len(lights),
