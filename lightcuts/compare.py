@@ -1,15 +1,17 @@
 """Error against run time (issue "Global illumination …, error against run time"; thesis ch. 5).
 
 ``lightcuts compare SCENE.xml`` renders one scene with Mitsuba's path tracer at a sweep of
-sample counts, ``linear``, ``ward`` at a few thresholds, ``lightcuts`` at thresholds
-0.5 %–8 %, the unbiased ``stochastic_lightcuts`` (cut size 16) and ``light_tree_path`` (the
-light-tree path tracer, at the path tracer's depth) at sweeps of sample counts, and measures each against a high-spp path-traced reference: wall time (median of
-``repeats`` runs after one warm-up run, whose extra time is reported as compile time), shadow
-rays, relMSE, mean relative error and FLIP (``flip-evaluator``). Every run loads a fresh
-integrator, so a time is the whole frame from a loaded scene — light set, VPLs and trees
-included; only the kernels are warm. It writes ``results.csv``,
-``results.json``, a log-log plot of error against time and per-pixel images (lightcuts' cut
-size and relative error).
+sample counts, ``linear``, ``ward`` at a few thresholds, ``lightcuts`` at thresholds 0.5 %–8 %
+(and, where the camera sees emitters, at 2 % with emission samples: the visible lamps' pixel
+coverage from cheap camera rays, see lightcuts/render.py), the unbiased
+``stochastic_lightcuts`` (cut size 16) and ``light_tree_path`` (the light-tree path tracer, at
+the path tracer's depth) at sweeps of sample counts, and measures each against a high-spp
+path-traced reference: wall time (median of ``repeats`` runs after one warm-up run, whose extra
+time is reported as compile time), shadow rays, relMSE, mean relative error and FLIP
+(``flip-evaluator``). Every run loads a fresh integrator, so a time is the whole frame from a
+loaded scene — light set, VPLs and trees included; only the kernels are warm. It writes
+``results.csv``, ``results.json``, a log-log plot of error against time and per-pixel images
+(lightcuts' cut size and relative error).
 
 The reference (Mitsuba ``path``; ``max_depth`` 2 for direct light, ``vpl_max_depth + 2`` with
 VPLs so that both integrate paths of the same length) is cached as an EXR beside the outputs,
@@ -31,9 +33,11 @@ import pathlib
 import statistics
 import time
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .render import camera_rays
 from .scene import load_file, load_dict, render
 
 PATH_SPP = (1, 4, 16, 64, 256)
@@ -42,6 +46,11 @@ LC_THRESHOLDS = (0.005, 0.01, 0.02, 0.04, 0.08)
 #: extra sample counts for lightcuts at 2%: many-light methods have an error floor set by
 #: pixel sampling (edges, visible emitters), which more camera samples lower
 LC_SPP = (16,)
+#: lightcuts at 2% with emission samples, as (spp, emission_spp), run where the camera sees an
+#: emitter: on stress/many_lamps.xml (64²) the visible lamps' coverage is 82–94% of lightcuts'
+#: relMSE, and 4,096 emission rays a pixel (one launch, ~0.2 s) cost less than one more
+#: shading sample (~0.3 s)
+LC_EMISSION = ((4, 1024), (16, 4096))
 #: stochastic lightcuts' sample counts (cut size 16): unbiased for the light set, its noise
 #: falls as 1/spp
 SLC_SPP = (1, 4, 16, 64)
@@ -160,7 +169,8 @@ def plugin_params(params: dict, integrators) -> dict[str, dict]:
 def configurations(vpls: int, lights: int, vpl_max_depth: int, path_depth: int,
                    path_spp=PATH_SPP, ward_thresholds=WARD_THRESHOLDS,
                    lc_thresholds=LC_THRESHOLDS, lc_spp=LC_SPP, lc_lights=(),
-                   slc_spp=SLC_SPP, integrators=COMPARED, params=None):
+                   lc_emission=LC_EMISSION, slc_spp=SLC_SPP, integrators=COMPARED,
+                   params=None):
     common = {"area_samples": lights, "env_samples": lights, "stats": True}
     if vpls:
         common.update(vpls=vpls, vpl_max_depth=vpl_max_depth)
@@ -184,6 +194,11 @@ def configurations(vpls: int, lights: int, vpl_max_depth: int, path_depth: int,
             yield "lightcuts", f"threshold=0.02 lights={count}", {
                 **plugin("lightcuts", threshold=0.02), "area_samples": count,
                 "env_samples": count}, None
+        # A -P emission_spp of the user's is every lightcuts row's already.
+        if "emission_spp" not in extra["lightcuts"]:
+            for s, e in lc_emission:
+                yield "lightcuts", f"threshold=0.02 emission_spp={e}", {
+                    **plugin("lightcuts", threshold=0.02), "emission_spp": e}, (s,)
     if "stochastic_lightcuts" in integrators:
         slc = plugin("stochastic_lightcuts", cut_size=16)
         yield "stochastic_lightcuts", f"cut_size={slc['cut_size']}", slc, slc_spp
@@ -203,6 +218,8 @@ def compare(scene_path: str, out: str, defines: dict | None = None, vpls: int = 
                          f"{len(scene.sensors())} sensor(s)")
     spp = spp or scene.sensors()[sensor].sampler().sample_count()
     path_depth = vpl_max_depth + 2 if vpls else 2
+    if "lc_emission" not in sweeps and not sees_emitters(scene, sensor):
+        sweeps["lc_emission"] = ()
     configs = list(configurations(vpls, lights, vpl_max_depth, path_depth, **sweeps))
     for _, _, integrator, _ in configs:  # a bad parameter fails before the reference renders
         load_dict(integrator)
@@ -229,6 +246,19 @@ def compare(scene_path: str, out: str, defines: dict | None = None, vpls: int = 
             log(format_row(row))
     _write(out_dir, rows, images, ref, scene_path)
     return rows
+
+
+def sees_emitters(scene, sensor: int = 0, rays_per_pixel: int = 4) -> bool:
+    """Whether the camera sees some emission directly (an emitting shape or the environment),
+    from ``rays_per_pixel`` random camera rays per pixel: the emission-sample rows' condition."""
+    sensor = scene.sensors()[sensor]
+    size = sensor.film().crop_size()
+    sampler = mi.load_dict({"type": "independent", "sample_count": rays_per_pixel})
+    n = int(size[0]) * int(size[1]) * rays_per_pixel
+    sampler.seed(0, n)
+    ray, _, _, _ = camera_rays(sensor, sampler, 0, n // rays_per_pixel, rays_per_pixel)
+    si = scene.ray_intersect(ray)
+    return bool(dr.any(dr.max(si.emitter(scene).eval(si)) > 0)[0])
 
 
 def format_row(r: Row) -> str:

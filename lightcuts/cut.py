@@ -44,6 +44,17 @@ Stopping criteria (``criterion``):
   (mean bias +0.2 to +0.5%: cuts stop on an upward fluctuation of the estimate); with the
   rule 99.96–100%, for 2.3–2.8× the shadow rays (55 → 155 per pixel on scenes/envmap.xml).
 
+Heap layout (what a refinement step costs besides its shadow ray): a heap entry is one
+UInt64, the bound's float bits made monotonic above a slot number (:func:`_pack`; equal bounds
+pop by slot), in a 4-ary heap (:data:`HEAP_ARITY`): a sift level reads up to four words and
+writes one, where the binary heap of (bound, node, M·G·V) it replaces read seven arrays and
+wrote five per level, on twice the levels (render CPU time at 256², 100k lights: −6 to −19%,
+README "Where refinement time goes"). The slot's node and the representative's M·G·V sit in
+per-lane side arrays, written when the node enters the cut (slots are reused through a
+free-slot stack, :class:`lightcuts.heap.FreeSlots`). Whether a child is a leaf follows from its id
+(:func:`_leaf_test`) and its intensity, gathered for the running sum, is handed to its bound:
+two dependent gathers fewer per step.
+
 Kernels are specialised at trace time: only the light kinds of the scene's forest and the
 glossy lobes of its materials are traced into them.
 """
@@ -57,13 +68,19 @@ import mitsuba as mi
 
 from .bounds import geometric_bound
 from .forest import INVALID, LightForest
-from .heap import Heap
+from .heap import FreeSlots, Heap
 from .lights import Kind
 from .materials import MaterialBound
 from .shading import Attenuation, clamp_excess, sample_any
 
 #: heap key of a leaf VPL kept in the cut only so that it can be clamped at the end
 CLAMP_KEY = -1.0
+
+#: Children per heap node: half the levels of a binary heap for twice the reads per level,
+#: which pays where a level's fixed cost (index checks, the move) dominates. On
+#: benchmarks/refine_split.py's scenes 2, 4 and 8 were within the noise of the shared 2-core
+#: machine (±5%) of each other; 4 was ahead in the quieter runs.
+HEAP_ARITY = 4
 
 CRITERIA = ("max", "rms")
 #: k of the ``"rms"`` criterion. Measured on the Cornell box's GI (benchmarks/gi_accuracy.py,
@@ -100,7 +117,13 @@ class Refiner:
         """Scalar (luminance) error bound of the node's cluster; 0 for leaves."""
         f = self.forest
         inner = active & (dr.gather(mi.UInt32, f.other, node, active) != INVALID)
-        c = ClusterGeometry(f, self.si.p, node, inner, self.atten)
+        return self.inner_bound(node, inner, dr.gather(mi.Color3f, f.intensity, node, inner))
+
+    def inner_bound(self, node, inner, intensity):
+        """:meth:`bound` for callers that know which lanes hold an inner node (``inner``; the
+        bound is 0 elsewhere) and the node's intensity: refinement has both without a gather."""
+        f = self.forest
+        c = ClusterGeometry(f, self.si.p, node, inner, self.atten, intensity)
         y = mi.luminance(self.mat.bound(c.dmin, c.dmax) * c.intensity)
         # Lights that share one position and one axis have one M·G·V: the representative's
         # estimate of such a cluster is exact, its error bound 0 (spots may differ in angles).
@@ -128,7 +151,7 @@ class ClusterGeometry:
     ``[dmin, dmax]`` the material bound takes (shared by lightcuts' error bound and the
     stochastic cut's importance)."""
 
-    def __init__(self, f: LightForest, x, node, m, atten: Attenuation):
+    def __init__(self, f: LightForest, x, node, m, atten: Attenuation, intensity=None):
         self.bmin = dr.gather(mi.Point3f, f.bmin, node, m)
         self.bmax = dr.gather(mi.Point3f, f.bmax, node, m)
         self.kind = dr.gather(mi.UInt32, f.kind, node, m) if len(f.kinds) > 1 else None
@@ -148,7 +171,8 @@ class ClusterGeometry:
                 s = self.kind == int(k)
                 self.g = dr.select(s, gk, self.g)
                 self.dmin, self.dmax = dr.select(s, lo, self.dmin), dr.select(s, hi, self.dmax)
-        self.intensity = dr.gather(mi.Color3f, f.intensity, node, m)
+        self.intensity = dr.gather(mi.Color3f, f.intensity, node, m) if intensity is None \
+            else intensity
 
 
 def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
@@ -172,13 +196,13 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
     rms = criterion == "rms" and bool(rms_kinds)
     is_vpl = functools.partial(_is_vpl, f, vpl_kinds)
     in_rms = functools.partial(_is_vpl, f, rms_kinds)
+    is_leaf = _leaf_test(f)
 
-    def entry(node, b, c, inten, m, spike):
+    def entry(node, leaf, b, c, inten, m, spike):
         """(key, whether to keep the node in the heap, updated largest leaf-VPL luminance)."""
         keep = m & (b > 0)
         k = b
         if clamp_vpls:
-            leaf = dr.gather(mi.UInt32, f.other, node, m) == INVALID
             vpl = is_vpl(node, m)
             candidate = m & leaf & vpl & dr.any(c > 0)
             keep |= candidate
@@ -187,8 +211,11 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         return k, keep, spike
 
     n = dr.width(active)
-    # The cut's nodes by error bound; the payload is the representative's M·G·V.
-    heap = Heap.alloc(max(max_cut, len(f.roots)), lambda k1, v1, k2, v2: k1 > k2)
+    # The cut's clusters in a max-heap of single words (error bound, slot): see the module doc.
+    cap = max(max_cut, len(f.roots))
+    heap = Heap.alloc(cap, payload=None, arity=HEAP_ARITY, key=mi.UInt64, value=None)
+    node_of, mgv_of = dr.alloc_local(mi.UInt32, cap), dr.alloc_local(mi.Color3f, cap)
+    slots = FreeSlots.alloc(cap, n)
     count = dr.zeros(mi.UInt32, n)
     L = dr.zeros(mi.Color3f, n)
     rays = dr.zeros(mi.UInt32, n)
@@ -206,16 +233,20 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         c = dr.select(vis, mg, 0.0)
         L += inten * c
         rays += dr.select(traced, 1, 0)
-        b, keep, spike = entry(node, refiner.bound(node, active), c, inten, active, spike)
+        b, keep, spike = entry(node, is_leaf(node), refiner.bound(node, active), c, inten, active,
+                               spike)
         if rms and kind in rms_kinds:
             squares = _VplSquares.add(squares, b, 1, keep)
-        heap = heap.sift_up((b, node, c), count, keep)
+        node_of.write(node, count, keep)
+        mgv_of.write(c, count, keep)
+        heap = heap.sift_up((_pack(b, count),), count, keep)
         count = dr.select(keep, count + 1, count)
     cut = dr.select(active, len(f.roots), 0) + dr.zeros(mi.UInt32, n)
     zero = dr.zeros(mi.UInt32, n)
 
     def should_refine(key, count, cut, L, spike, squares):
-        top = key.read(zero, count > 0)
+        top, _ = _unpack(key.read(zero, count > 0))
+        top = dr.select(count > 0, top, 0.0)
         total = mi.luminance(L) + base_y
         if clamp_vpls:
             total -= dr.maximum(spike - clamp * total, 0.0)
@@ -226,14 +257,15 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
             go |= (top > 0) & _VplSquares.exceeds(squares, RMS_FACTOR * limit)
         return active & (count > 0) & (cut < max_cut) & go
 
-    def cond(key, val, pay, count, cut, L, rays, spike, squares, go):
-        return go
+    def cond(*state):
+        return state[-1]
 
-    def body(key, val, pay, count, cut, L, rays, spike, squares, go):
-        h = heap.with_locals(key, val, pay)
-        popped = key.read(zero, go)
-        node = val.read(zero, go)
-        parent_mgv = pay.read(zero, go)
+    def body(key, node_of, mgv_of, free, n_free, count, cut, L, rays, spike, squares, go):
+        h = heap.with_locals(key)
+        slots = FreeSlots(free, n_free)
+        popped, s = _unpack(key.read(zero, go))
+        node = node_of.read(s, go)
+        parent_mgv = mgv_of.read(s, go)
         shared = dr.gather(mi.UInt32, f.shared, node, go)
         other = dr.gather(mi.UInt32, f.other, node, go)
         i_parent = dr.gather(mi.Color3f, f.intensity, node, go)
@@ -248,10 +280,13 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         rays[traced] = rays + 1
         L[go] = L + i_shared * parent_mgv + i_other * other_mgv - i_parent * parent_mgv
 
-        b_shared, push_s, spike = entry(shared, refiner.bound(shared, go), parent_mgv, i_shared,
-                                        go, spike)
-        b_other, push_o, spike = entry(other, refiner.bound(other, go), other_mgv, i_other, go,
-                                       spike)
+        leaf_s, leaf_o = is_leaf(shared), is_leaf(other)
+        b_shared, push_s, spike = entry(
+            shared, leaf_s, refiner.inner_bound(shared, go & ~leaf_s, i_shared), parent_mgv,
+            i_shared, go, spike)
+        b_other, push_o, spike = entry(
+            other, leaf_o, refiner.inner_bound(other, go & ~leaf_o, i_other), other_mgv, i_other,
+            go, spike)
         if rms:
             # Both children belong to the parent's tree, hence to its kind.
             m = go & in_rms(node, go)
@@ -259,29 +294,35 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
             squares = _VplSquares.add(squares, b_shared, 1, m & push_s)
             squares = _VplSquares.add(squares, b_other, 1, m & push_o)
         # Pop the root and insert the children: the first child to insert takes the root's
-        # place (one sift-down); a second one is pushed (one sift-up); with none, the last
-        # entry takes the root's place.
-        last = h.read(count - 1, go)
+        # place and slot (one sift-down; the shared child's M·G·V is already there); a second
+        # one is pushed (one sift-up) into a slot of its own; with none, the last entry takes
+        # the root's place and the slot is freed.
         none = go & ~push_s & ~push_o
+        last, = h.read(count - 1, none)
+        node_of.write(dr.select(push_s, shared, other), s, go & (push_s | push_o))
+        mgv_of.write(other_mgv, s, go & push_o & ~push_s)
+        slots.give(s, none)
         count[none] = count - 1
-        first = tuple(dr.select(push_s, a, dr.select(push_o, b, z)) for a, b, z in
-                      zip((b_shared, shared, parent_mgv), (b_other, other, other_mgv), last))
+        first = (dr.select(none, last, _pack(dr.select(push_s, b_shared, b_other), s)),)
         h = h.sift_down(first, count, go & (count > 0))
         both = push_s & push_o
-        h = h.sift_up((b_other, other, other_mgv), count, both)
+        s2 = slots.take(count, both)
+        node_of.write(other, s2, both)
+        mgv_of.write(other_mgv, s2, both)
+        h = h.sift_up((_pack(b_other, s2),), count, both)
         count[both] = count + 1
         cut[go] = cut + 1
         if rms:
-            squares, h = _VplSquares.resum(squares, h, count, in_rms, go)
-        return (*h.locals(), count, cut, L, rays, spike, squares,
-                should_refine(h.key, count, cut, L, spike, squares))
+            squares, h, node_of = _VplSquares.resum(squares, h, node_of, count, in_rms, go)
+        return (*h.locals(), node_of, mgv_of, *slots.locals(), count, cut, L, rays, spike,
+                squares, should_refine(h.key, count, cut, L, spike, squares))
 
-    key, val, pay, count, cut, L, rays, _, _, _ = dr.while_loop(
-        (*heap.locals(), count, cut, L, rays, spike, squares,
+    key, node_of, mgv_of, _, _, count, cut, L, rays, _, _, _ = dr.while_loop(
+        (*heap.locals(), node_of, mgv_of, *slots.locals(), count, cut, L, rays, spike, squares,
          should_refine(heap.key, count, cut, L, spike, squares)), cond, body,
         label="lightcuts_refine")
     if clamp_vpls:
-        L = _clamp_leaves(f, key, val, pay, count, L, clamp, active, n)
+        L = _clamp_leaves(f, key, node_of, mgv_of, count, L, clamp, active, n)
     # Float rounding of the running sum may leave a tiny negative value.
     return CutResult(dr.maximum(L, 0.0), cut, rays)
 
@@ -295,6 +336,40 @@ def _rms_kinds(f: LightForest, mat: MaterialBound, vpl_kinds):
     # An environment map's hundreds of directional clusters add up like VPLs (module doc).
     return vpl_kinds + [k for k in f.kinds if k == Kind.DIRECTIONAL and
                         f.trees[k].n_lights > 1]
+
+
+def _pack(key, slot):
+    """A heap entry as one UInt64, ordered like (key, slot): the key's float bits mapped to a
+    monotonic UInt32 (sign bit set for keys >= 0, all bits flipped below) above the slot.
+    Sifts then move one word and compare it once; equal keys go by slot."""
+    bits = dr.reinterpret_array(mi.UInt32, key)
+    ordered = dr.select(key >= 0, bits | 0x80000000, ~bits)
+    return (mi.UInt64(ordered) << 32) | mi.UInt64(slot)
+
+
+def _unpack(e):
+    """(key, slot) of a :func:`_pack`ed entry."""
+    hi = mi.UInt32(e >> 32)
+    bits = dr.select(hi >= 0x80000000, hi & 0x7FFFFFFF, ~hi)
+    return dr.reinterpret_array(mi.Float, bits), mi.UInt32(e & 0xFFFFFFFF)
+
+
+def _leaf_test(f: LightForest):
+    """node -> whether it is a leaf, from its id alone: each tree's leaves are its first
+    ``n_lights`` nodes (LightTree) and the forest concatenates the trees in kind order. Saves
+    refinement a gather of ``f.other`` per child, on which the child's bound would wait."""
+    ranges, offset = [], 0
+    for k in f.kinds:
+        t = f.trees[k]
+        ranges.append((offset, offset + t.n_lights))
+        offset += len(t.left)
+
+    def is_leaf(node):
+        leaf = mi.Bool(False)
+        for lo, hi in ranges:
+            leaf |= (node >= lo) & (node < hi)
+        return leaf
+    return is_leaf
 
 
 def _is_vpl(f: LightForest, vpl_kinds, node, m):
@@ -340,27 +415,28 @@ class _VplSquares:
         return s2, added, n_inf
 
     @staticmethod
-    def resum(squares, heap: Heap, count, is_vpl, m):
-        """(squares, heap): the sum made exact over the heap's VPL clusters where ``m`` and
-        rounding may dominate it."""
+    def resum(squares, heap: Heap, node_of, count, is_vpl, m):
+        """(squares, heap, node_of): the sum made exact over the heap's VPL clusters (entries
+        :func:`_pack`ed, the node of slot s ``node_of[s]``) where ``m`` and rounding may
+        dominate it."""
         s2, added, n_inf = squares
         m = m & (s2 < _VplSquares.RESUM * added)
 
-        def cond(key, val, pay, i, total):
+        def cond(key, node_of, i, total):
             return m & (i < count)
 
-        def body(key, val, pay, i, total):
+        def body(key, node_of, i, total):
             go = m & (i < count)
-            k = key.read(i, go)
-            go &= (k > 0) & dr.isfinite(k) & is_vpl(val.read(i, go), go)
+            k, s = _unpack(key.read(i, go))
+            go &= (k > 0) & dr.isfinite(k) & is_vpl(node_of.read(s, go), go)
             total[go] = total + dr.square(mi.Float64(k))
-            return key, val, pay, i + 1, total
+            return key, node_of, i + 1, total
 
-        key, val, pay, _, total = dr.while_loop(
-            (*heap.locals(), dr.zeros(mi.UInt32, dr.width(m)), dr.zeros(mi.Float64, dr.width(m))),
-            cond, body, label="lightcuts_resum")
+        key, node_of, _, total = dr.while_loop(
+            (*heap.locals(), node_of, dr.zeros(mi.UInt32, dr.width(m)),
+             dr.zeros(mi.Float64, dr.width(m))), cond, body, label="lightcuts_resum")
         squares = dr.select(m, total, s2), dr.select(m, total, added), n_inf
-        return squares, heap.with_locals(key, val, pay)
+        return squares, heap.with_locals(key), node_of
 
     @staticmethod
     def exceeds(squares, limit):
@@ -369,21 +445,22 @@ class _VplSquares:
         return (n_inf > 0) | (s2 > dr.square(mi.Float64(limit)))
 
 
-def _clamp_leaves(f, key, val, mgv, count, L, clamp, active, n):
+def _clamp_leaves(f, key, node_of, mgv_of, count, L, clamp, active, n):
     # The excess is summed apart and subtracted once: every leaf is clamped against the same,
     # unclamped total.
-    def cond(key, val, mgv, i, excess):
+    def cond(key, node_of, mgv_of, i, excess):
         return active & (i < count)
 
-    def body(key, val, mgv, i, excess):
+    def body(key, node_of, mgv_of, i, excess):
         m = active & (i < count)
-        is_leaf = m & (key.read(i, m) == CLAMP_KEY)
-        node = val.read(i, is_leaf)
-        est = dr.gather(mi.Color3f, f.intensity, node, is_leaf) * mgv.read(i, is_leaf)
+        k, s = _unpack(key.read(i, m))
+        is_leaf = m & (k == CLAMP_KEY)
+        node = node_of.read(s, is_leaf)
+        est = dr.gather(mi.Color3f, f.intensity, node, is_leaf) * mgv_of.read(s, is_leaf)
         excess[is_leaf] = excess + clamp_excess(est, L, clamp)
-        return key, val, mgv, i + 1, excess
+        return key, node_of, mgv_of, i + 1, excess
 
-    key, val, mgv, _, excess = dr.while_loop(
-        (key, val, mgv, dr.zeros(mi.UInt32, n), dr.zeros(mi.Color3f, n)), cond, body,
-        label="lightcuts_clamp")
+    key, node_of, mgv_of, _, excess = dr.while_loop(
+        (key, node_of, mgv_of, dr.zeros(mi.UInt32, n), dr.zeros(mi.Color3f, n)), cond,
+        body, label="lightcuts_clamp")
     return L - excess

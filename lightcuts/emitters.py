@@ -74,12 +74,15 @@ def ordered_emitters(scene: mi.Scene) -> list:
     can change from one process to the next (parallel loading), and the sample allocation and
     random draws follow the order, so it is what makes a seed reproducible across runs."""
     def key(e):
-        params = mi.traverse(e)
         parts = [e.class_name()]
-        if e.get_shape() is not None:
-            bb = e.get_shape().bbox()
+        shape = e.get_shape()
+        if shape is not None:
+            bb = shape.bbox()
             parts += list(np.array(bb.min, np.float64).ravel()) + \
                 list(np.array(bb.max, np.float64).ravel())
+        # An area emitter's parameters hold no placement (its shape's box is the key), and
+        # mi.traverse costs 30 µs an emitter (30 ms for 1,000 lamps).
+        params = mi.traverse(e) if shape is None else {}
         for name in ("position", "to_world"):
             if name in params:
                 v = params[name]
@@ -108,7 +111,7 @@ def light_set_from_scene(scene: mi.Scene, area_samples: int = 16384, env_samples
         if cls not in SUPPORTED:
             raise ValueError(f"emitter {label} (Mitsuba class {cls}) is not supported by lightcuts; "
                              f"supported: point, spot, directional, area, envmap, constant")
-        params = mi.traverse(e)
+        params = mi.traverse(e) if cls != "AreaLight" else None  # see ordered_emitters
         if cls == "PointLight":
             i = _uniform_value(params, "intensity.value", label)
             p = np.array(params["position"], np.float64).reshape(-1)
@@ -160,6 +163,10 @@ def _lattice(n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def _sample_area_lights(areas, n: int, rng, labels) -> PointLights:
+    """All area emitters' samples in one pass: ``sample_position`` and ``eval`` as calls
+    through ``ShapePtr`` / ``EmitterPtr`` arrays, evaluated once. One kernel pair and host
+    copy per emitter cost 0.42 s for 1,000 sphere lamps (stress/many_lamps.xml); the
+    lattices are drawn in emitter order as before, so the set is the same bit for bit."""
     total_area = sum(a for _, _, a in areas)
     if not total_area > 0:
         raise ValueError("area emitters have zero total surface area")
@@ -167,24 +174,33 @@ def _sample_area_lights(areas, n: int, rng, labels) -> PointLights:
     strata = (np.arange(n) + rng.random(n)) / n
     counts = np.bincount(np.minimum(np.searchsorted(cdf, strata, side="right"), len(areas) - 1),
                          minlength=len(areas))
-    pos, nrm, rad, src = [], [], [], []
-    for (index, e, _), count in zip(areas, counts):
-        if count == 0:
-            continue
-        u = _lattice(int(count), rng)
-        ps = e.get_shape().sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
-        si = dr.zeros(mi.SurfaceInteraction3f, int(count))
-        si.p, si.n, si.uv = ps.p, ps.n, ps.uv
-        si.sh_frame = mi.Frame3f(ps.n)
-        si.wi = mi.Vector3f(0, 0, 1)
-        radiance = _host_colors(e.eval(si), int(count))
-        _check_finite(labels[index], radiance)
-        pos.append(np.array(ps.p, np.float32).reshape(3, -1).T)
-        nrm.append(_host_colors(ps.n, int(count)).astype(np.float32))
-        rad.append(radiance * (total_area / n))
-        src.append(np.full(int(count), index, np.uint32))
-    return PointLights.from_numpy(Kind.COSINE, np.concatenate(pos), np.concatenate(rad),
-                                  np.concatenate(nrm), np.concatenate(src))
+    used = [(index, e, int(c)) for (index, e, _), c in zip(areas, counts) if c > 0]
+    sizes = np.array([c for _, _, c in used])
+    u = np.concatenate([_lattice(c, rng) for _, _, c in used])
+    owner = mi.UInt32(np.repeat(np.arange(len(used), dtype=np.uint32), sizes))
+    shapes = dr.gather(mi.ShapePtr, mi.ShapePtr([e.get_shape() for _, e, _ in used]), owner)
+    emitters = dr.gather(mi.EmitterPtr, mi.EmitterPtr([e for _, e, _ in used]), owner)
+    ps = shapes.sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
+    si = dr.zeros(mi.SurfaceInteraction3f, len(u))
+    si.p, si.n, si.uv = ps.p, ps.n, ps.uv
+    si.sh_frame = mi.Frame3f(ps.n)
+    si.wi = mi.Vector3f(0, 0, 1)
+    value = emitters.eval(si)
+    dr.eval(ps.p, ps.n, value)
+    radiance = _host_colors(value, len(u))
+    src = np.repeat(np.array([index for index, _, _ in used], np.uint32), sizes)
+    _check_area_radiance(radiance, src, labels)
+    return PointLights.from_numpy(Kind.COSINE, np.array(ps.p, np.float32).reshape(3, -1).T,
+                                  radiance * (total_area / n),
+                                  _host_colors(ps.n, len(u)).astype(np.float32), src)
+
+
+def _check_area_radiance(radiance: np.ndarray, src: np.ndarray, labels) -> None:
+    """:func:`_check_finite` per emitter, naming the first one with a bad sample."""
+    bad = (~np.isfinite(radiance) | (radiance < 0)).any(axis=1)
+    if bad.any():
+        first = int(src[np.argmax(bad)])
+        _check_finite(labels[first], radiance[src == first])
 
 
 def sphere_directions(n: int, rng: np.random.Generator) -> np.ndarray:

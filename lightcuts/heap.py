@@ -1,11 +1,17 @@
-"""Per-lane binary heaps in Dr.Jit local memory, for symbolic loops (system.md §2 "Cut
+"""Per-lane d-ary heaps in Dr.Jit local memory, for symbolic loops (system.md §2 "Cut
 refinement": the cut kept in a max-heap on the error bound; also Ward's top-k selection).
 
-A heap is three ``dr.Local`` arrays of one capacity: a Float key, a UInt32 value and a Color3f
-payload. ``before(k1, v1, k2, v2)`` says whether entry 1 belongs nearer the root (``k1 > k2``
-makes a max-heap). Locals must be loop state, so the functions take and return them; every
-index starts from a full-width array (a width-1 literal index would trigger the Dr.Jit 1.5
-Local-array bug: every lane would use the largest lane's index).
+A heap is ``dr.Local`` arrays of one capacity: a key (Float by default), optionally a value
+(UInt32) and optionally a payload (Color3f by default). ``before(k1, v1, k2, v2)`` says whether
+entry 1 belongs nearer the root (``k1 > k2`` makes a max-heap); without it the heap is a
+max-heap on the key alone and reads a value only where an entry moves. A sift level reads the
+keys of up to ``arity`` children and moves one entry, so a level costs less the fewer arrays
+an entry has: refinement (lightcuts.cut) packs its whole entry into one UInt64 key and keeps
+its data in side arrays indexed by a slot number (:class:`FreeSlots`).
+
+Locals must be loop state, so the functions take and return them; every index starts from a
+full-width array (a width-1 literal index would trigger the Dr.Jit 1.5 Local-array bug: every
+lane would use the largest lane's index).
 """
 from __future__ import annotations
 
@@ -19,79 +25,136 @@ import mitsuba as mi
 @dataclasses.dataclass
 class Heap:
     key: dr.Local
-    val: dr.Local
-    pay: dr.Local
-    before: Callable
+    val: dr.Local | None
+    pay: dr.Local | None
+    before: Callable | None
+    arity: int = 2
 
     @classmethod
-    def alloc(cls, capacity: int, before: Callable) -> "Heap":
-        return cls(dr.alloc_local(mi.Float, capacity), dr.alloc_local(mi.UInt32, capacity),
-                   dr.alloc_local(mi.Color3f, capacity), before)
+    def alloc(cls, capacity: int, before: Callable | None = None, payload=mi.Color3f,
+              arity: int = 2, key=mi.Float, value=mi.UInt32) -> "Heap":
+        """``payload`` or ``value`` None: entries without one (``before`` then gets None for
+        the values)."""
+        def local(t):
+            return dr.alloc_local(t, capacity) if t is not None else None
+        return cls(local(key), local(value), local(payload), before, arity)
 
     def locals(self):
-        return self.key, self.val, self.pay
+        return tuple(a for a in (self.key, self.val, self.pay) if a is not None)
 
-    def with_locals(self, key, val, pay) -> "Heap":
-        return Heap(key, val, pay, self.before)
+    def with_locals(self, *locals_) -> "Heap":
+        it = iter(locals_)
+        key, val, pay = (next(it) if a is not None else None
+                         for a in (self.key, self.val, self.pay))
+        return Heap(key, val, pay, self.before, self.arity)
 
     def read(self, i, m):
-        return self.key.read(i, m), self.val.read(i, m), self.pay.read(i, m)
+        return tuple(a.read(i, m) for a in self.locals())
 
     def write(self, entry, i, m):
-        k, v, c = entry
-        self.key.write(k, i, m)
-        self.val.write(v, i, m)
-        self.pay.write(c, i, m)
+        for a, x in zip(self.locals(), entry):
+            a.write(x, i, m)
+
+    def _move(self, src, k, v, dst, m):
+        """Copies the entry at ``src`` to ``dst`` where ``m``; its key ``k`` (and value ``v``,
+        unless None) already read."""
+        self.key.write(k, dst, m)
+        if self.val is not None:
+            self.val.write(self.val.read(src, m) if v is None else v, dst, m)
+        if self.pay is not None:
+            self.pay.write(self.pay.read(src, m), dst, m)
+
+    def _first(self, k1, v1, k2, v2):
+        return k1 > k2 if self.before is None else self.before(k1, v1, k2, v2)
+
+    def _order_value(self, i, m):
+        """The value at ``i`` where the order needs it (None otherwise: not read)."""
+        return self.val.read(i, m) if self.before is not None and self.val is not None else None
 
     def sift_up(self, entry, at, m) -> "Heap":
         """Inserts ``entry`` at position ``at`` (the current size) where ``m``."""
-        k, v, _ = entry
+        k, v = entry[0], entry[1] if len(entry) > 1 else None
         at = dr.select(m, at, 0)
 
-        def cond(key, val, pay, at, go):
-            return go
+        def cond(*state):
+            return state[-1]
 
-        def body(key, val, pay, at, go):
-            h = self.with_locals(key, val, pay)
-            parent = (at - 1) >> 1
-            pk, pv = key.read(parent, go), val.read(parent, go)
-            move = go & self.before(k, v, pk, pv)
-            h.write((pk, pv, pay.read(parent, move)), at, move)
+        def body(*state):
+            *locals_, at, go = state
+            h = self.with_locals(*locals_)
+            parent = (at - 1) // self.arity
+            kp = h.key.read(parent, go)
+            vp = h._order_value(parent, go)
+            move = go & self._first(k, v, kp, vp)
+            h._move(parent, kp, vp, at, move)
             at = dr.select(move, parent, at)
-            return key, val, pay, at, move & (at > 0)
+            return *h.locals(), at, move & (at > 0)
 
-        key, val, pay, at, _ = dr.while_loop((*self.locals(), at, m & (at > 0)), cond, body,
-                                             label="heap_sift_up")
-        h = self.with_locals(key, val, pay)
+        *locals_, at, _ = dr.while_loop((*self.locals(), at, m & (at > 0)), cond, body,
+                                        label="heap_sift_up")
+        h = self.with_locals(*locals_)
         h.write(entry, at, m)
         return h
 
     def sift_down(self, entry, size, m) -> "Heap":
         """Places ``entry`` at the root (whose entry was removed) within [0, size)."""
-        k, v, _ = entry
+        k, v = entry[0], entry[1] if len(entry) > 1 else None
         at = dr.zeros(mi.UInt32, dr.width(m))
 
-        def cond(key, val, pay, at, go):
-            return go
+        def cond(*state):
+            return state[-1]
 
-        def body(key, val, pay, at, go):
-            h = self.with_locals(key, val, pay)
-            l = 2 * at + 1
-            r = l + 1
-            has_l = go & (l < size)
-            has_r = go & (r < size)
-            kl, vl = key.read(l, has_l), val.read(l, has_l)
-            kr, vr = key.read(r, has_r), val.read(r, has_r)
-            right = has_r & self.before(kr, vr, kl, vl)
-            j = dr.select(right, r, l)
-            kj, vj = dr.select(right, kr, kl), dr.select(right, vr, vl)
-            move = has_l & self.before(kj, vj, k, v)
-            h.write((kj, vj, pay.read(j, move)), at, move)
+        def body(*state):
+            *locals_, at, go = state
+            h = self.with_locals(*locals_)
+            # The first child wins ties, then the parent's entry: equal keys keep their order.
+            j = self.arity * at + 1
+            has = go & (j < size)
+            kj = h.key.read(j, has)
+            vj = h._order_value(j, has)
+            for c in range(2, self.arity + 1):
+                i = self.arity * at + c
+                has_i = go & (i < size)
+                ki = h.key.read(i, has_i)
+                vi = h._order_value(i, has_i)
+                better = has_i & self._first(ki, vi, kj, vj)
+                j, kj = dr.select(better, i, j), dr.select(better, ki, kj)
+                vj = dr.select(better, vi, vj) if vj is not None else None
+            move = has & self._first(kj, vj, k, v)
+            h._move(j, kj, vj, at, move)
             at = dr.select(move, j, at)
-            return key, val, pay, at, move
+            return *h.locals(), at, move
 
-        key, val, pay, at, _ = dr.while_loop((*self.locals(), at, m), cond, body,
-                                             label="heap_sift_down")
-        h = self.with_locals(key, val, pay)
+        *locals_, at, _ = dr.while_loop((*self.locals(), at, m), cond, body,
+                                        label="heap_sift_down")
+        h = self.with_locals(*locals_)
         h.write(entry, at, m)
         return h
+
+
+@dataclasses.dataclass
+class FreeSlots:
+    """Slot numbers for a heap whose entries keep their data in per-lane side arrays (the heap
+    holds (key, slot)): a heap of ``count`` entries uses ``count`` slots, so slots below the
+    heap's capacity suffice when a freed one is reused first (a per-lane stack of them)."""
+    stack: dr.Local
+    size: mi.UInt32
+
+    @classmethod
+    def alloc(cls, capacity: int, n: int) -> "FreeSlots":
+        return cls(dr.alloc_local(mi.UInt32, capacity), dr.zeros(mi.UInt32, n))
+
+    def locals(self):
+        return self.stack, self.size
+
+    def take(self, count, m):
+        """A free slot where ``m``, for a heap of ``count`` entries: every slot below
+        ``count + size`` has been handed out, those not on the stack are in use."""
+        reuse = m & (self.size > 0)
+        slot = dr.select(reuse, self.stack.read(self.size - 1, reuse), count)
+        self.size = dr.select(reuse, self.size - 1, self.size)
+        return slot
+
+    def give(self, slot, m):
+        self.stack.write(slot, self.size, m)
+        self.size = dr.select(m, self.size + 1, self.size)

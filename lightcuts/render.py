@@ -8,6 +8,16 @@ specular chains followed through delta BSDFs up to ``max_depth`` (system.md §2:
 refraction are handled by recursion before refinement), then the integrator's
 :meth:`ManyLightIntegrator.shade` at the first non-delta hit. Per-pixel statistics become film
 AOV channels, totals go to ``integrator.stats``.
+
+Emission samples (``emission_spp`` > 0): the emission of the surfaces the camera sees directly
+is a pixel-coverage integral that needs many camera samples (a tiny lamp covers a fraction of a
+pixel), while a shading sample costs a whole cut. By linearity of the pixel integral the
+image splits into that term and the rest; the first is estimated from ``emission_spp`` extra
+camera rays per pixel (one intersection and an emitter evaluation each, their own sampler
+stream), the rest from the ``spp`` shading samples, which then leave it out (they keep the
+emission seen through delta chains). Each part is normalised by its own filter weights, so the
+pixel is the sum of the two parts' usual estimates for any reconstruction filter; with the box
+filter each is the plain mean and the expectation is exactly the one-estimator image's.
 """
 from __future__ import annotations
 
@@ -24,6 +34,19 @@ from .lights import Kind, LightSet
 from .params import Params, check_hide_emitters
 from .shading import Attenuation
 from .vpl import generate_vpls
+
+#: largest emission_spp (a bound on the time: the rays are batched, memory does not grow)
+MAX_EMISSION_SPP = 1 << 16
+#: colour channels of a film block (RGB), and an emission block's: those and the filter weight
+COLOURS = 3
+EMISSION_CHANNELS = COLOURS + 1
+#: emission rays per launch, per ``batch_size`` sample: an emission ray keeps no state in memory
+#: (one fused kernel; measured: peak memory flat from 65 k to 16.7 M rays a launch), while each
+#: launch traces every shape's and emitter's call anew (0.2 s with 1,000 lamps, which 16
+#: launches of 2^18 rays spent for 4 M rays that one launch traces in 0.23 s)
+EMISSION_BATCH_RATIO = 64
+#: first TEA counter of the emission samples' sampler seeds (the shading batches use 0, 1, ...)
+EMISSION_STREAM = 1 << 31
 
 
 class ManyLightIntegrator(mi.SamplingIntegrator):
@@ -54,6 +77,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         self.env_samples = p.int("env_samples", 16384, 1, MAX_SAMPLES)
         self.seed = p.int("seed", 0, 0, 2**32 - 1)
         self.hide_emitters = p.bool("hide_emitters", False)
+        self.emission_spp = p.int("emission_spp", 0, 0, MAX_EMISSION_SPP)
         self.max_depth = p.int("max_depth", 8, 1, 64)
         self.collect_stats = p.bool("stats", False)
         # 2^18 measured: within 3% of 2^20 per sample, 40% less memory (batch_size.py).
@@ -77,6 +101,11 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
 
     def to_string(self) -> str:
         return f"{type(self).__name__}[plugin={self.PLUGIN}]"
+
+    @property
+    def emission_samples(self) -> int:
+        """Emission samples traced per pixel: none where the camera sees no emission."""
+        return 0 if self.hide_emitters or self.indirect_only else self.emission_spp
 
     # -- light set -------------------------------------------------------------------------
     def _key(self, scene):
@@ -152,7 +181,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         size = film.crop_size()
         n_pixels = int(size[0]) * int(size[1])
         self.batch_used = memory.fit_batch(self.batch_size, spp)
-        pixels_per_batch = max(1, self.batch_used // spp)
+        pixels_per_batch = max(1, min(self.batch_used // spp, self.max_batch_pixels()))
         starts = range(0, n_pixels, pixels_per_batch)
         totals = {name: 0.0 for name in self.STATS_AOVS}
         maxima = {name: 0.0 for name in self.STATS_AOVS}
@@ -171,6 +200,10 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
                 maxima[name] = max(maxima[name], float(dr.max(s)[0]))
             bar.update(count)
         bar.close()
+        t2 = time.perf_counter()
+        if self.emission_samples:
+            block = self._add_emission(scene, sensor, seed, block)
+        emission_seconds = time.perf_counter() - t2
         film.put_block(block)
         image = film.develop() if develop else None
         if develop:
@@ -178,7 +211,14 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         render_seconds = time.perf_counter() - t1
         self.stats = self.summarize(lights, totals, maxima, n_pixels * spp,
                                     build_seconds=build_seconds, render_seconds=render_seconds)
+        self.stats.update(emission_rays=n_pixels * self.emission_samples,
+                          emission_seconds=emission_seconds)
         return image
+
+    def max_batch_pixels(self) -> int:
+        """Most pixels per batch for this integrator's own per-pixel memory (reconstruction
+        cuts' tables); the batch size and the memory budget bound it too."""
+        return 1 << 62
 
     def prepare_batch(self, scene, sensor, start: int, count: int) -> None:
         """Hook before the batch of pixels [start, start + count) (row-major in the film's
@@ -194,29 +234,46 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         return out
 
     def _render_batch(self, scene, sensor, sampler, block, start, count, spp):
-        film = sensor.film()
-        size = film.crop_size()
-        idx = dr.arange(mi.UInt32, count * spp)
-        idx = idx // dr.opaque(mi.UInt32, spp) + dr.opaque(mi.UInt32, start)
-        pos = mi.Vector2u(idx % size[0], idx // size[0])
-        pos_f = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset()) + sampler.next_2d()
-        scale = dr.rcp(mi.ScalarVector2f(size))
-        offset = -mi.ScalarVector2f(film.crop_offset()) * scale
-        aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
-        t = sensor.shutter_open()
-        if sensor.shutter_open_time() > 0:
-            t += sampler.next_1d() * sensor.shutter_open_time()
-        wavelength = sampler.next_1d() if mi.is_spectral else 0.0
-        ray, weight = sensor.sample_ray_differential(t, wavelength, dr.fma(pos_f, scale, offset),
-                                                     aperture)
-        L, stats = self.radiance(scene, sampler, mi.Ray3f(ray), idx)
-        splat = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset()) \
-            if film.rfilter().is_box_filter() else pos_f
+        ray, weight, idx, splat = camera_rays(sensor, sampler, start, count, spp)
+        L, stats = self.radiance(scene, sampler, ray, idx)
         channels = [c for c in (L * weight)]
-        if mi.has_flag(film.flags(), mi.FilmFlags.Alpha):
+        if mi.has_flag(sensor.film().flags(), mi.FilmFlags.Alpha):
             channels.append(mi.Float(1.0))
         block.put(splat, channels + [mi.Float(1.0)] + (stats if self.collect_stats else []))
         return stats
+
+    def _add_emission(self, scene, sensor, seed, block):
+        """``block`` (the shading samples') with the emission samples' estimate added to its
+        colour channels, scaled by each pixel's shading weight: the film divides every
+        channel by that weight, which leaves shading mean + emission mean (module doc)."""
+        emission = self._emission_block(scene, sensor, seed, block.has_border())
+        weight_channel = COLOURS + int(mi.has_flag(sensor.film().flags(), mi.FilmFlags.Alpha))
+        tensor = _plus_emission(block.tensor(), emission.tensor(), weight_channel)
+        return mi.ImageBlock(tensor, block.offset(), block.rfilter(), border=block.has_border())
+
+    def _emission_block(self, scene, sensor, seed, border: bool):
+        """The directly seen emission from :attr:`emission_samples` camera rays per pixel, in
+        an RGB + weight block of the film's size, filter and border, in batches of pixels of
+        EMISSION_BATCH_RATIO × ``batch_size`` rays."""
+        film, spp = sensor.film(), self.emission_samples
+        size = film.crop_size()
+        block = mi.ImageBlock(size, film.crop_offset(), EMISSION_CHANNELS, film.rfilter(),
+                              border=border, coalesce=spp >= 4)
+        sampler = sensor.sampler().clone()
+        sampler.set_sample_count(spp)
+        sampler.set_samples_per_wavefront(spp)
+        n_pixels = int(size[0]) * int(size[1])
+        per_batch = max(1, memory.fit_batch(self.batch_size * EMISSION_BATCH_RATIO, spp) // spp)
+        for b, start in enumerate(range(0, n_pixels, per_batch)):
+            count = min(per_batch, n_pixels - start)
+            # Its own stream: the shading batches are seeded with seed and TEA(seed, b < 2^31).
+            sampler.seed(mi.sample_tea_32(seed, EMISSION_STREAM + b)[0], count * spp)
+            ray, weight, _, splat = camera_rays(sensor, sampler, start, count, spp)
+            si = scene.ray_intersect(ray)
+            L = si.emitter(scene).eval(si) * weight
+            block.put(splat, [c for c in L] + [mi.Float(1.0)])
+            dr.eval(block.tensor())
+        return block
 
     def radiance(self, scene, sampler, ray, pixel):
         """Camera ray → radiance: emission, delta chains, and :meth:`shade` at every vertex
@@ -228,12 +285,13 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         and the path goes on through the delta components, to be shaded again where it lands,
         up to ``max_depth`` delta bounces."""
         si = scene.ray_intersect(ray)
-        L = mi.Color3f(0.0) if self.hide_emitters or self.indirect_only \
+        # With emission samples the emission seen directly is theirs (module doc).
+        L = mi.Color3f(0.0) if self.hide_emitters or self.indirect_only or self.emission_spp \
             else si.emitter(scene).eval(si)
         throughput = mi.Color3f(1.0)
         active = mi.Bool(si.is_valid())
         depth = dr.zeros(mi.UInt32, dr.width(active))
-        delta, mixed = _delta_bsdfs(scene)
+        delta, mixed = delta_bsdfs(scene)
         if delta:
             si, L, throughput, active, depth = self._delta_chain(scene, sampler, si, L,
                                                                  throughput, active, depth)
@@ -298,13 +356,53 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         return si, L, throughput, active & ~is_delta(si, active), depth
 
 
+def camera_rays(sensor, sampler, start: int, count: int, spp: int):
+    """The primary rays of pixels [start, start + count) (row-major in the film's crop),
+    ``spp`` each, sampled as Mitsuba's own integrators sample them; with each ray its weight,
+    its pixel index and where the film splats it (the pixel for the box filter, the sample's
+    position otherwise)."""
+    film = sensor.film()
+    size = film.crop_size()
+    idx = dr.arange(mi.UInt32, count * spp)
+    idx = idx // dr.opaque(mi.UInt32, spp) + dr.opaque(mi.UInt32, start)
+    pos = mi.Vector2u(idx % size[0], idx // size[0])
+    pos_f = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset()) + sampler.next_2d()
+    scale = dr.rcp(mi.ScalarVector2f(size))
+    offset = -mi.ScalarVector2f(film.crop_offset()) * scale
+    aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
+    t = sensor.shutter_open()
+    if sensor.shutter_open_time() > 0:
+        t += sampler.next_1d() * sensor.shutter_open_time()
+    wavelength = sampler.next_1d() if mi.is_spectral else 0.0
+    ray, weight = sensor.sample_ray_differential(t, wavelength, dr.fma(pos_f, scale, offset),
+                                                 aperture)
+    splat = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset()) \
+        if film.rfilter().is_box_filter() else pos_f
+    return mi.Ray3f(ray), weight, idx, splat
+
+
+def _plus_emission(tensor, emission, weight_channel: int):
+    """``tensor`` (an (H, W, C) block: colour, [alpha], weight, AOVs) plus, in its colour
+    channels, ``emission``'s (H, W, RGB + weight) normalised value times the pixel's weight
+    in ``tensor``; a pixel no emission sample reached gets nothing."""
+    h, w, c = (int(n) for n in tensor.shape)
+    i = dr.arange(mi.UInt32, h * w * c)
+    pixel, channel = i // c, i % c
+    colour = channel < COLOURS
+    value = dr.gather(mi.Float, emission.array, pixel * EMISSION_CHANNELS + channel, colour)
+    e_weight = dr.gather(mi.Float, emission.array, pixel * EMISSION_CHANNELS + COLOURS)
+    s_weight = dr.gather(mi.Float, tensor.array, pixel * c + weight_channel)
+    add = dr.select(colour & (e_weight > 0), value * s_weight / e_weight, 0.0)
+    return mi.TensorXf(tensor.array + add, tensor.shape)
+
+
 def _mixed(si):
     """Lanes whose BSDF has delta components besides smooth ones."""
     flags = si.bsdf().flags()
     return mi.has_flag(flags, mi.BSDFFlags.Delta) & mi.has_flag(flags, mi.BSDFFlags.Smooth)
 
 
-def _delta_bsdfs(scene) -> tuple[bool, bool]:
+def delta_bsdfs(scene) -> tuple[bool, bool]:
     """Whether some BSDF of the scene has a delta component, and whether one has both delta
     and smooth ones. A scene without delta BSDFs skips the delta chain: its loop traces a
     call to every BSDF's ``flags()`` (0.4 s of a render with 1,300 shapes)."""

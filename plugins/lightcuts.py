@@ -38,15 +38,36 @@ traced together.
    - Cap on a single *leaf* VPL's contribution as a fraction of the pixel's total, in
      [0, 1], applied after the cut is final (clusters are handled by refinement); 0 disables
      (default: 0.01).
+ * - reconstruction
+   - |bool|
+   - Reconstruction cuts (Walter et al. 2005 §5): full cuts at a sparse grid of pixels, and
+     every pixel refines its own cut but takes a representative's visibility from the grid
+     samples around it where they agree, tracing the ray itself where they do not. 2.6–3.1×
+     fewer shadow rays at 256² on the shipped scenes, the same error criterion except where an
+     occluder thinner than the spacing falls between samples (see
+     ``lightcuts/reconstruction.py``) (default: false).
+ * - reconstruction_spacing
+   - |int|
+   - Grid spacing in pixels, in [1, 64] (default: 4: the fewest rays on the shipped scenes).
+     Each camera sample of a pixel borrows from the same four grid samples, so with many
+     samples per pixel 1 or 2 pays too.
+ * - reconstruction_tolerance
+   - |float|
+   - Relative agreement, ≥ 0, between the estimates I·M·G of a node at the pixel and at each
+     grid sample required to borrow a *visible* verdict, for nodes brighter than
+     ``threshold`` × the sample's total (dimmer ones cannot break the criterion) (default:
+     0.25).
  * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, atten_a, atten_b,
-     atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, batch_size, progress
+     atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, emission_spp, batch_size, progress
    -
    - As for ``linear``.
  * - stats
    - |bool|
    - Add the AOV channels ``cut_size`` (the largest cut among a sample's shading points)
      and ``shadow_rays`` (all of them); ``integrator.stats`` then also holds the mean and max
-     cut size (default: false).
+     cut size. With ``reconstruction``, the AOV counts a pixel's own rays and the totals in
+     ``integrator.stats`` include the grid samples' (also apart, ``sparse_shadow_rays``)
+     (default: false).
 """
 from __future__ import annotations
 
@@ -56,12 +77,14 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from lightcuts import errors
+from lightcuts import errors, memory
 from lightcuts.arrays import floats
 from lightcuts.cut import CRITERIA, Refiner, refine
 from lightcuts.forest import LightForest
 from lightcuts.materials import MaterialTable
-from lightcuts.render import ManyLightIntegrator
+from lightcuts.reconstruction import (SLOTS, Grid, ReconstructingRefiner, RecordingRefiner,
+                                      SparseSamples)
+from lightcuts.render import ManyLightIntegrator, delta_bsdfs
 
 
 class LightcutsIntegrator(ManyLightIntegrator):
@@ -77,6 +100,11 @@ class LightcutsIntegrator(ManyLightIntegrator):
         self.max_cut = p.int("max_cut", 1000, 1, 16384)
         self.representative = p.choice("representative", "random", ("random", "brightest"))
         self.criterion = p.choice("criterion", "rms", CRITERIA)
+        self.reconstruction = p.bool("reconstruction", False)
+        self.reconstruction_spacing = p.int("reconstruction_spacing", 4, 1, 64)
+        self.reconstruction_tolerance = p.float("reconstruction_tolerance", 0.25, 0.0)
+        self._samples = None
+        self._sparse_rays = 0
         self.threshold_map_path = p.string("threshold_map", "")
         self._threshold_map = None
         if self.threshold_map_path:
@@ -118,13 +146,80 @@ class LightcutsIntegrator(ManyLightIntegrator):
             if (w, h) != (int(size[0]), int(size[1])):
                 raise ValueError(f"lightcuts: {self._threshold_map_name} is "
                                  f"{w}x{h} but the film is {size[0]}x{size[1]}")
-        return super().render(scene, sensor, seed, spp, develop, evaluate)
+        self._sparse_rays = 0
+        try:
+            return super().render(scene, sensor, seed, spp, develop, evaluate)
+        finally:
+            self._samples = None
+
+    def max_batch_pixels(self):
+        if not self.reconstruction:
+            return super().max_batch_pixels()
+        # A table of SLOTS 8-byte entries per grid sample.
+        per_pixel = SLOTS * 8 / self.reconstruction_spacing ** 2
+        return max(1, int(memory.BUDGET * memory.available_bytes() / 4 / per_pixel))
+
+    def prepare_batch(self, scene, sensor, start, count):
+        if not self.reconstruction:
+            return
+        size = sensor.film().crop_size()
+        grid = Grid(self.reconstruction_spacing, int(size[0]), int(size[1]))
+        # A film one pixel wide or high has no cells (plain lightcuts there).
+        self._samples = self._sparse_samples(scene, sensor, grid, grid.rows_for(start, count)) \
+            if grid.columns > 1 and grid.rows > 1 else None
+
+    def _sparse_samples(self, scene, sensor, grid, rows):
+        """Lightcuts at the grid samples of ``rows``, their visibility queries recorded
+        (reconstruction cuts; one ray through each grid pixel's centre)."""
+        film = sensor.film()
+        pixel = grid.pixels(rows)
+        pos = mi.Vector2f(mi.Vector2u(pixel % grid.width, pixel // grid.width)) + 0.5
+        scale = dr.rcp(mi.ScalarVector2f(film.crop_size()))
+        ray, _ = sensor.sample_ray_differential(sensor.shutter_open(), 0.5, pos * scale,
+                                                mi.Point2f(0.5))
+        si = scene.ray_intersect(mi.Ray3f(ray))
+        active = mi.Bool(si.is_valid())
+        if delta_bsdfs(scene)[0]:
+            sampler = mi.load_dict({"type": "independent"})
+            sampler.seed(0, dr.width(pixel))
+            zero = dr.zeros(mi.Color3f, dr.width(pixel))
+            si, _, _, active, _ = self._delta_chain(scene, sampler, si, zero, zero + 1.0,
+                                                    active, dr.zeros(mi.UInt32, dr.width(pixel)))
+        samples = SparseSamples.alloc(grid, rows, si, active)
+        bsdf = si.bsdf()
+        refiner = RecordingRefiner(samples, scene, self.forest, si, bsdf,
+                                   self.materials.at(si, bsdf, active), self.atten)
+        base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
+        res = refine(refiner, active, self.thresholds(pixel), self.max_cut, base, self.clamp,
+                     self.criterion)
+        samples.total = mi.luminance(res.L + base)
+        samples.blind = active & (res.shadow_rays > 0) & (samples.total <= 0.0)
+        # One kernel: evaluating the rays apart would run the refinement (and its table
+        # writes) a second time.
+        dr.eval(samples.p, samples.n, samples.valid, samples.total, samples.blind,
+                samples.table, res.shadow_rays)
+        self._sparse_rays += int(dr.sum(mi.UInt64(res.shadow_rays))[0])
+        return samples
+
+    def summarize(self, lights, totals, maxima, n_samples, **times):
+        if self.reconstruction:  # the grid samples' rays are the pixels' too
+            totals = dict(totals, shadow_rays=totals["shadow_rays"] + self._sparse_rays)
+        out = super().summarize(lights, totals, maxima, n_samples, **times)
+        if self.reconstruction:
+            out["sparse_shadow_rays"] = self._sparse_rays
+        return out
 
     def shade(self, scene, si, bsdf, active, pixel):
         mat = self.materials.at(si, bsdf, active)
-        refiner = Refiner(scene, self.forest, si, bsdf, mat, self.atten)
+        threshold = self.thresholds(pixel)
+        if self._samples is not None:
+            refiner = ReconstructingRefiner(self._samples, pixel, active, threshold,
+                                            self.reconstruction_tolerance, scene, self.forest,
+                                            si, bsdf, mat, self.atten)
+        else:
+            refiner = Refiner(scene, self.forest, si, bsdf, mat, self.atten)
         base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
-        res = refine(refiner, active, self.thresholds(pixel), self.max_cut, base, self.clamp,
+        res = refine(refiner, active, threshold, self.max_cut, base, self.clamp,
                      self.criterion)
         return res.L, [mi.Float(res.cut_size), mi.Float(res.shadow_rays)]
 

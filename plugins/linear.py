@@ -23,6 +23,16 @@ light set, and the reference every approximation in this package is measured aga
  * - hide_emitters
    - |bool|
    - Hide directly visible emitters (default: false).
+ * - emission_spp
+   - |int|
+   - Extra camera rays per pixel, in [0, 65536], for the emission of the surfaces (and the
+     environment) the camera sees directly: one intersection and an emitter evaluation
+     each, no shading; the ``spp`` shading samples then leave that term out and keep the
+     rest (emission seen through delta chains included). Same expected image; visible
+     lamps' pixel coverage, which needs many camera samples, stops costing a shading sample
+     each. Each part is normalised by its own filter weights, so any reconstruction filter
+     works (box: exactly the same expectation). Nothing is traced with ``hide_emitters`` or
+     ``indirect_only``. 0 = the shading samples carry it (default: 0).
  * - stats
    - |bool|
    - Add the AOV channel ``shadow_rays`` and fill ``integrator.stats`` (default: false).

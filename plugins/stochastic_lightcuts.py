@@ -20,7 +20,8 @@ noise falls as 1/spp. Algorithm and floors: :mod:`lightcuts.stochastic`.
    - Only 0 (the default): VPL clamping caps a VPL against the pixel's total and cannot be
      unbiased; the estimate matches ``linear`` with ``clamp=0``.
  * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, atten_a, atten_b,
-     atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, batch_size, progress
+     atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, emission_spp, batch_size,
+     progress
    -
    - As for ``linear`` (the same parameters give the same light set).
  * - stats

@@ -18,7 +18,8 @@ threshold 0 it equals ``linear``.
    - Largest potentials each shading point sorts and tests in order (default: 512); smaller
      lights, when the criterion needs them, are tested in index order.
  * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, clamp, atten_a,
-     atten_b, atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, stats, batch_size, progress
+     atten_b, atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, emission_spp, stats,
+     batch_size, progress
    -
    - As for ``linear``.
 """

@@ -41,3 +41,24 @@ def test_metrics_against_known_images():
     off = ref * 1.1
     assert abs(compare.mean_rel_error(off, ref) - 0.1) < 1e-5
     assert compare.flip_error(off, ref) > compare.flip_error(ref, ref)
+
+
+def test_emission_rows_only_where_the_camera_sees_emitters():
+    import lightcuts
+
+    scenes = pathlib.Path(SCENE).parent
+    assert not compare.sees_emitters(lightcuts.load_file(SCENE, res=8))  # point lights only
+    assert compare.sees_emitters(lightcuts.load_file(str(scenes / "stress" / "many_lamps.xml"),
+                                                     res=8))
+
+    def emission_rows(**kw):
+        return [(p, i["emission_spp"], s) for k, p, i, s in
+                compare.configurations(0, 64, 5, 2, integrators=("lightcuts",), **kw)
+                if "emission_spp" in i]
+
+    assert emission_rows() == [(f"threshold=0.02 emission_spp={e}", e, (s,))
+                               for s, e in compare.LC_EMISSION]
+    assert emission_rows(lc_emission=()) == []
+    # The user's emission_spp is every lightcuts row's; no rows of compare's own then.
+    rows = emission_rows(params={"emission_spp": 8})
+    assert rows and all(e == 8 and "emission_spp=" not in p for p, e, _ in rows)

@@ -160,3 +160,29 @@ def test_light_set_is_the_same_in_another_process(tmp_path):
     runs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            check=True).stdout.strip() for _ in range(3)}
     assert len(runs) == 1
+
+
+def test_every_area_light_lies_on_its_own_emitter_and_carries_its_radiance():
+    """Each light of the set, sampled for all area emitters in one pass, against its source:
+    a ray cast back along its axis from just in front of it hits that emitter's shape (and no
+    other) at the light, with the light's axis as the normal, and its intensity × N / total
+    area is that emitter's radiance (four shapes, four radiances)."""
+    import drjit as dr
+
+    s, n, delta = area_scene(), 4000, 1e-3
+    g = light_set_from_scene(s, area_samples=n).groups[Kind.COSINE].numpy()
+    emitters = ordered_emitters(s)
+    total_area = sum(float(e.get_shape().surface_area()[0]) for e in emitters)
+    radiance = np.array([np.array(mi.traverse(e)["radiance.value"], np.float64).reshape(3)
+                         for e in emitters])
+    np.testing.assert_allclose(g["intensity"] * n / total_area, radiance[g["emitter"]],
+                               rtol=1e-5)
+    origin, direction = g["position"] + delta * g["axis"], -g["axis"]
+    si = s.ray_intersect(mi.Ray3f(mi.Point3f(*origin.T), mi.Vector3f(*direction.T)))
+    def shape_id(shape):
+        return np.array(dr.reinterpret_array(mi.UInt32, shape))
+
+    own = np.concatenate([shape_id(mi.ShapePtr(e.get_shape())) for e in emitters])
+    np.testing.assert_array_equal(shape_id(si.shape), own[g["emitter"]])
+    np.testing.assert_allclose(np.array(si.t), delta, atol=1e-5)
+    np.testing.assert_allclose(np.array(si.n).T, g["axis"], atol=1e-4)

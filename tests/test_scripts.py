@@ -57,6 +57,16 @@ def test_refine_split_benchmark_runs(tmp_path):
     assert "nan" not in out.lower()
 
 
+def test_reconstruction_benchmark_runs(tmp_path):
+    out = run("reconstruction.py", "--scenes", "AL,GI", "--res", "12", "--repeats", "1",
+              "--spacings", "2,4", "--out", str(tmp_path))
+    assert "reconstruction spacing=4" in out and "within 2t" in out
+    assert [line.split()[0] for line in out.splitlines()[-8:-1] if line[:2] in ("AL", "GI")] \
+        == ["AL"] * 3 + ["GI"] * 3
+    assert (tmp_path / "reconstruction.csv").stat().st_size > 0
+    assert "nan" not in out.lower()
+
+
 def test_tree_build_benchmark_runs():
     out = run("tree_build.py", "--sizes", "1000", "--repeats", "1", "--greedy-sizes", "300",
               "--windows", "1", "8", "--window-lights", "1000")
