@@ -42,10 +42,11 @@ traced together.
    - |bool|
    - Reconstruction cuts (Walter et al. 2005 §5): full cuts at a sparse grid of pixels, and
      every pixel refines its own cut but takes a representative's visibility from the grid
-     samples around it where they agree, tracing the ray itself where they do not. 2.6–3.1×
+     samples around it where they agree, tracing the ray itself where they do not. 1.9–3.7×
      fewer shadow rays at 256² on the shipped scenes, the same error criterion except where an
      occluder thinner than the spacing falls between samples (see
-     ``lightcuts/reconstruction.py``) (default: false).
+     ``lightcuts/reconstruction.py``); not faster on the LLVM backend, whose lock-step loop
+     traces a ray for a whole SIMD packet while any lane needs it (README) (default: false).
  * - reconstruction_spacing
    - |int|
    - Grid spacing in pixels, in [1, 64] (default: 4: the fewest rays on the shipped scenes).
@@ -95,8 +96,9 @@ class LightcutsIntegrator(ManyLightIntegrator):
     def parse(self, p):
         super().parse(p)
         self.threshold = p.float("threshold", 0.02, 0.0)
-        # The per-lane heap lives in local memory (20 bytes an entry): 16384 entries is what
-        # the LLVM backend's thread stacks hold (a larger heap overflows them).
+        # The per-lane heap lives in local memory (28 bytes an entry with its slot arrays):
+        # 16384 entries fit the LLVM backend's thread stacks (measured; a larger heap
+        # overflows them).
         self.max_cut = p.int("max_cut", 1000, 1, 16384)
         self.representative = p.choice("representative", "random", ("random", "brightest"))
         self.criterion = p.choice("criterion", "rms", CRITERIA)

@@ -2,8 +2,6 @@
 the exact linear sum over the same lights and against plain lightcuts."""
 import pathlib
 
-import drjit as dr
-import mitsuba as mi
 import numpy as np
 import pytest
 
@@ -93,14 +91,14 @@ def test_smooth_lighting_fewer_rays_same_criterion(name, params, ratio):
     assert st["sparse_shadow_rays"] > 0
 
 
-def test_about_three_times_fewer_rays_at_256():
+def test_three_times_fewer_rays_at_256():
     """Large area lights at 256²: the issue's target is 3× fewer shadow rays per pixel;
-    measured 2.97× here (3.7× on the textured light; the error at this size is in
+    measured 3.07× here (3.7× on the textured light; the error at this size is in
     benchmarks/reconstruction.py, the 128² test above checks it)."""
     s = lightcuts.load_file(str(SCENES / "many_lights.xml"), res=256, spp=1)
     _, st0 = render(s, {"type": "lightcuts"})
     _, st = render(s, {"type": "lightcuts", "reconstruction": True})
-    assert 2.9 * st["mean_shadow_rays"] <= st0["mean_shadow_rays"]
+    assert 3.0 * st["mean_shadow_rays"] <= st0["mean_shadow_rays"]
 
 
 def test_several_batches_and_samples_per_pixel():
