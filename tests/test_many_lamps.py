@@ -39,6 +39,22 @@ def test_shipped_file_is_the_generators_output():
     assert gen.scene_xml() == XML.read_text(), "rerun python scenes/make_many_lamps.py"
 
 
+def test_scaled_street_has_scale_times_the_lamps_and_length(tmp_path):
+    """``--scale`` (the README's 10,000-lamp measurement): K times the lamps and boxes over a
+    street K times as long, all lamps inside it."""
+    spec = importlib.util.spec_from_file_location("make_many_lamps",
+                                                  SCENES / "make_many_lamps.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    out = tmp_path / "lamps3.xml"
+    gen.main(["--out", str(out), "--scale", "3"])
+    s = lightcuts.load_file(str(out), res=8, spp=1)
+    emitters = s.emitters()
+    assert len(emitters) == 3 * gen.LAMPS
+    z = np.array([e.get_shape().bbox().center().z for e in emitters])
+    assert z.min() > -3 * 160 and z.max() < 6 and z.min() < -2 * 160
+
+
 def test_many_emitters_over_three_decades(scene):
     emitters = scene.emitters()
     assert len(emitters) >= 1000
