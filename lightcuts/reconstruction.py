@@ -45,7 +45,8 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
-from .cut import Refiner
+from .cut import Refiner, refine
+from .render import delta_bsdfs
 
 #: table entries per grid sample (a power of two; 8 bytes each). GI cuts hold ~700 nodes: 2048
 #: slots lost 16% of the reuse there to collisions
@@ -211,3 +212,38 @@ class ReconstructingRefiner(Refiner):
         trace = active & ~known
         vis = dr.select(known, seen, self.visible(ray, trace))
         return active & vis, trace
+
+
+def record_grid(integ, scene, sensor, grid: Grid, rows: range):
+    """Lightcuts at the grid samples of ``rows`` (one ray through each grid pixel's centre,
+    followed through delta chains), their visibility queries recorded; with the shadow rays
+    they traced. ``integ`` is the lightcuts integrator (its forest, materials, thresholds and
+    refinement parameters)."""
+    pixel = grid.pixels(rows)
+    n = dr.width(pixel)
+    pos = mi.Vector2f(mi.Vector2u(pixel % grid.width, pixel // grid.width)) + 0.5
+    scale = dr.rcp(mi.ScalarVector2f(sensor.film().crop_size()))
+    ray, _ = sensor.sample_ray_differential(sensor.shutter_open(), 0.5, pos * scale,
+                                            mi.Point2f(0.5))
+    si = scene.ray_intersect(mi.Ray3f(ray))
+    active = mi.Bool(si.is_valid())
+    if delta_bsdfs(scene)[0]:
+        sampler = mi.load_dict({"type": "independent"})
+        sampler.seed(0, n)
+        zero = dr.zeros(mi.Color3f, n)
+        si, _, _, active, _ = integ._delta_chain(scene, sampler, si, zero, zero + 1.0, active,
+                                                 dr.zeros(mi.UInt32, n))
+    samples = SparseSamples.alloc(grid, rows, si, active)
+    bsdf = si.bsdf()
+    refiner = RecordingRefiner(samples, scene, integ.forest, si, bsdf,
+                               integ.materials.at(si, bsdf, active), integ.atten)
+    base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
+    res = refine(refiner, active, integ.thresholds(pixel), integ.max_cut, base, integ.clamp,
+                 integ.criterion)
+    samples.total = mi.luminance(res.L + base)
+    samples.blind = active & (res.shadow_rays > 0) & (samples.total <= 0.0)
+    # One kernel: evaluating the rays apart would run the refinement (and its table writes) a
+    # second time.
+    dr.eval(samples.p, samples.n, samples.valid, samples.total, samples.blind, samples.table,
+            res.shadow_rays)
+    return samples, int(dr.sum(mi.UInt64(res.shadow_rays))[0])

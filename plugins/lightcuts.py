@@ -83,9 +83,8 @@ from lightcuts.arrays import floats
 from lightcuts.cut import CRITERIA, Refiner, refine
 from lightcuts.forest import LightForest
 from lightcuts.materials import MaterialTable
-from lightcuts.reconstruction import (SLOTS, Grid, ReconstructingRefiner, RecordingRefiner,
-                                      SparseSamples)
-from lightcuts.render import ManyLightIntegrator, delta_bsdfs
+from lightcuts.reconstruction import SLOTS, Grid, ReconstructingRefiner, record_grid
+from lightcuts.render import ManyLightIntegrator
 
 
 class LightcutsIntegrator(ManyLightIntegrator):
@@ -167,41 +166,12 @@ class LightcutsIntegrator(ManyLightIntegrator):
         size = sensor.film().crop_size()
         grid = Grid(self.reconstruction_spacing, int(size[0]), int(size[1]))
         # A film one pixel wide or high has no cells (plain lightcuts there).
-        self._samples = self._sparse_samples(scene, sensor, grid, grid.rows_for(start, count)) \
-            if grid.columns > 1 and grid.rows > 1 else None
-
-    def _sparse_samples(self, scene, sensor, grid, rows):
-        """Lightcuts at the grid samples of ``rows``, their visibility queries recorded
-        (reconstruction cuts; one ray through each grid pixel's centre)."""
-        film = sensor.film()
-        pixel = grid.pixels(rows)
-        pos = mi.Vector2f(mi.Vector2u(pixel % grid.width, pixel // grid.width)) + 0.5
-        scale = dr.rcp(mi.ScalarVector2f(film.crop_size()))
-        ray, _ = sensor.sample_ray_differential(sensor.shutter_open(), 0.5, pos * scale,
-                                                mi.Point2f(0.5))
-        si = scene.ray_intersect(mi.Ray3f(ray))
-        active = mi.Bool(si.is_valid())
-        if delta_bsdfs(scene)[0]:
-            sampler = mi.load_dict({"type": "independent"})
-            sampler.seed(0, dr.width(pixel))
-            zero = dr.zeros(mi.Color3f, dr.width(pixel))
-            si, _, _, active, _ = self._delta_chain(scene, sampler, si, zero, zero + 1.0,
-                                                    active, dr.zeros(mi.UInt32, dr.width(pixel)))
-        samples = SparseSamples.alloc(grid, rows, si, active)
-        bsdf = si.bsdf()
-        refiner = RecordingRefiner(samples, scene, self.forest, si, bsdf,
-                                   self.materials.at(si, bsdf, active), self.atten)
-        base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
-        res = refine(refiner, active, self.thresholds(pixel), self.max_cut, base, self.clamp,
-                     self.criterion)
-        samples.total = mi.luminance(res.L + base)
-        samples.blind = active & (res.shadow_rays > 0) & (samples.total <= 0.0)
-        # One kernel: evaluating the rays apart would run the refinement (and its table
-        # writes) a second time.
-        dr.eval(samples.p, samples.n, samples.valid, samples.total, samples.blind,
-                samples.table, res.shadow_rays)
-        self._sparse_rays += int(dr.sum(mi.UInt64(res.shadow_rays))[0])
-        return samples
+        if grid.columns > 1 and grid.rows > 1:
+            self._samples, rays = record_grid(self, scene, sensor, grid,
+                                              grid.rows_for(start, count))
+            self._sparse_rays += rays
+        else:
+            self._samples = None
 
     def summarize(self, lights, totals, maxima, n_samples, **times):
         if self.reconstruction:  # the grid samples' rays are the pixels' too

@@ -133,6 +133,15 @@ def test_grid_covers_the_last_row_and_column():
     assert g.rows_for(0, 10) == range(0, 2) and g.rows_for(50, 20) == range(1, 3)
 
 
+def test_a_one_pixel_film_renders_as_plain_lightcuts():
+    """No grid cell fits a 1×1 film: every pixel refines alone."""
+    s = lightcuts.load_file(str(SCENES / "many_lights.xml"), res=1, spp=1)
+    plain, _ = render(s, {"type": "lightcuts"})
+    img, st = render(s, {"type": "lightcuts", "reconstruction": True})
+    np.testing.assert_array_equal(img, plain)
+    assert st["sparse_shadow_rays"] == 0
+
+
 @pytest.mark.parametrize("key, value", [("reconstruction_spacing", 0),
                                         ("reconstruction_spacing", 65),
                                         ("reconstruction_tolerance", -0.1),
