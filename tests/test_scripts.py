@@ -67,6 +67,16 @@ def test_reconstruction_benchmark_runs(tmp_path):
     assert "nan" not in out.lower()
 
 
+def test_time_to_error_benchmark_runs(tmp_path):
+    out = run("time_to_error.py", "--scale", "1", "--res", "8", "--ref-spp", "64", "--seeds",
+              "1", "--path-spp", "4,16", "--lc", "1:4", "--area-samples", "1024",
+              "--out", str(tmp_path))
+    assert "lightcuts spp=1 emission_spp=4" in out and "path s / s" in out
+    for ext in ("txt", "csv", "json", "png"):
+        assert (tmp_path / f"time_to_error.{ext}").stat().st_size > 0
+    assert "nan" not in out.lower()
+
+
 def test_tree_build_benchmark_runs():
     out = run("tree_build.py", "--sizes", "1000", "--repeats", "1", "--greedy-sizes", "300",
               "--windows", "1", "8", "--window-lights", "1000")

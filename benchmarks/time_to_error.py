@@ -1,0 +1,192 @@
+"""Time to error on the many-lamps street: lightcuts (with emission samples) against Mitsuba's
+`path` at equal relMSE (issue "time to error", part 3).
+
+    .venv/bin/python benchmarks/time_to_error.py                  # 10,000 lamps (--scale 10), 64²
+    .venv/bin/python benchmarks/time_to_error.py --scale 1 --lc 4:1024,16:4096
+
+The scene is `scenes/make_many_lamps.py`'s street at ``--scale`` K (K × 1,000 lamps over K × 160
+units; written to ``--out``). Direct light only, as `lightcuts compare` measures it: the
+reference is `light_tree_path` at ``max_depth`` 2 (unbiased, the same expectation as `path`,
+tested in tests/test_light_tree_path.py, and far less noisy per second here), ``--ref-spp``
+samples in passes of 4,096, cached in ``--out`` per (scale, resolution, spp). Then, for each of
+``--seeds`` render seeds, every configuration once — `path` (``max_depth`` 2) at each
+``--path-spp``, lightcuts at 2% with ``--area-samples`` point lights at each ``--lc``
+``spp:emission_spp`` — with a fresh integrator per frame (light set and trees included, as
+compare does), interleaved so that load drifts hit all alike. Path's relMSE is fitted as c/spp
+and its frame time as a + b·spp; each lightcuts row is set against path's interpolated time at
+the same relMSE (medians over seeds). Prints the table; writes CSV, JSON and a log-log plot of
+relMSE against seconds.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import importlib.util
+import json
+import pathlib
+import statistics
+import time
+
+import lightcuts
+import mitsuba as mi
+import numpy as np
+
+from lightcuts.compare import rel_mse
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PASS_SPP = 4096
+
+
+def street(scale: int, out: pathlib.Path) -> pathlib.Path:
+    spec = importlib.util.spec_from_file_location("make_many_lamps",
+                                                  ROOT / "scenes" / "make_many_lamps.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    path = out / f"many_lamps_x{scale}.xml"
+    text = gen.scene_xml(scale)
+    if not path.exists() or path.read_text() != text:
+        path.write_text(text)
+    return path
+
+
+def reference(scene, file: pathlib.Path, res: int, spp: int, out: pathlib.Path) -> np.ndarray:
+    cached = out / f"{file.stem}_ref_{res}_{spp}.exr"
+    if cached.exists():
+        return np.array(mi.Bitmap(str(cached)))[..., :3]
+    passes = max(1, spp // PASS_SPP)
+    acc = 0.0
+    for k in range(passes):
+        integ = lightcuts.load_dict({"type": "light_tree_path", "max_depth": 2})
+        acc = acc + np.array(lightcuts.render(scene, integrator=integ, spp=min(spp, PASS_SPP),
+                                              seed=1000 + k))[..., :3]
+    ref = (acc / passes).astype(np.float32)
+    mi.Bitmap(ref).write(str(cached))
+    return ref
+
+
+def configurations(args) -> dict:
+    cfgs = {f"path spp={s}": ({"type": "path", "max_depth": 2}, s) for s in args.path_spp}
+    for spp, emission in args.lc:
+        cfgs[f"lightcuts spp={spp} emission_spp={emission}"] = (
+            {"type": "lightcuts", "threshold": 0.02, "area_samples": args.area_samples,
+             "emission_spp": emission, "progress": False}, spp)
+    return cfgs
+
+
+def measure(scene, ref, cfgs: dict, seeds: int) -> dict:
+    runs = {k: {"relmse": [], "seconds": []} for k in cfgs}
+    for d, spp in cfgs.values():  # warm-up: kernels compiled once
+        lightcuts.render(scene, integrator=lightcuts.load_dict(d), spp=spp)
+    for seed in range(seeds):
+        for k, (d, spp) in cfgs.items():
+            integ = lightcuts.load_dict(d)
+            t = time.perf_counter()
+            img = np.array(lightcuts.render(scene, integrator=integ, spp=spp, seed=seed))
+            runs[k]["seconds"].append(time.perf_counter() - t)
+            runs[k]["relmse"].append(rel_mse(img, ref))
+    return runs
+
+
+def rows(cfgs: dict, runs: dict) -> tuple[list[dict], float, float, float]:
+    med = {k: (statistics.median(v["relmse"]), statistics.median(v["seconds"]))
+           for k, v in runs.items()}
+    path = [(cfgs[k][1], *med[k]) for k in cfgs if k.startswith("path")]
+    spp = np.array([p[0] for p in path], float)
+    c = float(np.median([p[0] * p[1] for p in path]))  # relMSE ≈ c / spp
+    b, a = np.polyfit(spp, [p[2] for p in path], 1) if len(path) > 1 else (0.0, path[0][2])
+    out = []
+    for k in cfgs:
+        e, s = med[k]
+        row = {"configuration": k, "relmse": e, "seconds": s, "relmse_runs": runs[k]["relmse"],
+               "seconds_runs": runs[k]["seconds"]}
+        if not k.startswith("path"):
+            row["path_spp_equal"] = c / e
+            row["path_seconds_equal"] = float(a + b * c / e)
+            row["speedup"] = row["path_seconds_equal"] / s
+        out.append(row)
+    return out, c, float(a), float(b)
+
+
+def table(rows: list[dict]) -> str:
+    lines = [f"{'configuration':42} {'relMSE':>9} {'s':>7} {'path spp same err':>18} "
+             f"{'path s':>7} {'path s / s':>10}"]
+    for r in rows:
+        extra = (f"{r['path_spp_equal']:18,.0f} {r['path_seconds_equal']:7.2f} "
+                 f"{r['speedup']:10.2f}") if "speedup" in r else ""
+        lines.append(f"{r['configuration']:42} {r['relmse']:9.4g} {r['seconds']:7.2f} {extra}")
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict], path: pathlib.Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    for kind, marker in (("path", "o-"), ("lightcuts", "s")):
+        pts = [(r["seconds"], r["relmse"], r["configuration"]) for r in rows
+               if r["configuration"].startswith(kind)]
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker, label=kind)
+        for x, y, name in pts:
+            ax.annotate(name.split(" ", 1)[1], (x, y), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("seconds per frame (light set, trees and tracing included)")
+    ax.set_ylabel("relMSE against the reference")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def parse_lc(text: str) -> list[tuple[int, int]]:
+    out = []
+    for tok in text.split(","):
+        spp, emission = tok.split(":")
+        out.append((int(spp), int(emission)))
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scale", type=int, default=10, help="street × K (default: 10)")
+    ap.add_argument("--res", type=int, default=64, help="resolution (default: 64)")
+    ap.add_argument("--ref-spp", type=int, default=32768,
+                    help="reference samples per pixel (default: 32768)")
+    ap.add_argument("--seeds", type=int, default=3, help="render seeds (default: 3)")
+    ap.add_argument("--path-spp", default="256,1024,4096",
+                    type=lambda s: [int(x) for x in s.split(",")],
+                    help="path's samples per pixel (default: 256,1024,4096)")
+    ap.add_argument("--lc", default="4:256,4:1024", type=parse_lc,
+                    help="lightcuts spp:emission_spp pairs (default: 4:256,4:1024)")
+    ap.add_argument("--area-samples", type=int, default=163840,
+                    help="lightcuts' point lights (default: 163840, ~16 per lamp at scale 10)")
+    ap.add_argument("--out", default="/tmp/bench_out/time_to_error", help="output folder")
+    args = ap.parse_args(argv)
+    if args.scale < 1 or args.seeds < 1 or args.ref_spp < 1:
+        ap.error("--scale, --seeds and --ref-spp must be >= 1")
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    file = street(args.scale, out)
+    scene = lightcuts.load_file(str(file), res=args.res, spp=4)
+    ref = reference(scene, file, args.res, args.ref_spp, out)
+    cfgs = configurations(args)
+    result, c, a, b = rows(cfgs, measure(scene, ref, cfgs, args.seeds))
+    text = (f"many-lamps street x{args.scale} ({1000 * args.scale:,} lamps), {args.res}², "
+            f"reference light_tree_path {args.ref_spp} spp; medians over {args.seeds} seeds\n"
+            f"path: relMSE ≈ {c:.4g}/spp, seconds ≈ {a:.3f} + {1000 * b:.4f} ms × spp\n"
+            + table(result))
+    print(text)
+    (out / "time_to_error.txt").write_text(text + "\n")
+    (out / "time_to_error.json").write_text(json.dumps(result, indent=1))
+    with open(out / "time_to_error.csv", "w", newline="") as f:
+        keys = ["configuration", "relmse", "seconds", "path_spp_equal", "path_seconds_equal",
+                "speedup"]
+        w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(result)
+    plot(result, out / "time_to_error.png")
+    print(f"wrote {out}/time_to_error.txt, .csv, .json, .png")
+
+
+if __name__ == "__main__":
+    main()
