@@ -23,6 +23,8 @@ import time
 import lightcuts
 import numpy as np
 
+from lightcuts.compare import luminance
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCENES = {
     "CB": ("cornell_box.xml", {}),
@@ -34,10 +36,6 @@ SCENES = {
     "LAMPS": ("stress/many_lamps.xml", {}),
 }
 THRESHOLD = 0.02
-
-
-def luminance(img):
-    return img[..., :3] @ np.array([0.212671, 0.715160, 0.072169])
 
 
 def errors(img, ref) -> dict:

@@ -233,8 +233,9 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         c = dr.select(vis, mg, 0.0)
         L += inten * c
         rays += dr.select(traced, 1, 0)
-        b, keep, spike = entry(node, is_leaf(node), refiner.bound(node, active), c, inten, active,
-                               spike)
+        leaf = is_leaf(node)
+        b, keep, spike = entry(node, leaf, refiner.inner_bound(node, active & ~leaf, inten), c,
+                               inten, active, spike)
         if rms and kind in rms_kinds:
             squares = _VplSquares.add(squares, b, 1, keep)
         node_of.write(node, count, keep)

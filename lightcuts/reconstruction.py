@@ -45,7 +45,7 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
-from .cut import Refiner, refine
+from .cut import Refiner
 from .render import delta_bsdfs
 
 #: table entries per grid sample (a power of two; 8 bytes each). GI cuts hold ~700 nodes: 2048
@@ -158,6 +158,7 @@ class SparseSamples:
                 inside &= ok | (u + v >= 1.0)
         return out, (count == 4) | ((count == 3) & inside)
 
+
 class RecordingRefiner(Refiner):
     """Refines a grid sample's cut, writing every visibility query into its table."""
 
@@ -217,8 +218,7 @@ class ReconstructingRefiner(Refiner):
 def record_grid(integ, scene, sensor, grid: Grid, rows: range):
     """Lightcuts at the grid samples of ``rows`` (one ray through each grid pixel's centre,
     followed through delta chains), their visibility queries recorded; with the shadow rays
-    they traced. ``integ`` is the lightcuts integrator (its forest, materials, thresholds and
-    refinement parameters)."""
+    they traced. ``integ`` is the lightcuts integrator (its ``refine_at`` and delta chain)."""
     pixel = grid.pixels(rows)
     n = dr.width(pixel)
     pos = mi.Vector2f(mi.Vector2u(pixel % grid.width, pixel // grid.width)) + 0.5
@@ -234,12 +234,8 @@ def record_grid(integ, scene, sensor, grid: Grid, rows: range):
         si, _, _, active, _ = integ._delta_chain(scene, sampler, si, zero, zero + 1.0, active,
                                                  dr.zeros(mi.UInt32, n))
     samples = SparseSamples.alloc(grid, rows, si, active)
-    bsdf = si.bsdf()
-    refiner = RecordingRefiner(samples, scene, integ.forest, si, bsdf,
-                               integ.materials.at(si, bsdf, active), integ.atten)
-    base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
-    res = refine(refiner, active, integ.thresholds(pixel), integ.max_cut, base, integ.clamp,
-                 integ.criterion)
+    res, base = integ.refine_at(scene, si, si.bsdf(), active, pixel,
+                                lambda threshold, *args: RecordingRefiner(samples, *args))
     samples.total = mi.luminance(res.L + base)
     samples.blind = active & (res.shadow_rays > 0) & (samples.total <= 0.0)
     # One kernel: evaluating the rays apart would run the refinement (and its table writes) a

@@ -156,7 +156,8 @@ class LightcutsIntegrator(ManyLightIntegrator):
     def max_batch_pixels(self):
         if not self.reconstruction:
             return super().max_batch_pixels()
-        # A table of SLOTS 8-byte entries per grid sample.
+        # A table of SLOTS 8-byte entries per grid sample, within a quarter of the memory
+        # budget (the rest is the batch's own state).
         per_pixel = SLOTS * 8 / self.reconstruction_spacing ** 2
         return max(1, int(memory.BUDGET * memory.available_bytes() / 4 / per_pixel))
 
@@ -181,18 +182,28 @@ class LightcutsIntegrator(ManyLightIntegrator):
             out["sparse_shadow_rays"] = self._sparse_rays
         return out
 
-    def shade(self, scene, si, bsdf, active, pixel):
+    def refine_at(self, scene, si, bsdf, active, pixel, make_refiner):
+        """Lightcuts at the shading points ``si`` (film pixels ``pixel``), with the Refiner
+        ``make_refiner(threshold, scene, forest, si, bsdf, material, atten)`` (plain,
+        recording grid samples, or reconstructing): the CutResult and the emission there,
+        which counts in the stopping criterion."""
         mat = self.materials.at(si, bsdf, active)
         threshold = self.thresholds(pixel)
-        if self._samples is not None:
-            refiner = ReconstructingRefiner(self._samples, pixel, active, threshold,
-                                            self.reconstruction_tolerance, scene, self.forest,
-                                            si, bsdf, mat, self.atten)
-        else:
-            refiner = Refiner(scene, self.forest, si, bsdf, mat, self.atten)
+        refiner = make_refiner(threshold, scene, self.forest, si, bsdf, mat, self.atten)
         base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
-        res = refine(refiner, active, threshold, self.max_cut, base, self.clamp,
-                     self.criterion)
+        return refine(refiner, active, threshold, self.max_cut, base, self.clamp,
+                      self.criterion), base
+
+    def shade(self, scene, si, bsdf, active, pixel):
+        samples = self._samples
+        if samples is not None:
+            def make(threshold, *args):
+                return ReconstructingRefiner(samples, pixel, active, threshold,
+                                             self.reconstruction_tolerance, *args)
+        else:
+            def make(threshold, *args):
+                return Refiner(*args)
+        res, _ = self.refine_at(scene, si, bsdf, active, pixel, make)
         return res.L, [mi.Float(res.cut_size), mi.Float(res.shadow_rays)]
 
 
