@@ -13,8 +13,8 @@ samples in passes of 4,096, cached in ``--out`` per (scale, resolution, spp). Th
 ``--path-spp``, lightcuts at 2% with ``--area-samples`` point lights at each ``--lc``
 ``spp:emission_spp`` — with a fresh integrator per frame (light set and trees included, as
 compare does), interleaved so that load drifts hit all alike. Path's relMSE is fitted as c/spp
-and its frame time as a + b·spp; each lightcuts row is set against path's interpolated time at
-the same relMSE (medians over seeds). Prints the table; writes CSV, JSON and a log-log plot of
+and its frame time as a + b·spp (b ≥ 0); each lightcuts row is set against path's time from
+those fits at the same relMSE (medians over seeds; a '*' marks spp beyond the measured ones). Prints the table; writes CSV, JSON and a log-log plot of
 relMSE against seconds.
 """
 from __future__ import annotations
@@ -93,7 +93,10 @@ def rows(cfgs: dict, runs: dict) -> tuple[list[dict], float, float, float]:
     path = [(cfgs[k][1], *med[k]) for k in cfgs if k.startswith("path")]
     spp = np.array([p[0] for p in path], float)
     c = float(np.median([p[0] * p[1] for p in path]))  # relMSE ≈ c / spp
-    b, a = np.polyfit(spp, [p[2] for p in path], 1) if len(path) > 1 else (0.0, path[0][2])
+    seconds = [p[2] for p in path]
+    b, a = np.polyfit(spp, seconds, 1) if len(path) > 1 else (0.0, seconds[0])
+    if b < 0:  # noise at fixed-cost-bound spp: no per-sample cost measured, path's time flat
+        b, a = 0.0, float(np.mean(seconds))
     out = []
     for k in cfgs:
         e, s = med[k]
@@ -101,6 +104,8 @@ def rows(cfgs: dict, runs: dict) -> tuple[list[dict], float, float, float]:
                "seconds_runs": runs[k]["seconds"]}
         if not k.startswith("path"):
             row["path_spp_equal"] = c / e
+            # Outside the measured spp the fit extrapolates (marked in the table).
+            row["extrapolated"] = not spp.min() <= c / e <= spp.max()
             row["path_seconds_equal"] = float(a + b * c / e)
             row["speedup"] = row["path_seconds_equal"] / s
         out.append(row)
@@ -111,8 +116,8 @@ def table(rows: list[dict]) -> str:
     lines = [f"{'configuration':42} {'relMSE':>9} {'s':>7} {'path spp same err':>18} "
              f"{'path s':>7} {'path s / s':>10}"]
     for r in rows:
-        extra = (f"{r['path_spp_equal']:18,.0f} {r['path_seconds_equal']:7.2f} "
-                 f"{r['speedup']:10.2f}") if "speedup" in r else ""
+        extra = (f"{r['path_spp_equal']:17,.0f}{'*' if r['extrapolated'] else ' '} "
+                 f"{r['path_seconds_equal']:7.2f} {r['speedup']:10.2f}") if "speedup" in r else ""
         lines.append(f"{r['configuration']:42} {r['relmse']:9.4g} {r['seconds']:7.2f} {extra}")
     return "\n".join(lines)
 
@@ -174,13 +179,16 @@ def main(argv=None):
     text = (f"many-lamps street x{args.scale} ({1000 * args.scale:,} lamps), {args.res}², "
             f"reference light_tree_path {args.ref_spp} spp; medians over {args.seeds} seeds\n"
             f"path: relMSE ≈ {c:.4g}/spp, seconds ≈ {a:.3f} + {1000 * b:.4f} ms × spp\n"
-            + table(result))
+            + table(result)
+            + ("\n* path's spp at that relMSE lies outside the measured --path-spp: "
+               "extrapolated from the fits" if any(r.get("extrapolated") for r in result)
+               else ""))
     print(text)
     (out / "time_to_error.txt").write_text(text + "\n")
     (out / "time_to_error.json").write_text(json.dumps(result, indent=1))
     with open(out / "time_to_error.csv", "w", newline="") as f:
-        keys = ["configuration", "relmse", "seconds", "path_spp_equal", "path_seconds_equal",
-                "speedup"]
+        keys = ["configuration", "relmse", "seconds", "path_spp_equal", "extrapolated",
+                "path_seconds_equal", "speedup"]
         w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
         w.writeheader()
         w.writerows(result)
