@@ -18,6 +18,10 @@ stream), the rest from the ``spp`` shading samples, which then leave it out (the
 emission seen through delta chains). Each part is normalised by its own filter weights, so the
 pixel is the sum of the two parts' usual estimates for any reconstruction filter; with the box
 filter each is the plain mean and the expectation is exactly the one-estimator image's.
+The emission rays are traced in the shading batch's own kernel, by one loop whose first
+iteration intersects the lane's shading ray (:func:`first_hits`): Dr.Jit traces a call site of
+``ray_intersect`` through every shape's code, which with 13,000 shapes costs ~1 s a launch —
+as much as a separate emission pass took in all (README, "Time to error").
 """
 from __future__ import annotations
 
@@ -40,11 +44,6 @@ MAX_EMISSION_SPP = 1 << 16
 #: colour channels of a film block (RGB), and an emission block's: those and the filter weight
 COLOURS = 3
 EMISSION_CHANNELS = COLOURS + 1
-#: emission rays per launch, per ``batch_size`` sample: an emission ray keeps no state in memory
-#: (one fused kernel; measured: peak memory flat from 65 k to 16.7 M rays a launch), while each
-#: launch traces every shape's and emitter's call anew (0.2 s with 1,000 lamps, which 16
-#: launches of 2^18 rays spent for 4 M rays that one launch traces in 0.23 s)
-EMISSION_BATCH_RATIO = 64
 #: first TEA counter of the emission samples' sampler seeds (the shading batches use 0, 1, ...)
 EMISSION_STREAM = 1 << 31
 
@@ -186,6 +185,8 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         totals = {name: 0.0 for name in self.STATS_AOVS}
         maxima = {name: 0.0 for name in self.STATS_AOVS}
         t1 = time.perf_counter()
+        emission = _EmissionSamples(sensor, self.emission_samples, spp, seed,
+                                    block.has_border()) if self.emission_samples else None
         bar = tqdm(total=n_pixels, unit="px", delay=3.0, leave=False,
                    desc=self.PLUGIN, disable=not self.progress)
         for b, start in enumerate(starts):
@@ -193,17 +194,16 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
             # Batch 0 is seeded like Mitsuba's single-pass render.
             self.prepare_batch(scene, sensor, start, count)
             sampler.seed(seed if b == 0 else mi.sample_tea_32(seed, b)[0], count * spp)
-            stats = self._render_batch(scene, sensor, sampler, block, start, count, spp)
-            dr.eval(block.tensor(), *stats)
+            stats = self._render_batch(scene, sensor, sampler, block, start, count, spp,
+                                       emission and emission.batch(b, count))
+            dr.eval(block.tensor(), *stats, *(emission.state() if emission else ()))
             for name, s in zip(self.STATS_AOVS, stats):
                 totals[name] += float(dr.sum(mi.Float64(s))[0])
                 maxima[name] = max(maxima[name], float(dr.max(s)[0]))
             bar.update(count)
         bar.close()
-        t2 = time.perf_counter()
-        if self.emission_samples:
-            block = self._add_emission(scene, sensor, seed, block)
-        emission_seconds = time.perf_counter() - t2
+        if emission:
+            block = emission.added_to(block, sensor)
         film.put_block(block)
         image = film.develop() if develop else None
         if develop:
@@ -211,8 +211,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         render_seconds = time.perf_counter() - t1
         self.stats = self.summarize(lights, totals, maxima, n_pixels * spp,
                                     build_seconds=build_seconds, render_seconds=render_seconds)
-        self.stats.update(emission_rays=n_pixels * self.emission_samples,
-                          emission_seconds=emission_seconds)
+        self.stats.update(emission_rays=n_pixels * self.emission_samples)
         return image
 
     def max_batch_pixels(self) -> int:
@@ -233,58 +232,27 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
             out["max_cut_size"] = int(maxima["cut_size"])
         return out
 
-    def _render_batch(self, scene, sensor, sampler, block, start, count, spp):
+    def _render_batch(self, scene, sensor, sampler, block, start, count, spp, emission):
         ray, weight, idx, splat = camera_rays(sensor, sampler, start, count, spp)
-        L, stats = self.radiance(scene, sampler, ray, idx)
+        si = scene.ray_intersect(ray) if emission is None else \
+            first_hits(scene, sensor, ray, idx, emission)
+        L, stats = self.radiance(scene, sampler, si, idx)
         channels = [c for c in (L * weight)]
         if mi.has_flag(sensor.film().flags(), mi.FilmFlags.Alpha):
             channels.append(mi.Float(1.0))
         block.put(splat, channels + [mi.Float(1.0)] + (stats if self.collect_stats else []))
         return stats
 
-    def _add_emission(self, scene, sensor, seed, block):
-        """``block`` (the shading samples') with the emission samples' estimate added to its
-        colour channels, scaled by each pixel's shading weight: the film divides every
-        channel by that weight, which leaves shading mean + emission mean (module doc)."""
-        emission = self._emission_block(scene, sensor, seed, block.has_border())
-        weight_channel = COLOURS + int(mi.has_flag(sensor.film().flags(), mi.FilmFlags.Alpha))
-        tensor = _plus_emission(block.tensor(), emission.tensor(), weight_channel)
-        return mi.ImageBlock(tensor, block.offset(), block.rfilter(), border=block.has_border())
-
-    def _emission_block(self, scene, sensor, seed, border: bool):
-        """The directly seen emission from :attr:`emission_samples` camera rays per pixel, in
-        an RGB + weight block of the film's size, filter and border, in batches of pixels of
-        EMISSION_BATCH_RATIO × ``batch_size`` rays."""
-        film, spp = sensor.film(), self.emission_samples
-        size = film.crop_size()
-        block = mi.ImageBlock(size, film.crop_offset(), EMISSION_CHANNELS, film.rfilter(),
-                              border=border, coalesce=spp >= 4)
-        sampler = sensor.sampler().clone()
-        sampler.set_sample_count(spp)
-        sampler.set_samples_per_wavefront(spp)
-        n_pixels = int(size[0]) * int(size[1])
-        per_batch = max(1, memory.fit_batch(self.batch_size * EMISSION_BATCH_RATIO, spp) // spp)
-        for b, start in enumerate(range(0, n_pixels, per_batch)):
-            count = min(per_batch, n_pixels - start)
-            # Its own stream: the shading batches are seeded with seed and TEA(seed, b < 2^31).
-            sampler.seed(mi.sample_tea_32(seed, EMISSION_STREAM + b)[0], count * spp)
-            ray, weight, _, splat = camera_rays(sensor, sampler, start, count, spp)
-            si = scene.ray_intersect(ray)
-            L = si.emitter(scene).eval(si) * weight
-            block.put(splat, [c for c in L] + [mi.Float(1.0)])
-            dr.eval(block.tensor())
-        return block
-
-    def radiance(self, scene, sampler, ray, pixel):
-        """Camera ray → radiance: emission, delta chains, and :meth:`shade` at every vertex
-        with a smooth component (system.md §2: specular by recursion).
+    def radiance(self, scene, sampler, si, pixel):
+        """A camera ray's first hit ``si`` → radiance: emission, delta chains, and
+        :meth:`shade` at every vertex with a smooth component (system.md §2: specular by
+        recursion).
 
         A vertex whose BSDF is purely delta (mirror, glass) is followed without shading. A
         vertex with both (``plastic``'s coat over its base, a mask's pass-through, a blend of
         glass and diffuse) is shaded for its smooth part — ``bsdf.eval`` holds no delta lobe —
         and the path goes on through the delta components, to be shaded again where it lands,
         up to ``max_depth`` delta bounces."""
-        si = scene.ray_intersect(ray)
         # With emission samples the emission seen directly is theirs (module doc).
         L = mi.Color3f(0.0) if self.hide_emitters or self.indirect_only or self.emission_spp \
             else si.emitter(scene).eval(si)
@@ -361,24 +329,100 @@ def camera_rays(sensor, sampler, start: int, count: int, spp: int):
     ``spp`` each, sampled as Mitsuba's own integrators sample them; with each ray its weight,
     its pixel index and where the film splats it (the pixel for the box filter, the sample's
     position otherwise)."""
-    film = sensor.film()
-    size = film.crop_size()
     idx = dr.arange(mi.UInt32, count * spp)
     idx = idx // dr.opaque(mi.UInt32, spp) + dr.opaque(mi.UInt32, start)
-    pos = mi.Vector2u(idx % size[0], idx // size[0])
-    pos_f = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset()) + sampler.next_2d()
+    ray, weight, splat = camera_ray(sensor, sampler, idx)
+    return ray, weight, idx, splat
+
+
+def camera_ray(sensor, sampler, pixel, active=True):
+    """(ray, weight, splat position) of one camera sample in each lane's ``pixel``."""
+    film = sensor.film()
+    size = film.crop_size()
+    pos = mi.Vector2u(pixel % size[0], pixel // size[0])
+    pos_f = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset()) + sampler.next_2d(active)
     scale = dr.rcp(mi.ScalarVector2f(size))
     offset = -mi.ScalarVector2f(film.crop_offset()) * scale
-    aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
+    aperture = sampler.next_2d(active) if sensor.needs_aperture_sample() else mi.Point2f(0.5)
     t = sensor.shutter_open()
     if sensor.shutter_open_time() > 0:
-        t += sampler.next_1d() * sensor.shutter_open_time()
-    wavelength = sampler.next_1d() if mi.is_spectral else 0.0
+        t += sampler.next_1d(active) * sensor.shutter_open_time()
+    wavelength = sampler.next_1d(active) if mi.is_spectral else 0.0
     ray, weight = sensor.sample_ray_differential(t, wavelength, dr.fma(pos_f, scale, offset),
-                                                 aperture)
+                                                 aperture, active)
     splat = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset()) \
         if film.rfilter().is_box_filter() else pos_f
-    return mi.Ray3f(ray), weight, idx, splat
+    return mi.Ray3f(ray), weight, splat
+
+
+class _EmissionSamples:
+    """The emission samples' block (RGB + weight, the film's size, filter and border) and
+    their sampler, seeded per shading batch from its own stream."""
+
+    def __init__(self, sensor, emission_spp: int, spp: int, seed: int, border: bool):
+        film = sensor.film()
+        self.spp, self.seed = emission_spp, seed
+        # A shading batch's lanes share its pixels' emission samples (first_hits).
+        self.per_lane, self.extra = divmod(emission_spp, spp)
+        self.shading_spp = spp
+        self.block = mi.ImageBlock(film.crop_size(), film.crop_offset(), EMISSION_CHANNELS,
+                                   film.rfilter(), border=border, coalesce=emission_spp >= 4)
+        self.sampler = sensor.sampler().clone()
+        self.sampler.set_sample_count(spp)
+        self.sampler.set_samples_per_wavefront(spp)
+
+    def batch(self, b: int, count: int) -> "_EmissionSamples":
+        # Its own stream: the shading batches are seeded with seed and TEA(seed, b < 2^31).
+        self.sampler.seed(mi.sample_tea_32(self.seed, EMISSION_STREAM + b)[0],
+                          count * self.shading_spp)
+        return self
+
+    def state(self):
+        return self.block.tensor(), self.sampler
+
+    def added_to(self, block, sensor):
+        """``block`` (the shading samples') with the emission samples' estimate added to its
+        colour channels, scaled by each pixel's shading weight: the film divides every
+        channel by that weight, which leaves shading mean + emission mean (module doc)."""
+        weight_channel = COLOURS + int(mi.has_flag(sensor.film().flags(), mi.FilmFlags.Alpha))
+        tensor = _plus_emission(block.tensor(), self.block.tensor(), weight_channel)
+        return mi.ImageBlock(tensor, block.offset(), block.rfilter(), border=block.has_border())
+
+
+def first_hits(scene, sensor, ray, pixel, emission: _EmissionSamples):
+    """The first hits of the shading rays ``ray`` (one lane each, in ``pixel``), and, in the
+    same loop, the lanes' share of their pixels' emission samples, splatted into
+    ``emission.block``: one call site of ``ray_intersect`` and of the emitters' ``eval`` for
+    the whole batch (module doc). Iteration 0 intersects the shading ray, iterations
+    1..k the lane's k emission rays (the pixel's ``emission_spp`` spread over its shading
+    lanes)."""
+    n = dr.width(pixel)
+    lane = dr.arange(mi.UInt32, n) % dr.opaque(mi.UInt32, emission.shading_spp)
+    share = dr.opaque(mi.UInt32, emission.per_lane) + \
+        dr.select(lane < dr.opaque(mi.UInt32, emission.extra), 1, 0)
+    hit = dr.zeros(mi.SurfaceInteraction3f, n)
+    dr.make_opaque(hit)
+
+    def cond(sampler, hit, j):
+        return j <= share
+
+    def body(sampler, hit, j):
+        go = j <= share
+        shading = go & (j == 0)
+        sample = go & ~shading
+        ray_e, weight, splat = camera_ray(sensor, sampler, pixel, sample)
+        si = scene.ray_intersect(mi.Ray3f(dr.select(shading, ray, ray_e)), go)
+        value = si.emitter(scene, sample).eval(si, sample) * weight
+        emission.block.put(splat, [c for c in value] + [mi.Float(1.0)], sample)
+        hit[shading] = si
+        return sampler, hit, j + 1
+
+    # Dr.Jit's loop optimisation traces a loop twice to drop its unchanged state: here that
+    # would trace every shape's and emitter's code twice.
+    with dr.scoped_set_flag(dr.JitFlag.OptimizeLoops, False):
+        _, hit, _ = dr.while_loop((emission.sampler, hit, dr.zeros(mi.UInt32, n)), cond,
+                                  body, label="first_hits")
+    return hit
 
 
 def _plus_emission(tensor, emission, weight_channel: int):

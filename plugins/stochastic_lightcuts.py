@@ -59,10 +59,10 @@ class StochasticLightcutsIntegrator(ManyLightIntegrator):
         self.table = ImportanceTable(scene)
         self.forest = LightForest(lights, seed=self.seed)
 
-    def radiance(self, scene, sampler, ray, pixel):
+    def radiance(self, scene, sampler, si, pixel):
         # shade() has no sampler argument; its light choices come from the render's sampler.
         self._sampler = sampler
-        return super().radiance(scene, sampler, ray, pixel)
+        return super().radiance(scene, sampler, si, pixel)
 
     def shade(self, scene, si, bsdf, active, pixel):
         cut = StochasticCut(scene, self.forest, self.table, si, bsdf, active, self._sampler,

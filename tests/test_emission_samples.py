@@ -71,9 +71,7 @@ def block_z(diff, scale):
     return np.abs(mean[live]) / se[live], mean[~live], scale[~live]
 
 
-def test_expectation_unchanged_and_a_5_percent_bias_is_caught(monkeypatch):
-    # Emission batches as small as the shading ones: 16 a frame.
-    monkeypatch.setattr(render_module, "EMISSION_BATCH_RATIO", 1)
+def test_expectation_unchanged_and_a_5_percent_bias_is_caught():
     s, seeds = lamps(), 24
     with_e, without, emission = [], [], []
     for seed in range(seeds):
@@ -133,15 +131,18 @@ def test_hidden_emitters_and_indirect_only_trace_no_emission(params):
 
 
 @pytest.mark.parametrize("rfilter", ["box", "gaussian"])
-def test_any_filter_normalises_each_part_by_its_own_weights(rfilter):
+@pytest.mark.parametrize("e_spp", [7, 2])
+def test_any_filter_normalises_each_part_by_its_own_weights(rfilter, e_spp):
     """A constant sky seen everywhere is the sky's radiance in every pixel, exactly, whatever
-    the filter: a Gaussian's emission weights differ from the shading samples' per pixel."""
+    the filter: a Gaussian's emission weights differ from the shading samples' per pixel.
+    The pixel's emission samples are spread over its 4 shading lanes (render.first_hits):
+    7 gives lanes of 2, 2, 2 and 1, 2 leaves two lanes without any."""
     sensor = perspective(8, spp=4)
     sensor["film"].update(rfilter={"type": rfilter}, pixel_format="rgba")
     sky = [0.25, 0.5, 1.0]
     s = lightcuts.load_dict(scene({"type": "linear"}, sensor, sky={
         "type": "constant", "radiance": {"type": "rgb", "value": sky}}))
-    img, _ = render(s, emission_spp=7, stats=True)
+    img, _ = render(s, emission_spp=e_spp, stats=True)
     np.testing.assert_allclose(img[..., :3], np.broadcast_to(sky, (8, 8, 3)), rtol=1e-5)
     np.testing.assert_array_equal(img[..., 3], 1.0)  # alpha: the shading samples'
 
