@@ -72,25 +72,35 @@ def validate_counts(area_samples: int, env_samples: int) -> None:
 def ordered_emitters(scene: mi.Scene) -> list:
     """The scene's emitters in an order that depends on the scene only: Mitsuba's own order
     can change from one process to the next (parallel loading), and the sample allocation and
-    random draws follow the order, so it is what makes a seed reproducible across runs."""
-    def key(e):
-        parts = [e.class_name()]
+    random draws follow the order, so it is what makes a seed reproducible across runs.
+
+    The key: the class name, then an area emitter's shape's box, another emitter's position
+    or transform, rounded to 6 decimals. An area emitter's parameters hold no placement, and
+    mi.traverse costs 30 µs an emitter; the boxes are rounded in one numpy call (Python's
+    round on each coordinate cost 0.17 s for 10,000 lamps)."""
+    emitters = scene.emitters()
+    boxes = np.zeros((len(emitters), 6))
+    for i, e in enumerate(emitters):
         shape = e.get_shape()
         if shape is not None:
-            bb = shape.bbox()
-            parts += list(np.array(bb.min, np.float64).ravel()) + \
-                list(np.array(bb.max, np.float64).ravel())
-        # An area emitter's parameters hold no placement (its shape's box is the key), and
-        # mi.traverse costs 30 µs an emitter (30 ms for 1,000 lamps).
-        params = mi.traverse(e) if shape is None else {}
-        for name in ("position", "to_world"):
-            if name in params:
-                v = params[name]
-                parts += list(np.array(v.matrix if hasattr(v, "matrix") else v,
-                                       np.float64).ravel())
-        return tuple(round(float(p), 6) if not isinstance(p, str) else p for p in parts)
-
-    return sorted(scene.emitters(), key=key)
+            b = shape.bbox()
+            boxes[i] = (b.min.x, b.min.y, b.min.z, b.max.x, b.max.y, b.max.z)
+    boxes = np.round(boxes, 6).tolist()
+    keys = []
+    for e, box in zip(emitters, boxes):
+        parts = [e.class_name()]
+        if e.get_shape() is not None:
+            parts += box
+        else:
+            params = mi.traverse(e)
+            for name in ("position", "to_world"):
+                if name in params:
+                    v = params[name]
+                    parts += [round(float(x), 6) for x in np.array(
+                        v.matrix if hasattr(v, "matrix") else v, np.float64).ravel()]
+        keys.append(tuple(parts))
+    order = sorted(range(len(emitters)), key=keys.__getitem__)
+    return [emitters[i] for i in order]
 
 
 def light_set_from_scene(scene: mi.Scene, area_samples: int = 16384, env_samples: int = 16384,
