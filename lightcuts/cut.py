@@ -55,6 +55,15 @@ free-slot stack, :class:`lightcuts.heap.FreeSlots`). Whether a child is a leaf f
 (:func:`_leaf_test`) and its intensity, gathered for the running sum, is handed to its bound:
 two dependent gathers fewer per step.
 
+Node records: a step reads the popped node, its two children and the other child's
+representative light each with one packet gather of a 64-, 32- or 16-byte record
+(:class:`lightcuts.forest.NodeRecord`, :attr:`lightcuts.lights.PointLights.record`) instead of
+38 scalar gathers from per-field arrays (area lights); a node's kind comes from its id. Render
+CPU time at 256², 100k lights: −14 to −21% (AL 0.79, ALT 0.81, EM 0.86 × the per-field
+version; README "Where refinement time goes"). Not kept: each slot keeping its node's children
+and intensity in local memory, so that a step need not read the popped node's record (one
+dependent cache miss fewer, three Local reads and six writes more): +2 to +5%.
+
 Kernels are specialised at trace time: only the light kinds of the scene's forest and the
 glossy lobes of its materials are traced into them.
 """
@@ -67,7 +76,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .bounds import geometric_bound
-from .forest import INVALID, LightForest
+from .forest import INVALID, LightForest, NodeRecord
 from .heap import FreeSlots, Heap
 from .lights import Kind
 from .materials import MaterialBound
@@ -106,9 +115,11 @@ class Refiner:
         self.atten = atten
         self.ctx = mi.BSDFContext()
 
-    def evaluate(self, node, active):
-        """M·G of the node's representative (unit intensity) and its shadow ray."""
-        rep = dr.gather(mi.UInt32, self.forest.rep, node, active)
+    def evaluate(self, node, active, rep=None):
+        """M·G of the node's representative (unit intensity) and its shadow ray; ``rep``, the
+        representative's light index, where the caller has it."""
+        if rep is None:
+            rep = dr.gather(mi.UInt32, self.forest.rep, node, active)
         s = sample_any(self.forest.lights, rep, self.si, active, self.atten)
         fval = self.bsdf.eval(self.ctx, self.si, self.si.to_local(s.wo), active)
         return dr.select(active, fval * s.g, 0.0), s.ray
@@ -119,11 +130,12 @@ class Refiner:
         inner = active & (dr.gather(mi.UInt32, f.other, node, active) != INVALID)
         return self.inner_bound(node, inner, dr.gather(mi.Color3f, f.intensity, node, inner))
 
-    def inner_bound(self, node, inner, intensity):
+    def inner_bound(self, node, inner, intensity, record: NodeRecord | None = None):
         """:meth:`bound` for callers that know which lanes hold an inner node (``inner``; the
-        bound is 0 elsewhere) and the node's intensity: refinement has both without a gather."""
+        bound is 0 elsewhere) and the node's intensity (and maybe its ``record``, read for other
+        lanes too): refinement has them without a gather."""
         f = self.forest
-        c = ClusterGeometry(f, self.si.p, node, inner, self.atten, intensity)
+        c = ClusterGeometry(f, self.si.p, node, inner, self.atten, intensity, record)
         y = mi.luminance(self.mat.bound(c.dmin, c.dmax) * c.intensity)
         # Lights that share one position and one axis have one M·G·V: the representative's
         # estimate of such a cluster is exact, its error bound 0 (spots may differ in angles).
@@ -149,18 +161,20 @@ class ClusterGeometry:
     """What the bounds of a node's cluster need at each lane's point ``x``: its box, kind,
     cone and intensity, G^bound (per kind, selected per lane) and the box of light directions
     ``[dmin, dmax]`` the material bound takes (shared by lightcuts' error bound and the
-    stochastic cut's importance)."""
+    stochastic cut's importance). Read from the node's record (``record``, or one gather of
+    it where ``m``)."""
 
-    def __init__(self, f: LightForest, x, node, m, atten: Attenuation, intensity=None):
-        self.bmin = dr.gather(mi.Point3f, f.bmin, node, m)
-        self.bmax = dr.gather(mi.Point3f, f.bmax, node, m)
-        self.kind = dr.gather(mi.UInt32, f.kind, node, m) if len(f.kinds) > 1 else None
+    def __init__(self, f: LightForest, x, node, m, atten: Attenuation, intensity=None,
+                 record: NodeRecord | None = None):
+        r = NodeRecord(f, node, m) if record is None else record
+        self.bmin, self.bmax = r.bmin, r.bmax
+        self.kind = _kind_of(f, node) if len(f.kinds) > 1 else None
         axis = self.cone = None
         if any(k.has_axis for k in f.kinds):
-            axis = dr.gather(mi.Vector3f, f.axis, node, m)
-            self.cone = dr.gather(mi.Float, f.cone_cos, node, m)
-        beam = dr.gather(mi.Float, f.beam, node, m) if f.has_spot else None
-        cutoff = dr.gather(mi.Float, f.cutoff, node, m) if f.has_spot else None
+            axis, self.cone = r.axis, r.cone_cos
+        beam = cutoff = None
+        if f.has_spot:
+            beam, cutoff = dr.gather(mi.Array2f, f.spot_angles, node, m)
         self.g = self.dmin = self.dmax = None
         for k in f.kinds:
             gk, (lo, hi) = geometric_bound(k, x, self.bmin, self.bmax, axis, self.cone, beam,
@@ -171,8 +185,15 @@ class ClusterGeometry:
                 s = self.kind == int(k)
                 self.g = dr.select(s, gk, self.g)
                 self.dmin, self.dmax = dr.select(s, lo, self.dmin), dr.select(s, hi, self.dmax)
-        self.intensity = dr.gather(mi.Color3f, f.intensity, node, m) if intensity is None \
-            else intensity
+        self.intensity = r.intensity if intensity is None else intensity
+
+
+def _kind_of(f: LightForest, node):
+    """The kind of each lane's node, from its id (the trees' node ranges): no gather."""
+    kind = mi.UInt32(int(f.kind_ranges[0][0]))
+    for k, lo, _ in f.kind_ranges[1:]:
+        kind = dr.select(node >= lo, int(k), kind)
+    return kind
 
 
 def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
@@ -267,14 +288,13 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         popped, s = _unpack(key.read(zero, go))
         node = node_of.read(s, go)
         parent_mgv = mgv_of.read(s, go)
-        shared = dr.gather(mi.UInt32, f.shared, node, go)
-        other = dr.gather(mi.UInt32, f.other, node, go)
-        i_parent = dr.gather(mi.Color3f, f.intensity, node, go)
-        i_shared = dr.gather(mi.Color3f, f.intensity, shared, go)
-        i_other = dr.gather(mi.Color3f, f.intensity, other, go)
+        parent = NodeRecord(f, node, go)
+        shared, other, i_parent = parent.shared, parent.other, parent.intensity
+        rec_s, rec_o = NodeRecord(f, shared, go), NodeRecord(f, other, go)
+        i_shared, i_other = rec_s.intensity, rec_o.intensity
 
         # The shared child keeps the parent's M·G·V; only the other child traces a ray.
-        mg, ray = refiner.evaluate(other, go)
+        mg, ray = refiner.evaluate(other, go, rec_o.rep)
         trace = go & dr.any(mg * i_other > 0)
         vis, traced = refiner.visibility(other, i_other * mg, ray, trace)
         other_mgv = dr.select(vis, mg, 0.0)
@@ -283,11 +303,11 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
 
         leaf_s, leaf_o = is_leaf(shared), is_leaf(other)
         b_shared, push_s, spike = entry(
-            shared, leaf_s, refiner.inner_bound(shared, go & ~leaf_s, i_shared), parent_mgv,
-            i_shared, go, spike)
+            shared, leaf_s, refiner.inner_bound(shared, go & ~leaf_s, i_shared, rec_s),
+            parent_mgv, i_shared, go, spike)
         b_other, push_o, spike = entry(
-            other, leaf_o, refiner.inner_bound(other, go & ~leaf_o, i_other), other_mgv, i_other,
-            go, spike)
+            other, leaf_o, refiner.inner_bound(other, go & ~leaf_o, i_other, rec_o), other_mgv,
+            i_other, go, spike)
         if rms:
             # Both children belong to the parent's tree, hence to its kind.
             m = go & in_rms(node, go)
@@ -374,14 +394,14 @@ def _leaf_test(f: LightForest):
 
 
 def _is_vpl(f: LightForest, vpl_kinds, node, m):
-    """Whether each lane's node belongs to one of ``vpl_kinds``' trees (no gather when the
-    kinds decide)."""
+    """Whether each lane's node belongs to one of ``vpl_kinds``' trees (where ``m``), from its
+    id (the trees' node ranges): no gather."""
     if len(vpl_kinds) == len(f.kinds):
         return mi.Bool(True)
-    kind = dr.gather(mi.UInt32, f.kind, node, m)
-    vpl = kind == int(vpl_kinds[0])
-    for other_kind in vpl_kinds[1:]:
-        vpl |= kind == int(other_kind)
+    vpl = mi.Bool(False)
+    for k, lo, hi in f.kind_ranges:
+        if k in vpl_kinds:
+            vpl |= (node >= lo) & (node < hi)
     return vpl
 
 

@@ -81,24 +81,30 @@ def geometric_term(kind: Kind, cos_light, dist2, dist, atten: Attenuation):
 def sample_light(lights: PointLights, index, si: mi.SurfaceInteraction3f, active,
                  atten: Attenuation = Attenuation()) -> LightSample:
     """M-less contribution and shadow ray of light ``index`` (per lane) at ``si``.
-    ``atten`` applies to VPLs only; every other kind follows the inverse square law."""
+    ``atten`` applies to VPLs only; every other kind follows the inverse square law. Reads the
+    light's record (one packet gather, :attr:`PointLights.record`)."""
     kind = lights.kind
     atten = atten.for_kind(kind)
-    p = dr.gather(mi.Point3f, lights.position, index, active)
+    v = dr.gather(mi.ArrayXf, lights.record, index, active,
+                  shape=(lights.record_width, dr.width(index)))
+    p = mi.Point3f(v[0], v[1], v[2])
+    if kind.has_axis:
+        axis = mi.Vector3f(v[3], v[4], v[5])
+    if kind == Kind.SPOT:
+        cos_beam, cutoff = v[6], v[7]
     intensity = dr.gather(mi.Color3f, lights.intensity, index, active)
     if kind == Kind.DIRECTIONAL:
         wo = mi.Vector3f(p)
         return LightSample(wo, mi.Float(1.0), intensity,
                            shadow_ray(si, wo, None, lights.scene_scale))
-    axis = dr.gather(mi.Vector3f, lights.axis, index, active)
+    if not kind.has_axis:  # omni: its geometric term has no cosine
+        axis = mi.Vector3f(0.0)
     d = p - si.p
     dist2 = dr.squared_norm(d)
     dist = dr.sqrt(dist2)
     wo = d / dr.maximum(dist, 1e-30)
     cos_light = -dr.dot(axis, wo)
     if kind == Kind.SPOT:
-        cos_beam = dr.gather(mi.Float, lights.cos_beam, index, active)
-        cutoff = dr.gather(mi.Float, lights.cutoff, index, active)
         g = spot_falloff(cos_light, cos_beam, cutoff) * atten(dist2, dist)
     else:
         g = geometric_term(kind, cos_light, dist2, dist, atten)

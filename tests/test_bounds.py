@@ -11,7 +11,7 @@ import pytest
 import lightcuts
 from lightcuts.bounds import box_cos_bound
 from lightcuts.cut import Refiner
-from lightcuts.forest import LightForest
+from lightcuts.forest import LightForest, NodeRecord
 from lightcuts.lights import Kind, LightSet, PointLights
 from lightcuts.materials import MaterialTable
 from lightcuts.shading import material_geometric, sample_light
@@ -240,3 +240,31 @@ def test_a_parameter_texture_without_bound_is_refused_by_name():
     with pytest.raises(ValueError, match="BlendBSDF.weight: texture MeshAttribute has no "
                                          "lightcuts bound"):
         describe(bsdf)
+
+
+def test_packed_records_equal_the_field_arrays():
+    """The forest's node records and the lights' records (read with packet gathers by the
+    refinement kernel and by shading) hold the same bits as the per-field arrays, for every
+    kind at once (ids as float bits, INVALID included), masked lanes reading 0. (What
+    shading computes from them is tested against Mitsuba's direct, tests/test_linear.py.)"""
+    rng = np.random.default_rng(7)
+    groups = {k: random_lights(k, 37 + int(k), rng) for k in (
+        Kind.OMNI, Kind.ORIENTED, Kind.COSINE, Kind.SPOT, Kind.DIRECTIONAL, Kind.VPL)}
+    ls = LightSet(groups, ["test"], (np.full(3, -2.0), np.full(3, 2.0)))
+    f = LightForest(ls)
+    node = dr.arange(mi.UInt32, f.n_nodes)
+    m = node % 3 != 1
+    r = NodeRecord(f, node, m)
+    keep = np.array(m)
+    for name in ("rep", "shared", "other", "intensity", "bmin", "bmax", "axis", "cone_cos"):
+        got, want = np.array(getattr(r, name)), np.array(getattr(f, name))
+        assert np.array_equal(got, np.where(keep, want, 0)), name
+    for kind, g in groups.items():
+        rec = np.array(g.record).reshape(len(g), g.record_width)
+        host = g.numpy()
+        assert np.array_equal(rec[:, :3], host["position"]), kind
+        if kind.has_axis:
+            assert np.array_equal(rec[:, 3:6], host["axis"]), kind
+        if kind == Kind.SPOT:
+            assert np.array_equal(rec[:, 6], host["cos_beam"]), kind
+            assert np.array_equal(rec[:, 7], host["cutoff"]), kind
