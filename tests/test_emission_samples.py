@@ -10,7 +10,6 @@ applies), Bonferroni-corrected over the blocks for a family-wise false alarm of 
 Blocks without variance (all background, all lamp) must agree to float rounding. The test's
 power is checked on the same data: a 5% bias of the emission must be rejected.
 """
-import importlib
 import statistics
 
 import numpy as np
@@ -18,9 +17,6 @@ import pytest
 
 import lightcuts
 from scenes import area_rect, diffuse, floor, perspective, scene
-
-# The module, not the function lightcuts.render that the package exports under its name.
-render_module = importlib.import_module("lightcuts.render")
 
 FAMILY_ALPHA = 1e-3
 BLOCK = 4  # pixels a side: 16 blocks of a 16² image
