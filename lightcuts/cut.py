@@ -44,16 +44,40 @@ Stopping criteria (``criterion``):
   (mean bias +0.2 to +0.5%: cuts stop on an upward fluctuation of the estimate); with the
   rule 99.96–100%, for 2.3–2.8× the shadow rays (55 → 155 per pixel on scenes/envmap.xml).
 
-Heap layout (what a refinement step costs besides its shadow ray): a heap entry is one
-UInt64, the bound's float bits made monotonic above a slot number (:func:`_pack`; equal bounds
-pop by slot), in a 4-ary heap (:data:`HEAP_ARITY`): a sift level reads up to four words and
-writes one, where the binary heap of (bound, node, M·G·V) it replaces read seven arrays and
-wrote five per level, on twice the levels (render CPU time at 256², 100k lights: −6 to −19%,
-README "Where refinement time goes"). The slot's node and the representative's M·G·V sit in
-per-lane side arrays, written when the node enters the cut (slots are reused through a
-free-slot stack, :class:`lightcuts.heap.FreeSlots`). Whether a child is a leaf follows from its id
-(:func:`_leaf_test`) and its intensity, gathered for the running sum, is handed to its bound:
-two dependent gathers fewer per step.
+Heap layout (what a refinement step costs besides its shadow ray): a heap entry is one UInt64,
+the bound's float bits made monotonic above a slot number (:func:`_pack`; equal bounds pop by
+slot), in a 4-ary heap (:data:`HEAP_ARITY`): a sift level reads up to four words and writes
+one, where the binary heap of (bound, node, M·G·V) it replaces read seven arrays and wrote five
+per level, on twice the levels (render CPU time at 256², 100k lights: −6 to −19%, README "Where
+refinement time goes"). The representative's M·G·V sits in a per-lane side array by slot,
+written when the node enters the cut (slots are reused through a free-slot stack,
+:class:`lightcuts.heap.FreeSlots`); the node's id sits in the entry below the slot where both
+fit in 32 bits (:class:`_Words`; forests of up to 2^22 nodes, about 2M lights, at the default
+max_cut of 1000), else in a second side array: a Local read and up to two writes fewer a step
+(AL 0.97, ALT 0.98, EM 0.93 × the render CPU time with the side array; the order of entries is
+the same). Whether a child is a leaf follows from its id (:func:`_leaf_test`) and its
+intensity, gathered for the running sum, is handed to its bound: two dependent gathers fewer
+per step. Of a step's two children the larger takes the popped root's place (one sift-down) and
+the smaller is pushed (one sift-up), which then rarely moves: counted on recorded refinements
+(64², 100k lights), sift-up levels per lane 0.15 → 0.01 (AL), 0.12 → 0.02 (EM), the packets'
+sift-up loop 1.7 → 1.1 iterations per step, the sift-down's 2.4 → 2.3 levels per lane: render
+CPU AL 0.96, ALT 0.97, EM 1.00. Entries are unique, so the pops are the same in the same order,
+but the layout differs, and with it the order in which the ``"rms"`` re-sum and the VPL
+clamping sum over the heap (a VPL-clamped Cornell box, 64²: 32 of 4096 pixels off by up to 1e-6
+relative, cuts equal): so it is done only where neither runs. The other child's M·G·V is
+written once, into whichever slot it takes (about AL 0.98, ALT 0.97, EM 0.96, from two paired
+runs). Images bit for bit the same. With the sift-down's literal first level and early end
+(:mod:`lightcuts.heap`), all of it: AL 0.88–0.89, ALT 0.87–0.94, EM 0.82–0.85 × the render CPU
+time before (256², 100k lights, two runs of 21 paired rounds at load 1.4–3.2).
+
+Not kept (the heap): a two-tier heap sending entries that cannot be popped soon (bound below
+β × the stopping limit at the time) to an unsorted overflow: at β = ½ that is 9% of the
+pushes on AL, at β = ⅛ 19% on EM, where the heap then holds 178 of its 225 entries (mean, at
+a pop) and 22% of the 16-lane packets would need a refill (criterion ``"rms"`` pops far below
+the limit); a sorted buffer of the K largest entries in registers in front of the heap: 16
+of them still leave 30% (AL) and 64% (EM) of the pops to the heap (refinement pops across the
+whole cut, not near its last pushes), 65–82% of the packets' steps; both counted on recorded
+refinements, not built.
 
 Node records: a step reads the popped node, its two children and the other child's
 representative light each with one packet gather of a 64-, 32- or 16-byte record
@@ -88,7 +112,8 @@ CLAMP_KEY = -1.0
 #: Children per heap node: half the levels of a binary heap for twice the reads per level,
 #: which pays where a level's fixed cost (index checks, the move) dominates. On
 #: benchmarks/refine_split.py's scenes 2, 4 and 8 were within the noise of the shared 2-core
-#: machine (±5%) of each other; 4 was ahead in the quieter runs.
+#: machine (±5%) of each other; 4 was ahead in the quieter runs. Re-measured with the literal
+#: first level and the early end (lightcuts.heap): 8 is 8–10% slower (AL, EM), 2 AL 0.99, EM 1.05.
 HEAP_ARITY = 4
 
 CRITERIA = ("max", "rms")
@@ -236,6 +261,7 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
     cap = max(max_cut, len(f.roots))
     heap = Heap.alloc(cap, payload=None, arity=HEAP_ARITY, key=mi.UInt64, value=None)
     node_of, mgv_of = dr.alloc_local(mi.UInt32, cap), dr.alloc_local(mi.Color3f, cap)
+    words = _Words(f.n_nodes, cap)
     slots = FreeSlots.alloc(cap, n)
     count = dr.zeros(mi.UInt32, n)
     L = dr.zeros(mi.Color3f, n)
@@ -259,15 +285,14 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
                                inten, active, spike)
         if rms and kind in rms_kinds:
             squares = _VplSquares.add(squares, b, 1, keep)
-        node_of.write(node, count, keep)
+        words.set_node(node_of, node, count, keep)
         mgv_of.write(c, count, keep)
-        heap = heap.sift_up((_pack(b, count),), count, keep)
+        heap = heap.sift_up((_pack(b, words.low(count, node)),), count, keep)
         count = dr.select(keep, count + 1, count)
     cut = dr.select(active, len(f.roots), 0) + dr.zeros(mi.UInt32, n)
-    zero = dr.zeros(mi.UInt32, n)
 
     def should_refine(key, count, cut, L, spike, squares):
-        top, _ = _unpack(key.read(zero, count > 0))
+        top, _ = _unpack(key.read(0, count > 0))
         top = dr.select(count > 0, top, 0.0)
         total = mi.luminance(L) + base_y
         if clamp_vpls:
@@ -285,8 +310,8 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
     def body(key, node_of, mgv_of, free, n_free, count, cut, L, rays, spike, squares, go):
         h = heap.with_locals(key)
         slots = FreeSlots(free, n_free)
-        popped, s = _unpack(key.read(zero, go))
-        node = node_of.read(s, go)
+        popped, low = _unpack(key.read(0, go))
+        s, node = words.slot(low), words.node(low, node_of, go)
         parent_mgv = mgv_of.read(s, go)
         parent = NodeRecord(f, node, go)
         shared, other, i_parent = parent.shared, parent.other, parent.intensity
@@ -320,21 +345,32 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
         # the root's place and the slot is freed.
         none = go & ~push_s & ~push_o
         last, = h.read(count - 1, none)
-        node_of.write(dr.select(push_s, shared, other), s, go & (push_s | push_o))
-        mgv_of.write(other_mgv, s, go & push_o & ~push_s)
+        first_node = dr.select(push_s, shared, other)
+        words.set_node(node_of, first_node, s, go & (push_s | push_o))
         slots.give(s, none)
         count[none] = count - 1
-        first = (dr.select(none, last, _pack(dr.select(push_s, b_shared, b_other), s)),)
-        h = h.sift_down(first, count, go & (count > 0))
         both = push_s & push_o
         s2 = slots.take(count, both)
-        node_of.write(other, s2, both)
-        mgv_of.write(other_mgv, s2, both)
-        h = h.sift_up((_pack(b_other, s2),), count, both)
+        words.set_node(node_of, other, s2, both)
+        # The other child's M·G·V goes to its slot: the root's (s) if it is the only child
+        # pushed, else its own (one write for both cases).
+        mgv_of.write(other_mgv, dr.select(push_s, s2, s), go & push_o)
+        e1 = dr.select(none, last, _pack(dr.select(push_s, b_shared, b_other),
+                                          words.low(s, first_node)))
+        e2 = _pack(b_other, words.low(s2, other))
+        if not (rms or clamp_vpls):
+            # With two children the larger one takes the root's place (module doc). Not
+            # where the re-sum or the clamping loop reads the heap in array order, which this
+            # changes (float rounding of their sums).
+            swap = both & (e2 > e1)
+            e1, e2 = dr.select(swap, e2, e1), dr.select(swap, e1, e2)
+        h = h.sift_down((e1,), count, go & (count > 0))
+        h = h.sift_up((e2,), count, both)
         count[both] = count + 1
         cut[go] = cut + 1
         if rms:
-            squares, h, node_of = _VplSquares.resum(squares, h, node_of, count, in_rms, go)
+            squares, h, node_of = _VplSquares.resum(squares, h, node_of, words, count, in_rms,
+                                                    go)
         return (*h.locals(), node_of, mgv_of, *slots.locals(), count, cut, L, rays, spike,
                 squares, should_refine(h.key, count, cut, L, spike, squares))
 
@@ -343,7 +379,7 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
          should_refine(heap.key, count, cut, L, spike, squares)), cond, body,
         label="lightcuts_refine")
     if clamp_vpls:
-        L = _clamp_leaves(f, key, node_of, mgv_of, count, L, clamp, active, n)
+        L = _clamp_leaves(f, key, node_of, words, mgv_of, count, L, clamp, active, n)
     # Float rounding of the running sum may leave a tiny negative value.
     return CutResult(dr.maximum(L, 0.0), cut, rays)
 
@@ -361,15 +397,41 @@ def _rms_kinds(f: LightForest, mat: MaterialBound, vpl_kinds):
 
 def _pack(key, slot):
     """A heap entry as one UInt64, ordered like (key, slot): the key's float bits mapped to a
-    monotonic UInt32 (sign bit set for keys >= 0, all bits flipped below) above the slot.
-    Sifts then move one word and compare it once; equal keys go by slot."""
+    monotonic UInt32 (sign bit set for keys >= 0, all bits flipped below) above the slot (a
+    32-bit word: the slot, or :meth:`_Words.low`'s slot and node). Sifts then move one word and
+    compare it once; equal keys go by slot."""
     bits = dr.reinterpret_array(mi.UInt32, key)
     ordered = dr.select(key >= 0, bits | 0x80000000, ~bits)
     return (mi.UInt64(ordered) << 32) | mi.UInt64(slot)
 
 
+class _Words:
+    """The low word of a heap entry: the slot alone, or, where the slot's and the node's bits
+    fit in 32, the slot above the node, so that a step reads its node from the entry instead
+    of from ``node_of`` (one Local read and up to two writes fewer). Entries order by slot
+    first either way (slots are unique): the same order."""
+
+    def __init__(self, n_nodes: int, cap: int):
+        self.bits = max(int(n_nodes) - 1, 1).bit_length()
+        self.packed = self.bits + max(cap - 1, 1).bit_length() <= 32
+
+    def low(self, slot, node):
+        return (slot << self.bits) | node if self.packed else slot
+
+    def slot(self, low):
+        return low >> self.bits if self.packed else low
+
+    def node(self, low, node_of, m):
+        return low & ((1 << self.bits) - 1) if self.packed else node_of.read(low, m)
+
+    def set_node(self, node_of, node, slot, m):
+        if not self.packed:
+            node_of.write(node, slot, m)
+
+
 def _unpack(e):
-    """(key, slot) of a :func:`_pack`ed entry."""
+    """(key, low word) of a :func:`_pack`ed entry: the low word is the slot (:class:`_Words`
+    may hold the node there too)."""
     hi = mi.UInt32(e >> 32)
     bits = dr.select(hi >= 0x80000000, hi & 0x7FFFFFFF, ~hi)
     return dr.reinterpret_array(mi.Float, bits), mi.UInt32(e & 0xFFFFFFFF)
@@ -436,7 +498,7 @@ class _VplSquares:
         return s2, added, n_inf
 
     @staticmethod
-    def resum(squares, heap: Heap, node_of, count, is_vpl, m):
+    def resum(squares, heap: Heap, node_of, words, count, is_vpl, m):
         """(squares, heap, node_of): the sum made exact over the heap's VPL clusters (entries
         :func:`_pack`ed, the node of slot s ``node_of[s]``) where ``m`` and rounding may
         dominate it."""
@@ -448,8 +510,9 @@ class _VplSquares:
 
         def body(key, node_of, i, total):
             go = m & (i < count)
-            k, s = _unpack(key.read(i, go))
-            go &= (k > 0) & dr.isfinite(k) & is_vpl(node_of.read(s, go), go)
+            k, low = _unpack(key.read(i, go))
+            go &= (k > 0) & dr.isfinite(k)
+            go &= is_vpl(words.node(low, node_of, go), go)
             total[go] = total + dr.square(mi.Float64(k))
             return key, node_of, i + 1, total
 
@@ -466,7 +529,7 @@ class _VplSquares:
         return (n_inf > 0) | (s2 > dr.square(mi.Float64(limit)))
 
 
-def _clamp_leaves(f, key, node_of, mgv_of, count, L, clamp, active, n):
+def _clamp_leaves(f, key, node_of, words, mgv_of, count, L, clamp, active, n):
     # The excess is summed apart and subtracted once: every leaf is clamped against the same,
     # unclamped total.
     def cond(key, node_of, mgv_of, i, excess):
@@ -474,9 +537,9 @@ def _clamp_leaves(f, key, node_of, mgv_of, count, L, clamp, active, n):
 
     def body(key, node_of, mgv_of, i, excess):
         m = active & (i < count)
-        k, s = _unpack(key.read(i, m))
+        k, low = _unpack(key.read(i, m))
         is_leaf = m & (k == CLAMP_KEY)
-        node = node_of.read(s, is_leaf)
+        s, node = words.slot(low), words.node(low, node_of, is_leaf)
         est = dr.gather(mi.Color3f, f.intensity, node, is_leaf) * mgv_of.read(s, is_leaf)
         excess[is_leaf] = excess + clamp_excess(est, L, clamp)
         return key, node_of, mgv_of, i + 1, excess

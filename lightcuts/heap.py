@@ -9,9 +9,25 @@ keys of up to ``arity`` children and moves one entry, so a level costs less the 
 an entry has: refinement (lightcuts.cut) packs its whole entry into one UInt64 key and keeps
 its data in side arrays indexed by a slot number (:class:`FreeSlots`).
 
-Locals must be loop state, so the functions take and return them; every index starts from a
-full-width array (a width-1 literal index would trigger the Dr.Jit 1.5 Local-array bug: every
-lane would use the largest lane's index).
+What a sift-down level costs in the LLVM backend: a Local access at an index *variable* first
+tests whether the packet's 16 indices are equal (a max and a min reduction, then a branch) and
+then loads or gathers, and a packet's loop runs until its deepest lane is done. So the first
+level — the root and its children, at fixed positions — is read and written at literal (int)
+indices, which compile to plain vector loads and stores; and a hole without children ends the
+sift at once instead of after one more level that reads nothing. In refinement most entries
+sink to the bottom: counted on recorded refinements (64², 100k lights), a packet's sift-down
+loop ran 3.9 → 3.0 iterations per step (benchmarks' AL) and 4.6 → 3.7 (EM). Render CPU time at
+256², 100k lights, paired with the version before: the literal level AL 0.97, ALT 0.98, EM 0.96;
+the early end then AL 0.96, ALT 0.94, EM 0.92. Not kept: the second level at literal indices
+too (16 reads, each masked to the lanes whose hole is there): AL 0.99, ALT 1.00, EM 1.00; the
+root, or the root and its children, in loop-state variables instead of Local (before the literal
+level): within ±2%; a child's four children in four arrays, read at one index under one mask
+(one uniformity test), a heap-only benchmark +20 to +40% (the moves become four masked
+writes, or four writes of the whole group).
+
+Locals must be loop state, so the functions take and return them; every index variable starts
+from a full-width array (a width-1 index variable would trigger the Dr.Jit 1.5 Local-array bug:
+every lane would use the largest lane's index); fixed positions are Python ints.
 """
 from __future__ import annotations
 
@@ -96,10 +112,44 @@ class Heap:
         h.write(entry, at, m)
         return h
 
+    def _best_child(self, at, size, go, zero):
+        """(index, key, order value, whether any) of the first child of ``at`` in heap order
+        (the first child wins ties); ``at`` the int 0 reads the root's children at literal
+        indices."""
+        lit = isinstance(at, int)
+        j = self.arity * at + 1
+        # Literal indices must lie within the capacity (children that cannot exist).
+        last = self.arity if not lit else min(self.arity, len(self.key) - j)
+        has = go & (j < size)
+        kj = self.key.read(j, has)
+        vj = self._order_value(j, has)
+        if lit:
+            j = zero + j
+        for c in range(2, last + 1):
+            i = self.arity * at + c
+            has_i = go & (i < size)
+            ki = self.key.read(i, has_i)
+            vi = self._order_value(i, has_i)
+            better = has_i & self._first(ki, vi, kj, vj)
+            j, kj = dr.select(better, zero + i if lit else i, j), dr.select(better, ki, kj)
+            vj = dr.select(better, vi, vj) if vj is not None else None
+        return j, kj, vj, has
+
     def sift_down(self, entry, size, m) -> "Heap":
-        """Places ``entry`` at the root (whose entry was removed) within [0, size)."""
+        """Places ``entry`` at the root (whose entry was removed) within [0, size). The first
+        child wins ties, then the parent's entry: equal keys keep their order."""
         k, v = entry[0], entry[1] if len(entry) > 1 else None
-        at = dr.zeros(mi.UInt32, dr.width(m))
+        if len(self.key) < 2:
+            self.write(entry, 0, m)
+            return self
+        zero = dr.zeros(mi.UInt32, dr.width(m))
+        # The first level apart, at literal indices: plain vector reads and write (module doc).
+        j, kj, vj, has = self._best_child(0, size, m, zero)
+        move = has & self._first(kj, vj, k, v)
+        self._move(j, kj, vj, 0, move)
+        at = dr.select(move, j, zero)
+        # A hole without children ends the sift (module doc).
+        go = move & (self.arity * at + 1 < size)
 
         def cond(*state):
             return state[-1]
@@ -107,25 +157,13 @@ class Heap:
         def body(*state):
             *locals_, at, go = state
             h = self.with_locals(*locals_)
-            # The first child wins ties, then the parent's entry: equal keys keep their order.
-            j = self.arity * at + 1
-            has = go & (j < size)
-            kj = h.key.read(j, has)
-            vj = h._order_value(j, has)
-            for c in range(2, self.arity + 1):
-                i = self.arity * at + c
-                has_i = go & (i < size)
-                ki = h.key.read(i, has_i)
-                vi = h._order_value(i, has_i)
-                better = has_i & self._first(ki, vi, kj, vj)
-                j, kj = dr.select(better, i, j), dr.select(better, ki, kj)
-                vj = dr.select(better, vi, vj) if vj is not None else None
+            j, kj, vj, has = h._best_child(at, size, go, zero)
             move = has & self._first(kj, vj, k, v)
             h._move(j, kj, vj, at, move)
             at = dr.select(move, j, at)
-            return *h.locals(), at, move
+            return *h.locals(), at, move & (self.arity * at + 1 < size)
 
-        *locals_, at, _ = dr.while_loop((*self.locals(), at, m), cond, body,
+        *locals_, at, _ = dr.while_loop((*self.locals(), at, go), cond, body,
                                         label="heap_sift_down")
         h = self.with_locals(*locals_)
         h.write(entry, at, m)

@@ -80,3 +80,42 @@ def test_pack_orders_like_keys_then_slots():
     k, s = _unpack(mi.UInt64(e))
     np.testing.assert_array_equal(np.array(k), np.array(keys))
     np.testing.assert_array_equal(np.array(s), np.array(slots))
+
+
+@pytest.mark.parametrize("cap", [1, 2, 3, 5])
+def test_small_capacities(cap):
+    """sift_down reads the root's children at literal indices: only those within capacity."""
+    rng = np.random.default_rng(cap)
+    keys = (rng.random((STEPS, LANES)) * 10).astype(np.float32)
+    pops = rng.random((STEPS, LANES)) < 0.5
+    kf, pf = mi.Float(keys.ravel()), mi.Bool(pops.ravel())
+    heap = Heap.alloc(cap, payload=None, arity=4)
+    lane = dr.arange(mi.UInt32, LANES)
+    zero = dr.zeros(mi.UInt32, LANES)
+    got = dr.full(mi.Float, np.nan, LANES * STEPS)
+
+    def body(key, val, count, n_out, t):
+        h = heap.with_locals(key, val)
+        k = dr.gather(mi.Float, kf, t * LANES + lane)
+        pop = (dr.gather(mi.Bool, pf, t * LANES + lane) | (count == cap)) & (count > 0)
+        top, _ = h.read(zero, pop)
+        dr.scatter(got, top, lane * STEPS + n_out, pop)
+        n_out = dr.select(pop, n_out + 1, n_out)
+        last = h.read(count - 1, pop)
+        count = dr.select(pop, count - 1, count)
+        h = h.sift_down(last, count, pop & (count > 0))
+        push = ~pop
+        h = h.sift_up((k, t), count, push)
+        count = dr.select(push, count + 1, count)
+        return *h.locals(), count, n_out, t + 1
+
+    dr.while_loop((*heap.locals(), zero, zero, zero), lambda *s: s[-1] < STEPS, body)
+    got = np.array(got).reshape(LANES, STEPS)
+    for lane_i in range(LANES):
+        h, want = [], []
+        for t in range(STEPS):
+            if (pops[t, lane_i] or len(h) == cap) and h:
+                want.append(-heapq.heappop(h))
+            else:
+                heapq.heappush(h, -float(keys[t, lane_i]))
+        np.testing.assert_array_equal(got[lane_i, :len(want)], np.float32(want))

@@ -170,3 +170,23 @@ def test_a_null_bsdf_surface_is_passed_through():
         rel = np.abs(veiled - bare) / np.maximum(bare, 1e-3 * bare.max())
         assert (rel < 1e-3).mean() > 0.95 and rel.max() < 0.02, (kind, rel.max())
         assert abs(veiled.mean() / bare.mean() - 1) < 1e-3, kind
+
+
+@pytest.mark.parametrize("name, extra", [("envmap.xml", {"env_samples": 2048}),
+                                         ("cornell_box.xml", {"vpls": 2000, "clamp": 0.05})])
+def test_node_in_heap_word_or_in_slot_array_gives_the_same_image(name, extra, monkeypatch):
+    """Refinement reads a popped cluster's node from its heap word where the slot's and the
+    node's bits fit in 32 (lightcuts.cut._Words), else from a per-slot array: same cut, same
+    image, bit for bit (rms re-sums and VPL clamping read the node too)."""
+    from lightcuts import cut
+    params = {"type": "lightcuts", "threshold": 0.02, "stats": True, **extra}
+    img, _ = render_file(name, params, res=24)
+    init = cut._Words.__init__
+
+    def unpacked(self, n_nodes, cap):
+        init(self, n_nodes, cap)
+        assert self.packed
+        self.packed = False
+    monkeypatch.setattr(cut._Words, "__init__", unpacked)
+    ref, _ = render_file(name, params, res=24)
+    np.testing.assert_array_equal(img, ref)
