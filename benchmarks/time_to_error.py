@@ -1,7 +1,7 @@
 """Time to error on the many-lamps street: lightcuts (with emission samples) against Mitsuba's
 `path` at equal relMSE (issue "time to error", part 3).
 
-    .venv/bin/python benchmarks/time_to_error.py                  # 10,000 lamps (--scale 10), 64²
+    .venv/bin/python benchmarks/time_to_error.py                  # 10,000 lamps (--scale 10), 128²
     .venv/bin/python benchmarks/time_to_error.py --scale 1 --lc 4:1024,16:4096
 
 The scene is `scenes/make_many_lamps.py`'s street at ``--scale`` K (K × 1,000 lamps over K × 160
@@ -154,13 +154,13 @@ def parse_lc(text: str) -> list[tuple[int, int]]:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scale", type=int, default=10, help="street × K (default: 10)")
-    ap.add_argument("--res", type=int, default=64, help="resolution (default: 64)")
+    ap.add_argument("--res", type=int, default=128, help="resolution (default: 128)")
     ap.add_argument("--ref-spp", type=int, default=32768,
                     help="reference samples per pixel (default: 32768)")
-    ap.add_argument("--seeds", type=int, default=3, help="render seeds (default: 3)")
-    ap.add_argument("--path-spp", default="256,1024,4096",
+    ap.add_argument("--seeds", type=int, default=5, help="render seeds (default: 5)")
+    ap.add_argument("--path-spp", default="1024,4096,16384",
                     type=lambda s: [int(x) for x in s.split(",")],
-                    help="path's samples per pixel (default: 256,1024,4096)")
+                    help="path's samples per pixel (default: 1024,4096,16384)")
     ap.add_argument("--lc", default="4:256,4:1024", type=parse_lc,
                     help="lightcuts spp:emission_spp pairs (default: 4:256,4:1024)")
     ap.add_argument("--area-samples", type=int, default=163840,
