@@ -439,13 +439,10 @@ def _unpack(e):
 
 def _leaf_test(f: LightForest):
     """node -> whether it is a leaf, from its id alone: each tree's leaves are its first
-    ``n_lights`` nodes (LightTree) and the forest concatenates the trees in kind order. Saves
-    refinement a gather of ``f.other`` per child, on which the child's bound would wait."""
-    ranges, offset = [], 0
-    for k in f.kinds:
-        t = f.trees[k]
-        ranges.append((offset, offset + t.n_lights))
-        offset += len(t.left)
+    ``n_lights`` nodes (LightTree) and the forest concatenates the trees in kind order
+    (``f.kind_ranges``). Saves refinement a gather of ``f.other`` per child, on which the
+    child's bound would wait."""
+    ranges = [(lo, lo + f.trees[k].n_lights) for k, lo, _ in f.kind_ranges]
 
     def is_leaf(node):
         leaf = mi.Bool(False)
