@@ -79,17 +79,17 @@ def ordered_emitters(scene: mi.Scene) -> list:
     mi.traverse costs 30 µs an emitter; the boxes are rounded in one numpy call (Python's
     round on each coordinate cost 0.17 s for 10,000 lamps)."""
     emitters = scene.emitters()
+    shapes = [e.get_shape() for e in emitters]
     boxes = np.zeros((len(emitters), 6))
-    for i, e in enumerate(emitters):
-        shape = e.get_shape()
+    for i, shape in enumerate(shapes):
         if shape is not None:
             b = shape.bbox()
             boxes[i] = (b.min.x, b.min.y, b.min.z, b.max.x, b.max.y, b.max.z)
     boxes = np.round(boxes, 6).tolist()
     keys = []
-    for e, box in zip(emitters, boxes):
+    for e, shape, box in zip(emitters, shapes, boxes):
         parts = [e.class_name()]
-        if e.get_shape() is not None:
+        if shape is not None:
             parts += box
         else:
             params = mi.traverse(e)

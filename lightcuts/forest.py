@@ -3,11 +3,11 @@ tree"): one tree per light kind present (a kind the scene lacks builds nothing),
 concatenated so that a node id is global and the refinement kernel needs one gather per node
 (its record, below).
 
-Per node: the kind, the representative light (a global light index, see
-``LightSet.offsets``), the child that shares the representative and the
-other child (``INVALID`` for leaves), the RGB intensity, the bounding box of the positions
-(directions for directional lights) and, for lights with an axis, the bounding cone. Spot trees
-also carry the largest beam and cutoff angles below each node, which their bound needs.
+Per node: the representative light (a global light index, see ``LightSet.offsets``), the
+child that shares the representative and the other child (``INVALID`` for leaves), the RGB
+intensity, the bounding box of the positions (directions for directional lights) and, for
+lights with an axis, the bounding cone; its kind follows from its id (``kind_ranges``). Spot
+trees also carry the largest beam and cutoff angles below each node, which their bound needs.
 
 Node records (``record``, read with :class:`NodeRecord`): the same data once more, per node in
 one record of 16 floats (64 bytes, one cache line, 64-byte aligned): box, intensity, axis,
@@ -67,8 +67,10 @@ class LightForest:
         self.kinds = list(lights.groups)
         self.trees = {}
         self.roots: list[int] = []
-        cols = {k: [] for k in ("kind", "rep", "shared", "other", "intensity", "bmin", "bmax",
-                                "axis", "cos", "beam", "cutoff")}
+        #: (kind, first node, end) of each tree in the concatenated node arrays
+        self.kind_ranges: list[tuple[Kind, int, int]] = []
+        cols = {k: [] for k in ("rep", "shared", "other", "intensity", "bmin", "bmax", "axis",
+                                "cos", "beam", "cutoff")}
         offset = 0
         light_offsets = lights.offsets()
         for kind, group in lights.groups.items():
@@ -84,7 +86,6 @@ class LightForest:
             right = np.where(leaf, 0, tree.right).astype(np.int64)
             shared = np.where(tree.rep_child == 0, left, right) + offset
             other = np.where(tree.rep_child == 0, right, left) + offset
-            cols["kind"].append(np.full(n, int(kind), np.uint32))
             cols["rep"].append((tree.rep + light_offsets[kind]).astype(np.uint32))
             cols["shared"].append(np.where(leaf, INVALID, shared).astype(np.uint32))
             cols["other"].append(np.where(leaf, INVALID, other).astype(np.uint32))
@@ -105,10 +106,10 @@ class LightForest:
                 cols["beam"].append(np.zeros(n, np.float32))
                 cols["cutoff"].append(np.zeros(n, np.float32))
             self.roots.append(offset + tree.root)
+            self.kind_ranges.append((kind, offset, offset + n))
             offset += n
         self.n_nodes = offset
         cat = {k: np.concatenate(v) for k, v in cols.items()}
-        self.kind = uints(cat["kind"])
         self.rep = uints(cat["rep"])
         self.shared = uints(cat["shared"])
         self.other = uints(cat["other"])
@@ -123,13 +124,6 @@ class LightForest:
         #: have their own rule)
         self.wide_cones = any(t.cone_cos is not None and bool((t.cone_cos < 0).any())
                               for k, t in self.trees.items() if not k.is_vpl)
-        self.beam = floats(cat["beam"])
-        self.cutoff = floats(cat["cutoff"])
-        self.kind_ranges = []
-        at = 0
-        for k in self.kinds:
-            self.kind_ranges.append((k, at, at + len(self.trees[k].left)))
-            at += len(self.trees[k].left)
         #: every node's bound data in one record of RECORD floats (see the module doc)
         rec = np.zeros((offset, RECORD), np.float32)
         rec[:, BMIN:BMIN + 3] = cat["bmin"]
@@ -143,8 +137,7 @@ class LightForest:
         #: the spot trees' (beam, cutoff) per node, as a record of two floats
         self.spot_angles = floats(np.stack([cat["beam"], cat["cutoff"]], 1)) \
             if self.has_spot else None
-        dr.eval(self.kind, self.rep, self.shared, self.other, self.intensity, self.bmin,
-                self.bmax, self.axis, self.cone_cos, self.beam, self.cutoff, self.record,
-                self.spot_angles)
+        dr.eval(self.rep, self.shared, self.other, self.intensity, self.bmin, self.bmax,
+                self.axis, self.cone_cos, self.record, self.spot_angles)
         self.build_seconds = time.perf_counter() - t0
 

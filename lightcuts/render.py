@@ -361,7 +361,7 @@ class _EmissionSamples:
 
     def __init__(self, sensor, emission_spp: int, spp: int, seed: int, border: bool):
         film = sensor.film()
-        self.spp, self.seed = emission_spp, seed
+        self.seed = seed
         # A shading batch's lanes share its pixels' emission samples (first_hits).
         self.per_lane, self.extra = divmod(emission_spp, spp)
         self.shading_spp = spp
