@@ -30,7 +30,7 @@ import numpy as np
 from crowd.config import CrowdConfig
 from crowd.frame import FrameRenderer, indirect_integrator, pixel_seed
 from crowd.threshold import primary_hits
-from lightcuts.compare import flip_error
+from lightcuts.tools.compare import flip_error
 from lightcuts.scene import load_dict
 
 

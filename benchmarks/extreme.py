@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 import lightcuts
-from lightcuts.lights import Kind, LightSet, PointLights
+from lightcuts.lights.light_set import Kind, LightSet, PointLights
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))

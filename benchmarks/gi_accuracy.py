@@ -35,8 +35,8 @@ import time
 import numpy as np
 
 import lightcuts
-from lightcuts.cut import CRITERIA
-from lightcuts.forest import INVALID, LightForest
+from lightcuts.cut.refine import CRITERIA
+from lightcuts.tree.forest import INVALID, LightForest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))

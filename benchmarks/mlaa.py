@@ -34,8 +34,8 @@ import lightcuts
 import mitsuba as mi
 import numpy as np
 
-from lightcuts.compare import flip_error
-from lightcuts.mlaa import mlaa
+from lightcuts.tools.compare import flip_error
+from lightcuts.image.mlaa import mlaa
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHIPPED = ("cornell_box", "envmap", "many_lights", "point_spot_directional", "textured_light")

@@ -23,7 +23,7 @@ import time
 import lightcuts
 import numpy as np
 
-from lightcuts.compare import luminance
+from lightcuts.tools.compare import luminance
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCENES = {

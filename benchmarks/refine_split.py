@@ -45,9 +45,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from lightcuts import cut as lc_cut
-from lightcuts.emitters import light_set_from_scene
-from lightcuts.shading import sample_light
+import lightcuts.cut.refine as lc_cut
+from lightcuts.lights.emitters import light_set_from_scene
+from lightcuts.lights.evaluate import sample_light
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from scaling import CONFIGS, SCENES, parse_counts  # noqa: E402
@@ -114,7 +114,7 @@ class TwiceTraced:
 
 
 def first_hits(scene, spp: int):
-    """The render's first-hit points: batch 0 of lightcuts.render seeds the sampler with 0 and
+    """The render's first-hit points: batch 0 of lightcuts.integrators.base seeds the sampler with 0 and
     orders lanes by pixel (row-major), spp consecutive lanes per pixel."""
     sensor = scene.sensors()[0]
     film = sensor.film()

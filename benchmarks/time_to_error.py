@@ -31,7 +31,7 @@ import lightcuts
 import mitsuba as mi
 import numpy as np
 
-from lightcuts.compare import rel_mse
+from lightcuts.tools.compare import rel_mse
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PASS_SPP = 4096

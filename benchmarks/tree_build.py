@@ -1,4 +1,4 @@
-"""Light-tree build cost and quality (lightcuts.tree): PLOC build time for 1k ... 1M lights,
+"""Light-tree build cost and quality (lightcuts.tree.builder): PLOC build time for 1k ... 1M lights,
 time per light, tree quality (sum of the cluster metric over inner nodes), and the quality
 ratio against the exact greedy build.
 
@@ -17,7 +17,7 @@ tells how much other load on the machine inflated the wall time).
 --windows sweeps the PLOC window (tree.WINDOW) at --window-lights lights and also reports a
 proxy of rendering cost: the mean lightcut size at 100 random shading points (diffuse
 material, V = 1, 2% threshold, cosine-weighted lights for "oriented"; the geometric bounds of
-system.md §2 computed in plain Python), because a lower metric sum does not always mean
+thesis ch. 3–4.1 computed in plain Python), because a lower metric sum does not always mean
 smaller cuts.  --window-scene room puts VPL-like lights (inward normals, intensities spread
 e^±4) and the shading points on five walls of the unit cube instead.
 """
@@ -28,11 +28,16 @@ import heapq
 import math
 import os
 import statistics
+import pathlib
+import sys
 import time
 
 import numpy as np
 
-from lightcuts import tree as lt
+import lightcuts.tree.builder as lt
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
+from greedy_tree import GREEDY_MAX_LIGHTS, build_tree_greedy  # noqa: E402  (the test reference)
 
 KINDS = ("omni", "oriented", "directional")
 
@@ -117,7 +122,7 @@ def greedy_table(sizes):
         for kind in KINDS:
             pos, rgb, axes, sd = scene(n, kind, seed=1)
             tp, _, ploc = timed(lambda: lt.build_tree(pos, rgb, axes, scene_diagonal=sd), 1)
-            tg, _, greedy = timed(lambda: lt.build_tree_greedy(pos, rgb, axes, scene_diagonal=sd),
+            tg, _, greedy = timed(lambda: build_tree_greedy(pos, rgb, axes, scene_diagonal=sd),
                                   1)
             qp, qg = lt.tree_quality(ploc, sd), lt.tree_quality(greedy, sd)
             print(f"{n:>7} {kind:<12} {qp:>12.5g} {qg:>12.5g} {qp / qg:>7.3f} {tp:>8.3f} "
@@ -196,7 +201,7 @@ def window_table(windows, n, greedy_max, where):
             for label in labels:
                 if label == "greedy":
                     def build():
-                        return lt.build_tree_greedy(pos, rgb, axes, scene_diagonal=sd)
+                        return build_tree_greedy(pos, rgb, axes, scene_diagonal=sd)
                 else:
                     lt.WINDOW = label
 
@@ -218,7 +223,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--greedy-sizes", type=int, nargs="*", default=[2000, 10_000],
                     help=f"sizes for the ratio vs the exact greedy build (<= "
-                         f"{lt.GREEDY_MAX_LIGHTS}); none to skip")
+                         f"{GREEDY_MAX_LIGHTS}); none to skip")
     ap.add_argument("--windows", type=int, nargs="*", default=[],
                     help="PLOC windows to sweep (slow: Python lightcut proxy)")
     ap.add_argument("--window-lights", type=int, default=50_000)
@@ -231,7 +236,7 @@ def main():
     if args.greedy_sizes:
         greedy_table(args.greedy_sizes)
     if args.windows:
-        window_table(args.windows, args.window_lights, lt.GREEDY_MAX_LIGHTS, args.window_scene)
+        window_table(args.windows, args.window_lights, GREEDY_MAX_LIGHTS, args.window_scene)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""crowd: the crowd-animation framework built on the lightcuts engine (system.md §1).
+"""crowd: the crowd-animation framework built on the lightcuts engine (thesis ch. 2).
 
 Animated crowds of agents in a static Mitsuba scene, rendered frame by frame with global
 illumination: direct light and indirect light (VPLs on static and on moving geometry, two light

@@ -1,4 +1,4 @@
-"""A whole crowd animation: every frame through the per-frame pipeline (system.md §1: geometry,
+"""A whole crowd animation: every frame through the per-frame pipeline (thesis ch. 2: geometry,
 direct light, VPLs, threshold map, indirect light, MLAA), then the frames to images and a video.
 
 A frame is a pure function of the CrowdConfig and its number, so frames render in any order, in

@@ -10,6 +10,9 @@ import dataclasses
 import math
 import os
 
+from lightcuts.cut.refine import CRITERIA
+from lightcuts.params import Params
+
 from .motion import MotionParams
 
 #: fraction of the region covered by the agents' discs when ``agent_radius`` is automatic
@@ -87,32 +90,24 @@ class CrowdConfig:
             path = getattr(self, name)
             if path is not None and not os.path.isfile(path):
                 raise FileNotFoundError(f"crowd: {name} not found: {path}")
+        # One validator and, for the parameters the engine takes too, the engine's limits.
+        p = Params(dataclasses.asdict(self), "crowd")
         ints = {"agents": (1, 100_000), "frames": (1, 1_000_000), "width": (1, 16384),
-                "height": (1, 16384), "spp": (1, 4096), "seed": (0, 2**32 - 1),
-                "neighbours": (1, 64), "area_samples": (1, 1 << 24), "env_samples": (1, 1 << 24),
-                "vpls": (0, 1 << 22), "vpl_max_depth": (1, 64), "max_cut": (1, 16384),
+                "height": (1, 16384), "spp": (1, 4096), "neighbours": (1, 64),
                 "candidates": (1, 64), "feelers": (1, 256)}
         for name, (lo, hi) in ints.items():
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                fail(name, f"an integer in [{lo}, {hi}]")
-        def number(v):
-            return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
-
+            p.int(name, None, lo, hi)
+        for name in ("seed", "area_samples", "env_samples", "vpls", "vpl_max_depth", "max_cut"):
+            p.int(name, None)
         for name in ("agent_radius", "feeler_distance"):  # None: automatic
-            v = getattr(self, name)
-            if v is not None and not (number(v) and v > 0):
-                fail(name, "a finite number > 0, or none (automatic)")
-        floats = {"fps": True, "threshold": False, "t_min": False, "t_max": False,
-                  "w_depth": False, "w_motion": False, "clamp": False}
-        for name, positive in floats.items():
-            v = getattr(self, name)
-            if not (number(v) and (v > 0 if positive else v >= 0)):
-                fail(name, f"a finite number {'>' if positive else '>='} 0")
-        if self.clamp > 1.0:
-            fail("clamp", "[0, 1]")
-        if self.criterion not in ("max", "rms"):
-            fail("criterion", "max | rms")
+            if getattr(self, name) is not None:
+                p.float(name, None, 0.0, lo_open=True)
+        p.float("fps", None, 0.0, lo_open=True)
+        for name in ("threshold", "clamp"):
+            p.float(name, None)
+        for name in ("t_min", "t_max", "w_depth", "w_motion"):
+            p.float(name, None, 0.0)
+        p.choice("criterion", None, CRITERIA)
         if self.t_min > self.t_max:
             raise ValueError(f"crowd: t_min = {self.t_min} is larger than t_max = {self.t_max}; "
                              "allowed: t_min <= t_max")

@@ -1,4 +1,4 @@
-"""The per-frame crowd pipeline (system.md §1): every stage a function of its own, driven by
+"""The per-frame crowd pipeline (thesis ch. 2): every stage a function of its own, driven by
 :class:`FrameRenderer`.
 
 1. ``geometry``: the agents are posed for the frame (crowd.motion → crowd.scene);
@@ -10,7 +10,7 @@
 5. ``indirect``: Lightcuts over two light trees, static VPLs and agents' VPLs, each with its own
    attenuation, refined per pixel to the map's threshold; brightest representatives in the
    stable scheme;
-6. ``mlaa``: morphological antialiasing of the final image (lightcuts.mlaa).
+6. ``mlaa``: morphological antialiasing of the final image (lightcuts.image.mlaa).
 
 A frame is a pure function of the config and the frame number. Pixels are sampled at the
 same sub-pixel positions in every frame (the sampler's seed comes from the config's seed), so
@@ -26,9 +26,9 @@ import mitsuba as mi
 import numpy as np
 
 import lightcuts
-from lightcuts.emitters import light_set_from_scene
-from lightcuts.lights import Kind, LightSet
-from lightcuts.mlaa import mlaa
+from lightcuts.lights.emitters import light_set_from_scene
+from lightcuts.lights.light_set import Kind, LightSet
+from lightcuts.image.mlaa import mlaa
 from lightcuts.scene import load_dict
 
 from .config import CrowdConfig

@@ -1,7 +1,7 @@
-"""Crowd motion: agents on a floor moving by a blend of random walk and Boids (system.md §1).
+"""Crowd motion: agents on a floor moving by a blend of random walk and Boids (thesis ch. 2).
 
 The crowd of the crowd framework is "many similar moving objects ... moving by a blend of
-random motion and Boids flocking, weighted by a user parameter" (system.md §1). This module is
+random motion and Boids flocking, weighted by a user parameter" (thesis ch. 2). This module is
 that motion model, in pure numpy (it never imports Mitsuba):
 
 * N agents are discs of radius ``r`` whose centres move in the x-z plane of a rectangular

@@ -1,4 +1,4 @@
-"""Frame, statistics and video files of a crowd animation (system.md §1, last step: "Frames go
+"""Frame, statistics and video files of a crowd animation (thesis ch. 2, last step: "Frames go
 to images / video").
 
 Every file is written atomically: to a hidden temporary name in the same folder (``.NAME.tmp-PID-

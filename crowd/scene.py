@@ -1,4 +1,4 @@
-"""Crowd scenes: N agents in a static Mitsuba scene (system.md §1, thesis ch. 2).
+"""Crowd scenes: N agents in a static Mitsuba scene (thesis ch. 2, thesis ch. 2).
 
 The environment is any Mitsuba XML scene (the built-in one is ``scenes/crowd_box.xml``, the
 thesis' Cornell box); the agent is any OBJ/PLY mesh (the built-in one a cube), scaled so that

@@ -1,4 +1,4 @@
-"""Temporally stable VPLs on moving agents (system.md §1 "VPL generation for animation",
+"""Temporally stable VPLs on moving agents (thesis ch. 2 "VPL generation for animation",
 thesis 2.2.2, 4.2.1).
 
 Each face group of the agent mesh carries a fixed set of *candidate* VPL positions in the
@@ -36,9 +36,9 @@ import mitsuba as mi
 import numpy as np
 
 from lightcuts.arrays import floats, uints, vec3
-from lightcuts.lights import Kind, LightSet, PointLights
-from lightcuts.shading import sample_any
-from lightcuts.vpl import generate_vpl_groups, path_streams, trace_paths
+from lightcuts.lights.light_set import Kind, LightSet, PointLights
+from lightcuts.lights.evaluate import sample_any
+from lightcuts.lights.vpl import generate_vpl_groups, path_streams, trace_paths
 
 from .scene import AgentMesh, agent_transforms
 

@@ -1,4 +1,4 @@
-"""The perceptual threshold map from feeler rays (system.md §1 "Feeler rays → threshold map",
+"""The perceptual threshold map from feeler rays (thesis ch. 2 "Feeler rays → threshold map",
 thesis 2.2.3, 4.2.3).
 
 From each pixel's primary hit, ``K`` feeler rays (13 by default) leave over the hemisphere of

@@ -13,7 +13,7 @@ DEFAULT_VARIANT = "llvm_ad_rgb"
 
 _variant = os.environ.get("LIGHTCUTS_VARIANT", "")
 if not _variant.startswith("cuda"):
-    from . import _llvm
+    from lightcuts import _llvm
 
     _llvm.configure()
 
@@ -30,7 +30,7 @@ def set_variant(name: str | None = None) -> str:
         raise ValueError(f"variant {name!r}: lightcuts needs a JIT variant (llvm_* or cuda_*)")
     if mi.variant() != name:
         mi.set_variant(name)
-    from . import plugins
+    from lightcuts import plugins
 
     plugins.register()
     return name
@@ -38,4 +38,4 @@ def set_variant(name: str | None = None) -> str:
 
 set_variant()
 
-from .scene import load_dict, load_file, render  # noqa: E402,F401
+from lightcuts.scene import load_dict, load_file, render  # noqa: E402,F401

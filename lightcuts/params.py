@@ -1,12 +1,32 @@
-"""Reading and validating plugin parameters at scene load.
+"""Reading and validating parameters: the plugins' at scene load, the crowd layer's before
+its first frame.
 
-Every parameter is checked when the scene loads; the error names the parameter, its value and
-the allowed range, and an unknown parameter name (a typo) is an error instead of being ignored.
+Every parameter is checked when it is read; the error names the parameter, its value and the
+allowed range, and an unknown parameter name (a typo) is an error instead of being ignored.
+:data:`LIMITS` holds the range of every parameter that more than one reader takes, so that a
+value the crowd accepts is one the engine accepts too. ``Params`` reads a ``mi.Properties`` or
+any mapping with ``get``/``in``/``keys`` (the crowd passes its configuration as a dict).
 """
 from __future__ import annotations
 
 import math
 from typing import Any
+
+#: most point lights one emitter category may be turned into (area or environment samples)
+MAX_SAMPLES = 1 << 26
+
+#: (lowest, highest) allowed value of the parameters shared by several plugins and the crowd
+#: layer; None: unbounded on that side
+LIMITS: dict[str, tuple[Any, Any]] = {
+    "area_samples": (1, MAX_SAMPLES),
+    "env_samples": (1, MAX_SAMPLES),
+    "seed": (0, 2**32 - 1),
+    "vpls": (0, 1 << 24),
+    "vpl_max_depth": (1, 64),
+    "max_cut": (1, 16384),
+    "threshold": (0.0, None),
+    "clamp": (0.0, 1.0),
+}
 
 
 class Params:
@@ -26,6 +46,8 @@ class Params:
                          f"allowed: {allowed}")
 
     def int(self, name: str, default: int, lo: int | None = None, hi: int | None = None) -> int:
+        """The integer parameter ``name`` in [lo, hi] (by default its :data:`LIMITS`)."""
+        lo, hi = _limits(name, lo, hi)
         v = self._raw(name, default)
         if isinstance(v, bool) or not isinstance(v, int):
             if isinstance(v, float) and v.is_integer():
@@ -38,6 +60,8 @@ class Params:
 
     def float(self, name: str, default: float, lo: float | None = None,
               hi: float | None = None, lo_open: bool = False) -> float:
+        """The number parameter ``name`` in [lo, hi] (by default its :data:`LIMITS`)."""
+        lo, hi = _limits(name, lo, hi)
         v = self._raw(name, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             self._fail(name, v, "a number")
@@ -70,6 +94,12 @@ class Params:
         if unknown:
             raise ValueError(f"{self.plugin}: unknown parameter(s) {', '.join(unknown)}; "
                              f"known: {', '.join(sorted(self.known))}")
+
+
+def _limits(name, lo, hi):
+    if lo is None and hi is None:
+        return LIMITS.get(name, (None, None))
+    return lo, hi
 
 
 def _range(lo, hi, lo_open=False) -> str:

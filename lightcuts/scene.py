@@ -11,7 +11,7 @@ import re
 
 import mitsuba as mi
 
-from . import errors
+from lightcuts import errors
 
 _WRAPPED = re.compile(r"^(ValueError|FileNotFoundError): (.*)$", re.MULTILINE)
 

@@ -1,4 +1,5 @@
-"""Mitsuba plugins of the lightcuts package (installed as ``lightcuts.plugins``).
+"""Mitsuba plugins of the lightcuts package (installed as ``lightcuts.plugins``), and the one
+registry of their names that the CLI, ``lightcuts compare`` and the docs test read.
 
 The plugin classes derive from the current variant's Mitsuba types, so they are (re)defined by
 :func:`register` after a variant is selected.
@@ -7,7 +8,10 @@ from __future__ import annotations
 
 import importlib
 
-INTEGRATORS = ("linear", "lightcuts", "ward", "stochastic_lightcuts", "light_tree_path")
+#: integrators over a point-light set (they share ``area_samples``, ``env_samples``, ``vpls``, …)
+LIGHT_SET_INTEGRATORS = ("linear", "ward", "lightcuts", "stochastic_lightcuts")
+#: every integrator plugin: the light-set ones and the light-tree path tracer
+INTEGRATORS = LIGHT_SET_INTEGRATORS + ("light_tree_path",)
 BSDFS = ("phong",)
 
 

@@ -1,11 +1,11 @@
 """Many-light path tracer (``type="light_tree_path"``): Mitsuba's ``path`` with next-event
-estimation through a light tree (beyond.md, "Light-tree next-event estimation").
+estimation through a light tree (pbrt-v4's BVHLightSampler; Cycles' light tree).
 
 The loop is Mitsuba's unidirectional path tracer (``path``; written after its Python sibling
 ``prb``): emission seen along the path weighted by MIS against emitter sampling, next-event
 estimation at every vertex with a smooth BSDF component, BSDF sampling of the next direction,
 Russian roulette from ``rr_depth`` on, any Mitsuba BSDF. One change: the emitter of each
-next-event estimate is chosen by :class:`lightcuts.light_sampler.LightTreeSampler` at the
+next-event estimate is chosen by :class:`lightcuts.tree.emitter_tree.LightTreeSampler` at the
 shading point — ∝ each light cluster's bounded importance (power · cos / d²) instead of
 Mitsuba's uniform (or ``sampling_weight``) choice — and sampled continuously by Mitsuba's
 ``emitter.sample_direction``; when a BSDF sample hits an emitter, the MIS weight uses the
@@ -36,7 +36,7 @@ import drjit as dr
 import mitsuba as mi
 
 from lightcuts import errors
-from lightcuts.light_sampler import LightTreeSampler
+from lightcuts.tree.emitter_tree import LightTreeSampler
 from lightcuts.params import Params, check_hide_emitters
 
 _UNBOUNDED = 0xFFFFFFFF

@@ -1,5 +1,5 @@
 """Lightcuts integrator (``type="lightcuts"``): bounded-error many-light rendering
-(Walter et al. 2005; system.md §2).
+(Walter et al. 2005; thesis ch. 3–4.1).
 
 Builds one light tree per light kind from the same light set as ``linear`` (same parameters,
 same seed, same lights), then refines a cut per shading point until every cluster's error bound
@@ -80,11 +80,11 @@ import numpy as np
 
 from lightcuts import errors, memory
 from lightcuts.arrays import floats
-from lightcuts.cut import CRITERIA, Refiner, refine
-from lightcuts.forest import LightForest
-from lightcuts.materials import MaterialTable
-from lightcuts.reconstruction import SLOTS, Grid, ReconstructingRefiner, record_grid
-from lightcuts.render import ManyLightIntegrator
+from lightcuts.cut.refine import CRITERIA, Refiner, refine
+from lightcuts.tree.forest import LightForest
+from lightcuts.materials.bounds import MaterialTable
+from lightcuts.cut.reconstruction import SLOTS, Grid, ReconstructingRefiner, record_grid
+from lightcuts.integrators.base import ManyLightIntegrator
 
 
 class LightcutsIntegrator(ManyLightIntegrator):
@@ -94,11 +94,11 @@ class LightcutsIntegrator(ManyLightIntegrator):
 
     def parse(self, p):
         super().parse(p)
-        self.threshold = p.float("threshold", 0.02, 0.0)
+        self.threshold = p.float("threshold", 0.02)
         # The per-lane heap lives in local memory (28 bytes an entry with its slot arrays):
         # 16384 entries fit the LLVM backend's thread stacks (measured; a larger heap
         # overflows them).
-        self.max_cut = p.int("max_cut", 1000, 1, 16384)
+        self.max_cut = p.int("max_cut", 1000)
         self.representative = p.choice("representative", "random", ("random", "brightest"))
         self.criterion = p.choice("criterion", "rms", CRITERIA)
         self.reconstruction = p.bool("reconstruction", False)

@@ -1,4 +1,4 @@
-"""Linear integrator (``type="linear"``): the exact many-light baseline (system.md §4).
+"""Linear integrator (``type="linear"``): the exact many-light baseline (thesis A.4–A.5).
 
 At the first non-delta hit of every camera ray it sums M·G·V·I over *every* point light of
 the scene's light set, tracing one shadow ray for each light with M·G·I > 0. Exact for the
@@ -70,8 +70,8 @@ light set, and the reference every approximation in this package is measured aga
 """
 from __future__ import annotations
 
-from lightcuts.exhaustive import linear
-from lightcuts.render import ManyLightIntegrator
+from lightcuts.integrators.linear import linear
+from lightcuts.integrators.base import ManyLightIntegrator
 
 
 class LinearIntegrator(ManyLightIntegrator):

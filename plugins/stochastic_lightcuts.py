@@ -1,12 +1,12 @@
 """Stochastic lightcuts integrator (``type="stochastic_lightcuts"``): an unbiased many-light
-estimator on the Lightcuts light trees (Yuksel 2019; beyond.md "Stochastic lightcuts").
+estimator on the Lightcuts light trees (Yuksel 2019, "Stochastic Lightcuts").
 
 Per shading point a cut of at most ``cut_size`` nodes is chosen top-down by the clusters'
 importance (their Lightcuts bound M·G·I; the geometric term alone for BSDFs without a material
 bound, so any Mitsuba BSDF works), one light is sampled in every cut node by descending its
 subtree with child probabilities ∝ importance, and its M·G·V·I is divided by its probability:
 one shadow ray per cut node. The expected image is ``linear``'s over the same light set; the
-noise falls as 1/spp. Algorithm and floors: :mod:`lightcuts.stochastic`.
+noise falls as 1/spp. Algorithm and floors: :mod:`lightcuts.cut.stochastic`.
 
 .. pluginparameters::
 
@@ -33,9 +33,9 @@ from __future__ import annotations
 
 import mitsuba as mi
 
-from lightcuts.forest import LightForest
-from lightcuts.render import ManyLightIntegrator
-from lightcuts.stochastic import ImportanceTable, StochasticCut
+from lightcuts.tree.forest import LightForest
+from lightcuts.integrators.base import ManyLightIntegrator
+from lightcuts.cut.stochastic import ImportanceTable, StochasticCut
 
 #: Largest cut: the per-lane heap lives in local memory (20 bytes an entry).
 MAX_CUT_SIZE = 1024

@@ -1,4 +1,4 @@
-"""Ward integrator (``type="ward"``): adaptive shadow testing (Ward 1994; system.md §4).
+"""Ward integrator (``type="ward"``): adaptive shadow testing (Ward 1994; thesis A.4–A.5).
 
 Tests lights for visibility in decreasing order of their potential contribution M·G·I until
 the untested potential is below ``threshold`` × the current estimate, then adds the untested
@@ -25,8 +25,8 @@ threshold 0 it equals ``linear``.
 """
 from __future__ import annotations
 
-from lightcuts.render import ManyLightIntegrator
-from lightcuts.ward import ward
+from lightcuts.integrators.base import ManyLightIntegrator
+from lightcuts.integrators.ward import ward
 
 
 class WardIntegrator(ManyLightIntegrator):
@@ -34,7 +34,7 @@ class WardIntegrator(ManyLightIntegrator):
 
     def parse(self, p):
         super().parse(p)
-        self.threshold = p.float("threshold", 0.02, 0.0)
+        self.threshold = p.float("threshold", 0.02)
         self.visibility_estimate = p.float("visibility_estimate", 0.5, 0.0, 1.0)
         self.sorted_lights = p.int("sorted_lights", 512, 1, 8192)
 

@@ -5,7 +5,7 @@ diffuse base so that the glossy lobe dominates) lie side by side on a dark floor
 five small ``sphere`` area emitters of different radiance (over two decades, warm to cool)
 hanging behind them. Camera, plates and spheres are placed so that every plate shows the mirror
 image of at least one sphere: the highlights are a few pixels wide, their glossy tails spread
-over the plate — the regime where the microfacet bound of a cluster (system.md §2 "Material
+over the plate — the regime where the microfacet bound of a cluster (thesis ch. 3–4.1 "Material
 bound") and the representative's M·G·V differ by orders of magnitude between lights of one
 cluster.
 

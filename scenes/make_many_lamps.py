@@ -1,4 +1,4 @@
-"""Writes ``stress/many_lamps.xml``: the many-light stress scene (issue "time to error", part 3; the regime of thesis ch. 5 / system.md §3, where a path tracer's
+"""Writes ``stress/many_lamps.xml``: the many-light stress scene (issue "time to error", part 3; the regime of thesis ch. 5 / thesis A.1–A.3, where a path tracer's
 next-event estimation spends most samples on lamps that are dim, far or hidden).
 
 A night street 16 wide and 160 long, seen from one end at eye height: a floor, two long side

@@ -246,7 +246,7 @@ def _command(config, out_dir, factory) -> list[str]:
         if value != field.default:
             text = ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
             params += ["-P", f"{field.name}={text}"]
-    return [sys.executable, "-m", "lightcuts.cli", "animate", "--out", out_dir, "--workers", "1",
+    return [sys.executable, "-m", "lightcuts.tools.cli", "animate", "--out", out_dir, "--workers", "1",
             *params]
 
 
@@ -490,7 +490,7 @@ def test_cli_bad_params(argv, match):
 
 
 def test_cli_error_exits_2_before_any_frame(tmp_path, capsys):
-    from lightcuts.cli import main
+    from lightcuts.tools.cli import main
 
     out = tmp_path / "out"
     assert main(["animate", "--out", str(out), "-P", "t_min=0.1", "-P", "t_max=0.05"]) == 2

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 import lightcuts
-from lightcuts.bounds import box_cos_bound
-from lightcuts.cut import Refiner
-from lightcuts.forest import LightForest, NodeRecord
-from lightcuts.lights import Kind, LightSet, PointLights
-from lightcuts.materials import MaterialTable
-from lightcuts.shading import material_geometric, sample_light
+from lightcuts.tree.geometric_bound import box_cos_bound
+from lightcuts.cut.refine import Refiner
+from lightcuts.tree.forest import LightForest, NodeRecord
+from lightcuts.lights.light_set import Kind, LightSet, PointLights
+from lightcuts.materials.bounds import MaterialTable
+from lightcuts.lights.evaluate import material_geometric, sample_light
 
 BSDFS = {
     "diffuse": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.8, 0.5, 0.2]}},
@@ -233,7 +233,7 @@ def test_a_parameter_texture_without_bound_is_refused_by_name():
     """A weight, roughness or opacity lightcuts must bound has to be a texture whose values
     it can read (constant, bitmap, checkerboard); a per-vertex attribute is refused, naming
     the parameter and the texture."""
-    from lightcuts.materials import describe
+    from lightcuts.materials.bounds import describe
     bsdf = mi.load_dict({"type": "blendbsdf",
                          "weight": {"type": "mesh_attribute", "name": "vertex_color"},
                          "a": {"type": "diffuse"}, "b": {"type": "roughconductor"}})

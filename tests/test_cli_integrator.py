@@ -10,7 +10,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from lightcuts import cli, compare
+import lightcuts.tools.cli as cli
+import lightcuts.tools.compare as compare
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -65,7 +66,7 @@ def direct_reference(scene_file):
 
 
 def _lightcuts(*args):
-    return subprocess.run([sys.executable, "-m", "lightcuts.cli", *args], cwd=REPO,
+    return subprocess.run([sys.executable, "-m", "lightcuts.tools.cli", *args], cwd=REPO,
                           capture_output=True, text=True, timeout=120)
 
 

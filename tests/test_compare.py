@@ -3,7 +3,8 @@ import csv
 import json
 import pathlib
 
-from lightcuts import cli, compare
+import lightcuts.tools.cli as cli
+import lightcuts.tools.compare as compare
 
 SCENE = str(pathlib.Path(__file__).parents[1] / "scenes" / "point_spot_directional.xml")
 

@@ -11,9 +11,9 @@ from crowd.frame import FrameRenderer
 from crowd.scene import AgentMesh, CrowdScene
 from crowd.stable_vpl import Candidates, candidate_vpls
 from crowd.threshold import feeler_directions, reduce_feelers
-from lightcuts.emitters import light_set_from_scene
-from lightcuts.lights import Kind
-from lightcuts.vpl import generate_vpl_groups
+from lightcuts.lights.emitters import light_set_from_scene
+from lightcuts.lights.light_set import Kind
+from lightcuts.lights.vpl import generate_vpl_groups
 
 TINY = CrowdConfig(agents=12, width=32, height=32, frames=3, vpls=500, area_samples=256,
                    mlaa=False)

@@ -1,5 +1,5 @@
-"""Renders do not depend on Dr.Jit's thread count: the frames of the crowd pipeline (system.md
-§1) that Dask workers render with ``dr.set_thread_count(1)`` must equal, bit for bit, those of
+"""Renders do not depend on Dr.Jit's thread count: the frames of the crowd pipeline (thesis
+ch. 2) that Dask workers render with ``dr.set_thread_count(1)`` must equal, bit for bit, those of
 a serial run with 2 threads (crowd.animate; tests/test_animate.py compares whole animations).
 
 Dr.Jit's LLVM backend runs a kernel launch either on nanothread's pool, whose threads flush
@@ -7,7 +7,7 @@ subnormal floats to zero (FTZ/DAZ), or, when the launch is a single block (every
 one thread; a launch of one SIMD packet, 16 lanes with AVX-512, otherwise), inline on the
 calling thread, which keeps IEEE subnormals (measured on the 2-core x86-64 machine). Code
 that takes a decision on a subnormal value therefore gives one answer per thread count. The
-case found: ``box_cos_bound`` (system.md §2 "Bounding the cosine") of a flat cluster seen
+case found: ``box_cos_bound`` (thesis ch. 3–4.1 "Bounding the cosine") of a flat cluster seen
 from a shading point inside it, about an axis with a cos(π/2) = 6e-17 residue, squares a
 ~1e-20 coordinate; it returned 0.27 with subnormals and 1 without, the heap of that pixel's
 cut ordered itself differently, and the clamped VPL sum, the cut size and the shadow-ray
@@ -64,7 +64,7 @@ def worker(threads: int, out: str) -> None:
 
     from crowd.config import CrowdConfig
     from crowd.frame import FrameRenderer
-    from lightcuts.bounds import box_cos_bound
+    from lightcuts.tree.geometric_bound import box_cos_bound
 
     axis, lo, hi = flat_boxes()
     vec = lambda a: mi.Vector3f(*(mi.Float(a[:, i]) for i in range(3)))

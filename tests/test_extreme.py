@@ -10,10 +10,10 @@ import pytest
 
 import lightcuts
 from lightcuts import memory
-from lightcuts.cut import Refiner, refine
-from lightcuts.forest import LightForest
-from lightcuts.lights import Kind, LightSet, PointLights
-from lightcuts.materials import MaterialTable
+from lightcuts.cut.refine import Refiner, refine
+from lightcuts.tree.forest import LightForest
+from lightcuts.lights.light_set import Kind, LightSet, PointLights
+from lightcuts.materials.bounds import MaterialTable
 from scenes import T, area_rect, diffuse, envmap, floor, objects_on_floor, ortho_down, \
     perspective, point_light, scene, smooth_envmap
 

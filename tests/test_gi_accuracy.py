@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 import lightcuts
-from lightcuts.cut import RMS_FACTOR, Refiner, refine
-from lightcuts.forest import LightForest
-from lightcuts.lights import Kind, LightSet, PointLights
-from lightcuts.materials import MaterialTable
-from lightcuts.shading import Attenuation, sample_any
+from lightcuts.cut.refine import RMS_FACTOR, Refiner, refine
+from lightcuts.tree.forest import LightForest
+from lightcuts.lights.light_set import Kind, LightSet, PointLights
+from lightcuts.materials.bounds import MaterialTable
+from lightcuts.lights.evaluate import Attenuation, sample_any
 from scenes import floor, ortho_down, scene
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

@@ -1,6 +1,6 @@
-"""lightcuts.heap against Python's heapq: random push/pop sequences per lane inside one
+"""lightcuts.cut.heap against Python's heapq: random push/pop sequences per lane inside one
 symbolic loop, binary, 4- and 8-ary, Float keys with slot values and packed UInt64 keys
-(lightcuts.cut._pack) alone, with free slots reused (FreeSlots)."""
+(lightcuts.cut.refine._pack) alone, with free slots reused (FreeSlots)."""
 import heapq
 
 import drjit as dr
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import lightcuts  # noqa: F401
-from lightcuts.cut import CLAMP_KEY, _pack, _unpack
-from lightcuts.heap import FreeSlots, Heap
+from lightcuts.cut.refine import CLAMP_KEY, _pack, _unpack
+from lightcuts.cut.heap import FreeSlots, Heap
 
 LANES, STEPS, CAP = 64, 60, 64
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import lightcuts
-from lightcuts import cli
+import lightcuts.tools.cli as cli
 from scenes import area_rect, diffuse, perspective, point_light, scene
 
 

@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 import lightcuts
-from lightcuts import light_sampler
-from lightcuts.light_sampler import LightTreeSampler
+import lightcuts.tree.emitter_tree as light_sampler
+from lightcuts.tree.emitter_tree import LightTreeSampler
 from scenes import bsdf_grid_scene, diffuse, perspective
 
 T = mi.ScalarTransform4f

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import lightcuts
+from greedy_tree import greedy
 from scenes import (area_rect, objects_on_floor, perspective, point_light, register_user_bsdf,
                     render, scene)
 
@@ -136,14 +137,14 @@ def test_unbounded_bsdf_is_refused_by_name():
 def test_fast_tree_cuts_are_as_small_as_the_exact_greedy_trees():
     """The issue's tree-quality criterion on real cuts: PLOC trees give mean cut sizes within
     10% of the exact greedy build's (2000 area lights, Cornell box)."""
-    from lightcuts.forest import LightForest
+    from lightcuts.tree.forest import LightForest
 
     s = lightcuts.load_file(str(pathlib.Path(__file__).parents[1] / "scenes" / "cornell_box.xml"),
                             res=32, spp=1)
     sizes = {}
-    for method in ("ploc", "greedy"):
+    for method, clustering in (("ploc", None), ("greedy", greedy)):
         integ = lightcuts.load_dict({"type": "lightcuts", "area_samples": 2000, "stats": True})
-        integ.forest = LightForest(integ.light_set(s), method=method)
+        integ.forest = LightForest(integ.light_set(s), clustering=clustering)
         lightcuts.render(s, integrator=integ)
         sizes[method] = integ.stats["mean_cut_size"]
     assert abs(sizes["ploc"] / sizes["greedy"] - 1) < 0.10, sizes
@@ -176,9 +177,9 @@ def test_a_null_bsdf_surface_is_passed_through():
                                          ("cornell_box.xml", {"vpls": 2000, "clamp": 0.05})])
 def test_node_in_heap_word_or_in_slot_array_gives_the_same_image(name, extra, monkeypatch):
     """Refinement reads a popped cluster's node from its heap word where the slot's and the
-    node's bits fit in 32 (lightcuts.cut._Words), else from a per-slot array: same cut, same
+    node's bits fit in 32 (lightcuts.cut.refine._Words), else from a per-slot array: same cut, same
     image, bit for bit (rms re-sums and VPL clamping read the node too)."""
-    from lightcuts import cut
+    import lightcuts.cut.refine as cut
     params = {"type": "lightcuts", "threshold": 0.02, "stats": True, **extra}
     img, _ = render_file(name, params, res=24)
     init = cut._Words.__init__

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import lightcuts
-from lightcuts.emitters import light_set_from_scene, ordered_emitters, sphere_directions
-from lightcuts.lights import Kind
+from lightcuts.lights.emitters import light_set_from_scene, ordered_emitters, sphere_directions
+from lightcuts.lights.light_set import Kind
 from scenes import (T, area_rect, bitmap_texture, diffuse, directional_light, envmap,
                     envmap_integral, point_light, smooth_envmap, spot_light)
 
@@ -153,7 +153,7 @@ def test_light_set_is_the_same_in_another_process(tmp_path):
     import sys
 
     scene = str(pathlib.Path(__file__).parents[1] / "scenes" / "many_lights.xml")
-    code = ("import hashlib, lightcuts, mitsuba as mi; from lightcuts.emitters import "
+    code = ("import hashlib, lightcuts, mitsuba as mi; from lightcuts.lights.emitters import "
             "light_set_from_scene; s = mi.load_file(%r); g = light_set_from_scene(s, 2000)"
             ".groups; print(hashlib.sha1(b''.join(v.tobytes() for k in g for v in "
             "g[k].numpy().values())).hexdigest())" % scene)

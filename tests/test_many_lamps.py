@@ -2,7 +2,7 @@
 ``scenes/make_many_lamps.py``):
 what it promises (1,000+ emitters over 3+ decades of radiance, read back through Mitsuba, not
 the generator), that the shipped file is the generator's output, and that Lightcuts on it
-agrees with the exact linear sum over the same point lights (system.md §3–4)."""
+agrees with the exact linear sum over the same point lights (thesis A.1–A.5)."""
 import importlib.util
 import pathlib
 

@@ -2,7 +2,7 @@
 its BSDF selected by ``bsdf=ID``) and ``scenes/room.xml`` (glass, a mirror, a plastic
 teapot-like object, a bump-mapped floor, two area lights), issue 10 "Must show": every
 material renders with ``lightcuts``, ``linear`` and ``ward``; lightcuts meets the Lightcuts
-error criterion (system.md §2 "Error bounds and stopping rule") against ``linear`` with the same
+error criterion (thesis ch. 3–4.1 "Error bounds and stopping rule") against ``linear`` with the same
 light set; ``linear`` converges to Mitsuba's own ``path`` where that reference is exact.
 
 ``linear`` is emission plus direct light from the point-light set at the first non-delta vertex

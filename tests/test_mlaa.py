@@ -10,8 +10,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from lightcuts import cli
-from lightcuts.mlaa import blend_weights, detect_edges, mlaa
+import lightcuts.tools.cli as cli
+from lightcuts.image.mlaa import blend_weights, detect_edges, mlaa
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

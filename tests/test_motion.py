@@ -1,4 +1,4 @@
-"""Tests of the crowd motion model (crowd/motion.py, system.md §1) against brute-force answers."""
+"""Tests of the crowd motion model (crowd/motion.py, thesis ch. 2) against brute-force answers."""
 import math
 
 import numpy as np

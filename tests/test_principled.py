@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import lightcuts  # noqa: F401  (variant)
-from lightcuts.principled import SHEEN_COS_MAX, principled_lobes
+from lightcuts.materials.principled import SHEEN_COS_MAX, principled_lobes
 
 RTOL, ATOL = 1e-2, 1e-6  # Mitsuba's float32 half vector: at α = 10⁻³, η ≈ 1 D moves 0.6%
 TEXTURED = ("roughness", "anisotropic", "metallic", "spec_trans", "sheen", "sheen_tint",

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import lightcuts
-from lightcuts.reconstruction import Grid
+from lightcuts.cut.reconstruction import Grid
 from scenes import T, diffuse, floor, ortho_down, point_light, scene
 from test_lightcuts import relative_errors
 

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 import lightcuts
-from lightcuts.render import ManyLightIntegrator
-from lightcuts.shading import sample_any
+from lightcuts.integrators.base import ManyLightIntegrator
+from lightcuts.lights.evaluate import sample_any
 from scenes import (area_rect, bsdf_grid_scene, diffuse, directional_light, envmap,
                     objects_on_floor, perspective, point_light, register_user_bsdf, scene,
                     smooth_envmap, spot_light)

@@ -1,4 +1,4 @@
-"""Tests of the light-tree builder (lightcuts.tree): structure, bounds, representatives,
+"""Tests of the light-tree builder (lightcuts.tree.builder): structure, bounds, representatives,
 determinism, quality against the exact greedy build, degenerate inputs and input checks."""
 import math
 import time
@@ -8,7 +8,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from lightcuts import tree as lt
+import lightcuts.tree.builder as lt
+from greedy_tree import GREEDY_MAX_LIGHTS, build_tree_greedy, greedy
 
 SD = math.sqrt(3.0)  # diagonal of the unit cube the random scenes live in
 
@@ -141,10 +142,10 @@ def check_tree(tree, pos, rgb, axes=None):
 
 
 @pytest.mark.parametrize("with_axes", [False, True])
-@pytest.mark.parametrize("method", ["ploc", "greedy"])
-def test_invariants(with_axes, method):
+@pytest.mark.parametrize("clustering", [None, greedy], ids=["ploc", "greedy"])
+def test_invariants(with_axes, clustering):
     pos, rgb, ax = scene(700, seed=1, axes=with_axes)
-    tree = lt.build_tree(pos, rgb, ax, scene_diagonal=SD, method=method)
+    tree = lt.build_tree(pos, rgb, ax, scene_diagonal=SD, clustering=clustering)
     check_tree(tree, pos, rgb, ax)
 
 
@@ -177,9 +178,9 @@ def _small_inputs():
 @given(_small_inputs())
 def test_property_small(inputs):
     pos, rgb, ax, representative = inputs
-    for method in ("ploc", "greedy"):
+    for clustering in (None, greedy):
         tree = lt.build_tree(pos, rgb, ax, scene_diagonal=2.0, representative=representative,
-                             method=method)
+                             clustering=clustering)
         check_tree(tree, pos, rgb, ax)
 
 
@@ -200,7 +201,7 @@ def test_greedy_matches_brute_force():
         d, a, b = best
         expected += d
         members[a] += members.pop(b)
-    got = lt.tree_quality(lt.build_tree_greedy(pos, rgb), SD)
+    got = lt.tree_quality(build_tree_greedy(pos, rgb), SD)
     assert got == pytest.approx(expected, rel=1e-5)
 
 
@@ -210,7 +211,7 @@ def test_ploc_with_full_window_is_greedy(monkeypatch, with_axes):
     pos, rgb, ax = scene(300, seed=4, axes=with_axes)
     monkeypatch.setattr(lt, "WINDOW", 300)
     ploc = lt.tree_quality(lt.build_tree(pos, rgb, ax, scene_diagonal=SD), SD)
-    greedy = lt.tree_quality(lt.build_tree_greedy(pos, rgb, ax, scene_diagonal=SD), SD)
+    greedy = lt.tree_quality(build_tree_greedy(pos, rgb, ax, scene_diagonal=SD), SD)
     assert ploc == pytest.approx(greedy, rel=1e-3)
 
 
@@ -218,7 +219,7 @@ def test_ploc_with_full_window_is_greedy(monkeypatch, with_axes):
 def test_quality_vs_greedy(with_axes):
     pos, rgb, ax = scene(2000, seed=5, axes=with_axes)
     ploc = lt.tree_quality(lt.build_tree(pos, rgb, ax, scene_diagonal=SD), SD)
-    greedy = lt.tree_quality(lt.build_tree_greedy(pos, rgb, ax, scene_diagonal=SD), SD)
+    greedy = lt.tree_quality(build_tree_greedy(pos, rgb, ax, scene_diagonal=SD), SD)
     assert ploc <= 1.05 * greedy
 
 
@@ -267,7 +268,7 @@ def test_single_light():
         tree = lt.build_tree([[1.0, 2, 3]], [[1.0, 1, 1]], ax)
         assert tree.root == 0 and tree.depth == 0 and tree.parent[0] == -1
         check_tree(tree, np.array([[1.0, 2, 3]]), np.ones((1, 3)), ax)
-        greedy = lt.build_tree_greedy([[1.0, 2, 3]], [[1.0, 1, 1]], ax)
+        greedy = build_tree_greedy([[1.0, 2, 3]], [[1.0, 1, 1]], ax)
         assert greedy.root == 0
 
 
@@ -351,11 +352,11 @@ def test_zero_intensities(with_axes):
     assert (tree.intensity == 0).all()
 
 
-@pytest.mark.parametrize("method", ["ploc", "greedy"])
-def test_intensities_over_sixteen_decades(method):
+@pytest.mark.parametrize("clustering", [None, greedy], ids=["ploc", "greedy"])
+def test_intensities_over_sixteen_decades(clustering):
     pos, _, ax = scene(1000, seed=13)
     rgb = 10.0 ** np.random.default_rng(13).uniform(-8, 8, (1000, 3))
-    tree = lt.build_tree(pos, rgb, ax, scene_diagonal=SD, method=method)
+    tree = lt.build_tree(pos, rgb, ax, scene_diagonal=SD, clustering=clustering)
     check_tree(tree, pos, rgb, ax)
 
 
@@ -462,8 +463,6 @@ def test_cluster_metric_and_quality():
           axes=np.full((4, 3), np.nan)), "axes contain NaN"),
     (dict(positions=np.zeros((4, 3)), intensity=np.ones((4, 3)), representative="dimmest"),
      "unknown representative"),
-    (dict(positions=np.zeros((4, 3)), intensity=np.ones((4, 3)), method="bvh"),
-     "unknown method"),
     (dict(positions=np.zeros((4, 3)), intensity=np.ones((4, 3)), scene_diagonal=-1.0),
      "scene_diagonal"),
     (dict(positions=np.zeros((4, 3)), intensity=np.ones((4, 3)), scene_diagonal=np.nan),
@@ -475,15 +474,9 @@ def test_invalid_input(kwargs, message):
 
 
 def test_greedy_refuses_large_inputs():
-    n = lt.GREEDY_MAX_LIGHTS + 1
+    n = GREEDY_MAX_LIGHTS + 1
     with pytest.raises(ValueError, match="limit"):
-        lt.build_tree_greedy(np.zeros((n, 3)), np.ones((n, 3)))
+        build_tree_greedy(np.zeros((n, 3)), np.ones((n, 3)))
     with pytest.raises(ValueError, match="unknown representative"):
-        lt.build_tree_greedy(np.zeros((3, 3)), np.ones((3, 3)), representative="x")
+        build_tree_greedy(np.zeros((3, 3)), np.ones((3, 3)), representative="x")
 
-
-def test_method_greedy_is_build_tree_greedy():
-    pos, rgb, ax = scene(200, seed=19)
-    a = lt.build_tree(pos, rgb, ax, scene_diagonal=SD, method="greedy", seed=3)
-    b = lt.build_tree_greedy(pos, rgb, ax, scene_diagonal=SD, seed=3)
-    assert np.array_equal(a.left, b.left) and np.array_equal(a.rep, b.rep)

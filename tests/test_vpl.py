@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import lightcuts
-from lightcuts.vpl import generate_vpls
+from lightcuts.lights.vpl import generate_vpls
 from scenes import T, point_light, rel_mse
 
 CORNELL = str(pathlib.Path(__file__).parents[1] / "scenes" / "cornell_box.xml")

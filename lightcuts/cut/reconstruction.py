@@ -1,5 +1,5 @@
 """Reconstruction cuts: shadow rays shared between neighbouring pixels (Walter et al. 2005 §5,
-beyond.md "Reconstruction cuts"; the thesis' future work on spatial coherence).
+Walter et al. 2005 §5 "Reconstruction cuts"; the thesis' future work on spatial coherence).
 
 Full lightcuts are computed at a sparse grid of image samples — one ray through the centre of
 every ``spacing``-th pixel in each direction — and each sample records, for every node whose
@@ -45,8 +45,8 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
-from .cut import Refiner
-from .render import delta_bsdfs
+from lightcuts.cut.refine import Refiner
+from lightcuts.integrators.base import delta_bsdfs
 
 #: table entries per grid sample (a power of two; 8 bytes each). GI cuts hold ~700 nodes: 2048
 #: slots lost 16% of the reuse there to collisions

@@ -1,4 +1,4 @@
-"""The light trees of all kinds of a light set, as flat Dr.Jit arrays (system.md §2 "Light
+"""The light trees of all kinds of a light set, as flat Dr.Jit arrays (thesis ch. 3–4.1 "Light
 tree"): one tree per light kind present (a kind the scene lacks builds nothing), their nodes
 concatenated so that a node id is global and the refinement kernel needs one gather per node
 (its record, below).
@@ -18,7 +18,7 @@ reads each of the three nodes it touches with one gather instead of up to 14 sca
 (``vgatherdps`` into arrays of 200k nodes, each element a cache miss of its own; the kind
 follows from the node id, ``kind_ranges``). Measured (render CPU time at 256², 100k lights,
 paired interleaved renders against the per-field gathers, 7 rounds, load 2–2.3): −15% AL,
-−20% ALT, −14% EM; the light records of :mod:`lightcuts.lights` a further −3 to −5%. Not
+−20% ALT, −14% EM; the light records of :mod:`lightcuts.lights.light_set` a further −3 to −5%. Not
 kept: the two halves read apart, the box half skipped for leaf children (+3 to +7%). The
 per-field arrays stay for the other modules (stochastic lightcuts, tests); spot trees' beam
 and cutoff sit in a two-float record of their own (``spot_angles``).
@@ -31,9 +31,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .arrays import floats, uints, vec3
-from .lights import Kind, LightSet
-from .tree import build_tree, reduce_up
+from lightcuts.arrays import floats, uints, vec3
+from lightcuts.lights.light_set import Kind, LightSet
+from lightcuts.tree.builder import build_tree, reduce_up
 
 INVALID = 0xFFFFFFFF
 
@@ -61,7 +61,7 @@ class NodeRecord:
 
 class LightForest:
     def __init__(self, lights: LightSet, representative: str = "random", seed: int = 0,
-                 method: str = "ploc"):
+                 clustering=None):
         t0 = time.perf_counter()
         self.lights = lights
         self.kinds = list(lights.groups)
@@ -78,7 +78,8 @@ class LightForest:
             axes = host["axis"] if kind.has_axis else None
             tree = build_tree(host["position"], host["intensity"], axes,
                               scene_diagonal=lights.scene_diagonal,
-                              representative=representative, seed=seed, method=method)
+                              representative=representative, seed=seed,
+                              clustering=clustering)
             self.trees[kind] = tree
             n = len(tree.left)
             leaf = tree.left < 0

@@ -1,12 +1,12 @@
-"""Stochastic lightcuts: an unbiased many-light estimator on the light trees (beyond.md
-"Stochastic lightcuts (Yuksel 2019, HPG)").
+"""Stochastic lightcuts: an unbiased many-light estimator on the light trees (Yuksel 2019, HPG,
+"Stochastic Lightcuts").
 
 Per shading point (a lane):
 
 1. **Cut.** Starting from the roots of the forest's trees, the cut node of largest
    *importance* is split into its children until the cut holds ``cut_size`` nodes or only
    leaves are left (at most ``SPLIT_STEPS_PER_NODE × cut_size`` splits). The cut lives in a
-   per-lane max-heap in local memory (:class:`lightcuts.heap.Heap`), all lanes of a batch in
+   per-lane max-heap in local memory (:class:`lightcuts.cut.heap.Heap`), all lanes of a batch in
    one symbolic loop. With fewer ``cut_size`` slots than trees the cut is one virtual node
    above the roots.
 2. **Sampling.** In every cut node one light is drawn by descending its subtree: at each inner
@@ -17,10 +17,10 @@ Per shading point (a lane):
    ``cut_size`` rays per sample, lit or shadowed.
 
 Importance (:class:`Importance`) is the cluster's conservative bound M^bound·G^bound·I of
-Lightcuts (:mod:`lightcuts.bounds`, :mod:`lightcuts.materials`), luminance, *without*
+Lightcuts (:mod:`lightcuts.tree.geometric_bound`, :mod:`lightcuts.materials.bounds`), luminance, *without*
 Lightcuts' zeros for leaves and single-position clusters: there it is an error bound, here an
 estimate of the contribution. Where the material bounds do not cover a BSDF (``hair``,
-``measured``, a user's Python plugin; :func:`lightcuts.materials.describe` refuses it), the
+``measured``, a user's Python plugin; :func:`lightcuts.materials.bounds.describe` refuses it), the
 importance is G^bound·I alone (M taken as a constant, 1): any Mitsuba BSDF renders, the
 sampling is just less well steered there.
 
@@ -40,11 +40,11 @@ import functools
 import drjit as dr
 import mitsuba as mi
 
-from .cut import ClusterGeometry
-from .forest import INVALID, LightForest
-from .heap import Heap
-from .materials import MaterialTable
-from .shading import Attenuation, sample_any
+from lightcuts.cut.refine import ClusterGeometry
+from lightcuts.tree.forest import INVALID, LightForest
+from lightcuts.cut.heap import Heap
+from lightcuts.materials.bounds import MaterialTable
+from lightcuts.lights.evaluate import Attenuation, sample_any
 
 #: Share of every split handed out uniformly among the children of non-zero importance (the
 #: rest ∝ importance). It keeps every probability of a child that can contribute ≥ FLOOR/2,

@@ -1,4 +1,4 @@
-"""Per-lane d-ary heaps in Dr.Jit local memory, for symbolic loops (system.md §2 "Cut
+"""Per-lane d-ary heaps in Dr.Jit local memory, for symbolic loops (thesis ch. 3–4.1 "Cut
 refinement": the cut kept in a max-heap on the error bound; also Ward's top-k selection).
 
 A heap is ``dr.Local`` arrays of one capacity: a key (Float by default), optionally a value
@@ -6,7 +6,7 @@ A heap is ``dr.Local`` arrays of one capacity: a key (Float by default), optiona
 entry 1 belongs nearer the root (``k1 > k2`` makes a max-heap); without it the heap is a
 max-heap on the key alone and reads a value only where an entry moves. A sift level reads the
 keys of up to ``arity`` children and moves one entry, so a level costs less the fewer arrays
-an entry has: refinement (lightcuts.cut) packs its whole entry into one UInt64 key and keeps
+an entry has: refinement (lightcuts.cut.refine) packs its whole entry into one UInt64 key and keeps
 its data in side arrays indexed by a slot number (:class:`FreeSlots`).
 
 What a sift-down level costs in the LLVM backend: a Local access at an index *variable* first

@@ -19,7 +19,7 @@ with its spp, seconds and the Mitsuba version in a JSON sidecar, and reused when
 
 The scene's own integrator is never used. ``params`` (the CLI's ``-P key=value``) are added
 to every many-light configuration, ``plugin.key`` to that plugin's only; ``integrators``
-(``--integrator``) picks which of :data:`COMPARED` run besides ``path``;
+(``--integrator``) picks which of :data:`INTEGRATORS` run besides ``path``;
 ``sensor`` (``--sensor``) which of the scene's sensors renders.
 """
 from __future__ import annotations
@@ -37,8 +37,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .render import camera_rays
-from .scene import load_file, load_dict, render
+from lightcuts.integrators.base import camera_rays
+from lightcuts.plugins import INTEGRATORS, LIGHT_SET_INTEGRATORS
+from lightcuts.scene import load_file, load_dict, render
 
 PATH_SPP = (1, 4, 16, 64, 256)
 WARD_THRESHOLDS = (0.02, 0.08)
@@ -54,10 +55,6 @@ LC_EMISSION = ((4, 1024), (16, 4096))
 #: stochastic lightcuts' sample counts (cut size 16): unbiased for the light set, its noise
 #: falls as 1/spp
 SLC_SPP = (1, 4, 16, 64)
-#: the integrators over the point-light set (they share its parameters)
-MANY_LIGHT = ("linear", "ward", "lightcuts", "stochastic_lightcuts")
-#: what compare can run besides path
-COMPARED = MANY_LIGHT + ("light_tree_path",)
 #: parameters the sweep sets itself, and the option that sets them instead
 SWEPT = {"threshold": "the sweep's thresholds", "area_samples": "--lights",
          "env_samples": "--lights", "vpls": "--vpls",
@@ -148,20 +145,20 @@ def reference(scene_path: str, scene, defines: dict, out: pathlib.Path, spp: int
 
 def plugin_params(params: dict, integrators) -> dict[str, dict]:
     """``params`` split per plugin: a bare key goes to every light-set plugin in
-    ``integrators`` (:data:`MANY_LIGHT`), ``plugin.key`` to that one; a key the sweep sets
+    ``integrators`` (:data:`LIGHT_SET_INTEGRATORS`), ``plugin.key`` to that one; a key the sweep sets
     itself is refused (see SWEPT)."""
     out = {kind: {} for kind in integrators}
     for name, value in params.items():
         kind, _, key = name.rpartition(".")
-        if kind and kind not in COMPARED:
-            raise ValueError(f"-P {name}: {kind!r} is not one of {', '.join(COMPARED)}")
+        if kind and kind not in INTEGRATORS:
+            raise ValueError(f"-P {name}: {kind!r} is not one of {', '.join(INTEGRATORS)}")
         if kind and kind not in integrators:
             raise ValueError(f"-P {name}: {kind} is not compared (integrators: "
                              f"{', '.join(integrators)})")
         if key in SWEPT:
             raise ValueError(f"-P {name}: compare sets '{key}' itself ({SWEPT[key]})")
         # A bare key is a light-set integrator's: light_tree_path takes only its own.
-        for k in (kind,) if kind else [i for i in integrators if i in MANY_LIGHT]:
+        for k in (kind,) if kind else [i for i in integrators if i in LIGHT_SET_INTEGRATORS]:
             out[k][key] = value
     return out
 
@@ -169,7 +166,7 @@ def plugin_params(params: dict, integrators) -> dict[str, dict]:
 def configurations(vpls: int, lights: int, vpl_max_depth: int, path_depth: int,
                    path_spp=PATH_SPP, ward_thresholds=WARD_THRESHOLDS,
                    lc_thresholds=LC_THRESHOLDS, lc_spp=LC_SPP, lc_lights=(),
-                   lc_emission=LC_EMISSION, slc_spp=SLC_SPP, integrators=COMPARED,
+                   lc_emission=LC_EMISSION, slc_spp=SLC_SPP, integrators=INTEGRATORS,
                    params=None):
     common = {"area_samples": lights, "env_samples": lights, "stats": True}
     if vpls:

@@ -1,6 +1,6 @@
 """Evaluating point lights at shading points: the M·G·I term shared by every integrator.
 
-``L_i(x, ω) = M_i(x, ω) · G_i(x) · V_i(x) · I_i`` (system.md §2). This module computes the
+``L_i(x, ω) = M_i(x, ω) · G_i(x) · V_i(x) · I_i`` (thesis ch. 3–4.1). This module computes the
 unshadowed part M·G·I of one light per lane, and the shadow ray that decides V. The geometric
 term is specialised per light kind at trace time (a Python branch on the kind), so a kernel
 only holds the formulas of the kinds a scene has. The material term is Mitsuba's own
@@ -13,7 +13,7 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
-from .lights import Kind, LightSet, PointLights
+from lightcuts.lights.light_set import Kind, LightSet, PointLights
 
 
 @dataclasses.dataclass

@@ -1,4 +1,4 @@
-"""Instant radiosity: virtual point lights by particle tracing (system.md §1 "VPL generation",
+"""Instant radiosity: virtual point lights by particle tracing (thesis ch. 2 "VPL generation",
 thesis A.3, 2.2.2).
 
 Light paths start at the scene's emitters: every emitter gets a stratified share of the
@@ -10,7 +10,7 @@ with Russian roulette after the second bounce, up to ``max_depth`` hits.
 
 A VPL is a cosine-weighted point light: from a surface hit with flux Φ the reflected radiant
 intensity towards ω is Φ·f·cos θ_ω, so a diffuse surface gives ``I = Φ·ρ/π``
-(system.md: "power = G·M·I of the previous vertex", the flux Φ being that G·M·I carried along).
+(thesis A.3: "power = G·M·I of the previous vertex", the flux Φ being that G·M·I carried along).
 Non-diffuse surfaces: the VPL keeps only the surface's *diffuse* component (measured through
 Mitsuba with only diffuse lobes enabled, as the material bounds do); the glossy part of the
 reflected light is dropped from the VPL (a bias: glossy-to-anything transport is missing),
@@ -26,9 +26,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .arrays import floats, uint64s
-from .emitters import ordered_emitters
-from .lights import Kind, PointLights
+from lightcuts.arrays import floats, uint64s
+from lightcuts.lights.emitters import ordered_emitters
+from lightcuts.lights.light_set import Kind, PointLights
 
 PILOT = 4096
 RR_DEPTH = 2  # bounces before Russian roulette starts
@@ -56,7 +56,7 @@ def generate_vpls(scene, n_paths: int, max_depth: int = 5, seed: int = 0) -> Poi
 def generate_vpl_groups(scene, n_paths: int, max_depth: int = 5, seed: int = 0,
                         dynamic_shapes=(), skip_dynamic_first_hit: bool = False):
     """VPLs of ``n_paths`` light paths, split by where they landed: ``{Kind.VPL: on static
-    geometry, Kind.VPL_DYNAMIC: on ``dynamic_shapes``}`` (system.md §1: two trees). With
+    geometry, Kind.VPL_DYNAMIC: on ``dynamic_shapes``}`` (thesis ch. 2: two trees). With
     ``skip_dynamic_first_hit``, a path whose first hit is a dynamic shape ends there without a
     VPL: the caller represents that light (direct light arriving on moving geometry) by
     VPLs of its own (the crowd framework's stable candidates)."""

@@ -1,8 +1,8 @@
-"""Conservative error bounds of light clusters (system.md §2 "Error bound", thesis 4.1.3.1).
+"""Conservative error bounds of light clusters (thesis ch. 3–4.1 "Error bound", thesis 4.1.3.1).
 
 ``L^bound_C = M^bound · G^bound · V^bound · I_C`` with ``V^bound = 1``. This module holds the
 geometric part, per light kind, and the box-cosine machinery (Fig. 22–24) that the material
-bounds (:mod:`lightcuts.materials`) reuse:
+bounds (:mod:`lightcuts.materials.bounds`) reuse:
 
 - :func:`box_cos_bound` bounds the cosine between an axis and every vector from the origin to a
   point of an axis-aligned box: rotate so that the axis is +z (Arvo's method for the box), then
@@ -19,8 +19,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .lights import Kind
-from .shading import INVERSE_SQUARE
+from lightcuts.lights.light_set import Kind
+from lightcuts.lights.evaluate import INVERSE_SQUARE
 
 
 def dist2_to_box(x, bmin, bmax):
@@ -87,7 +87,7 @@ def spot_bound(cos_phi_bound, beam_max, cutoff_max):
 
 def geometric_bound(kind: Kind, x, bmin, bmax, cone_axis=None, cone_cos=None,
                     beam_max=None, cutoff_max=None, atten=None):
-    """G^bound of a cluster of ``kind`` lights seen from ``x`` (see system.md's table).
+    """G^bound of a cluster of ``kind`` lights seen from ``x`` (Walter et al. 2005 §4.1, thesis 4.1.3.1).
 
     Returns (G bound, direction box): the box of vectors from ``x`` towards the cluster's
     lights, which the material bound needs."""

@@ -1,4 +1,4 @@
-"""Ward's adaptive shadow testing (Ward 1994; system.md §4, thesis A.5), the second baseline.
+"""Ward's adaptive shadow testing (Ward 1994; thesis A.4–A.5, thesis A.5), the second baseline.
 
 Every light's potential contribution ``L*_i = M·G·I`` is computed; lights are tested for
 visibility in decreasing order of potential until the untested potential is below
@@ -16,10 +16,10 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .exhaustive import clamp_vpls
-from .heap import Heap
-from .lights import LightSet
-from .shading import Attenuation, sample_any, sample_light, unshadowed
+from lightcuts.integrators.linear import clamp_vpls
+from lightcuts.cut.heap import Heap
+from lightcuts.lights.light_set import LightSet
+from lightcuts.lights.evaluate import Attenuation, sample_any, sample_light, unshadowed
 
 
 def _greater(p1, i1, p2, i2):

@@ -1,4 +1,4 @@
-"""Turning a Mitsuba scene's emitters into a point-light set (system.md §3, thesis A.1–A.2).
+"""Turning a Mitsuba scene's emitters into a point-light set (thesis A.1–A.3, thesis A.1–A.2).
 
 - ``point`` → OMNI, ``spot`` → SPOT (Mitsuba's falloff), ``directional`` → DIRECTIONAL.
 - Every area emitter, whatever its shape → COSINE point lights, sampled uniformly by area over
@@ -20,7 +20,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .lights import Kind, LightSet, PointLights
+from lightcuts.lights.light_set import Kind, LightSet, PointLights
+from lightcuts.params import MAX_SAMPLES
 
 SUPPORTED = ("PointLight", "SpotLight", "DirectionalEmitter", "AreaLight",
              "EnvironmentMapEmitter", "ConstantBackgroundEmitter")
@@ -57,10 +58,6 @@ def _check_finite(name: str, values: np.ndarray) -> None:
     if bad.any():
         raise ValueError(f"emitter {name}: {int(bad.any(axis=-1).sum())} samples have NaN, "
                          "infinite or negative radiance; fix the emitter's data")
-
-
-#: largest area_samples / env_samples (the integrators' parameters share the bound)
-MAX_SAMPLES = 1 << 26
 
 
 def validate_counts(area_samples: int, env_samples: int) -> None:

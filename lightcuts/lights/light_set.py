@@ -1,4 +1,4 @@
-"""Point-light sets: the structure-of-arrays every integrator works on (system.md §2, §3).
+"""Point-light sets: the structure-of-arrays every integrator works on (thesis ch. 3–4.1, §3).
 
 All lights of one *kind* live in one :class:`PointLights` group of Dr.Jit arrays (never one
 Mitsuba emitter object per light: Mitsuba's kernels grow with the number of emitters). Groups
@@ -14,7 +14,7 @@ Conventions
   outside); the falloff between is linear in the angle, exactly as Mitsuba's ``spot``.
 - ``record``: what shading reads per light (position; axis, cos_beam and cutoff where the kind
   has them) once more, in one record of 4 or 8 floats per light, which Dr.Jit reads with one
-  packet load per lane (see :mod:`lightcuts.forest`, "Node records"): lightcuts renders
+  packet load per lane (see :mod:`lightcuts.tree.forest`, "Node records"): lightcuts renders
   −3 to −5% CPU time at 256², 100k lights.
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .arrays import floats, uints, vec3
+from lightcuts.arrays import floats, uints, vec3
 
 
 class Kind(IntEnum):
@@ -36,7 +36,7 @@ class Kind(IntEnum):
     SPOT = 3
     DIRECTIONAL = 4
     VPL = 5  # cosine-weighted, from particle tracing: own tree, attenuation and clamping
-    #: VPLs on moving geometry (crowd framework, system.md §1): a tree and an attenuation of
+    #: VPLs on moving geometry (crowd framework, thesis ch. 2): a tree and an attenuation of
     #: their own, so that the static VPLs' bounds stay tight
     VPL_DYNAMIC = 6
 

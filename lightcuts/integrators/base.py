@@ -4,7 +4,7 @@ For each batch of pixels (``batch_size`` samples per kernel launch, which bounds
 primary rays exactly as Mitsuba's own integrators sample them (a single-batch render uses the
 same sample positions as ``mi.render`` with Mitsuba's integrators, which makes per-pixel
 comparisons against ``direct`` meaningful), the emission seen by the camera (``hide_emitters``),
-specular chains followed through delta BSDFs up to ``max_depth`` (system.md §2: mirror and
+specular chains followed through delta BSDFs up to ``max_depth`` (thesis ch. 3–4.1: mirror and
 refraction are handled by recursion before refinement), then the integrator's
 :meth:`ManyLightIntegrator.shade` at the first non-delta hit. Per-pixel statistics become film
 AOV channels, totals go to ``integrator.stats``.
@@ -32,12 +32,12 @@ import drjit as dr
 import mitsuba as mi
 from tqdm import tqdm
 
-from . import errors, memory
-from .emitters import MAX_SAMPLES, light_set_from_scene
-from .lights import Kind, LightSet
-from .params import Params, check_hide_emitters
-from .shading import Attenuation
-from .vpl import generate_vpls
+from lightcuts import errors, memory
+from lightcuts.lights.emitters import light_set_from_scene
+from lightcuts.lights.light_set import Kind, LightSet
+from lightcuts.params import Params, check_hide_emitters
+from lightcuts.lights.evaluate import Attenuation
+from lightcuts.lights.vpl import generate_vpls
 
 #: largest emission_spp (a bound on the time: the rays are batched, memory does not grow)
 MAX_EMISSION_SPP = 1 << 16
@@ -72,9 +72,9 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         self._lights = None
 
     def parse(self, p: Params) -> None:
-        self.area_samples = p.int("area_samples", 16384, 1, MAX_SAMPLES)
-        self.env_samples = p.int("env_samples", 16384, 1, MAX_SAMPLES)
-        self.seed = p.int("seed", 0, 0, 2**32 - 1)
+        self.area_samples = p.int("area_samples", 16384)
+        self.env_samples = p.int("env_samples", 16384)
+        self.seed = p.int("seed", 0)
         self.hide_emitters = p.bool("hide_emitters", False)
         self.emission_spp = p.int("emission_spp", 0, 0, MAX_EMISSION_SPP)
         self.max_depth = p.int("max_depth", 8, 1, 64)
@@ -83,12 +83,12 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         self.batch_size = p.int("batch_size", 1 << 18, 1, 1 << 28)
         self.progress = p.bool("progress", sys.stderr.isatty())
         # Indirect light as VPLs (instant radiosity).
-        self.vpls = p.int("vpls", 0, 0, 1 << 24)
-        self.vpl_max_depth = p.int("vpl_max_depth", 5, 1, 64)
+        self.vpls = p.int("vpls", 0)
+        self.vpl_max_depth = p.int("vpl_max_depth", 5)
         self.indirect_only = p.bool("indirect_only", False)
         if self.indirect_only and self.vpls == 0:
             raise ValueError(f"{self.PLUGIN}: indirect_only=true needs vpls > 0")
-        self.clamp = p.float("clamp", 0.01, 0.0, 1.0)
+        self.clamp = p.float("clamp", 0.01)
         coeffs = [p.float(f"atten_{k}", 0.0, 0.0, 1e12) for k in "abc"]
         dynamic = [p.float(f"atten_dynamic_{k}", 0.0, 0.0, 1e12) for k in "abc"]
         dynamic_set = any(f"atten_dynamic_{k}" in p.props for k in "abc")
@@ -245,7 +245,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
 
     def radiance(self, scene, sampler, si, pixel):
         """A camera ray's first hit ``si`` → radiance: emission, delta chains, and
-        :meth:`shade` at every vertex with a smooth component (system.md §2: specular by
+        :meth:`shade` at every vertex with a smooth component (thesis ch. 3–4.1: specular by
         recursion).
 
         A vertex whose BSDF is purely delta (mirror, glass) is followed without shading. A

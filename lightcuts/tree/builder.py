@@ -1,6 +1,6 @@
 """Light tree builder for Lightcuts (host side, pure numpy).
 
-Implements the light tree of system.md §2 ("Light tree", "Building the tree"; thesis 4.1.2.2;
+Implements the light tree of thesis ch. 3–4.1 ("Light tree", "Building the tree"; thesis 4.1.2.2;
 Walter et al. 2005, §4): a binary tree whose leaves are the point lights and whose inner nodes
 are clusters with their total intensity, bounding box, bounding cone of the light directions and
 a representative light shared with exactly one child.  The tree is built bottom-up by greedy
@@ -14,12 +14,12 @@ cone, c = scene diagonal / 16 for lights with a direction and 0 otherwise.
 ``build_tree`` uses Parallel Locally-Ordered Clustering (PLOC; Meister & Bittner 2018): the
 clusters stay sorted along a Morton curve, each one looks for its best partner within a window
 of the sorted order, and mutual nearest neighbours merge; every step is vectorised over all
-clusters.  ``build_tree_greedy`` is the slow exact reference: it always merges the globally
-cheapest pair (the order that locally-ordered clustering, Walter et al. 2008, reproduces).
+clusters.  The slow exact reference, which always merges the globally cheapest pair (the
+order that locally-ordered clustering, Walter et al. 2008, reproduces), lives beside the tests
+that use it (``tests/greedy_tree.py``) and plugs in through ``clustering``.
 """
 from __future__ import annotations
 
-import heapq
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +27,6 @@ import numpy as np
 __all__ = [
     "LightTree",
     "build_tree",
-    "build_tree_greedy",
     "cluster_metric",
     "tree_quality",
     "reduce_up",
@@ -38,8 +37,6 @@ __all__ = [
 # the smallest lightcuts; wider windows cost more and drift towards the greedy order, whose
 # metric sum is 10-25% higher; window 1 gave ~5% larger cuts with --window-scene room.
 WINDOW = 4
-# The exact greedy build is O(n²) time; above this it takes minutes.
-GREEDY_MAX_LIGHTS = 10_000
 # Absolute widening (radians) of every merged cone, covering the rounding of the angle arithmetic.
 _ANGLE_SLACK = 1e-9
 # Pairs per temporary array in the blocked window search (a few dozen such arrays fit L2).
@@ -77,7 +74,7 @@ class LightTree:
 
 
 def build_tree(positions, intensity, axes=None, *, scene_diagonal=1.0, representative="random",
-               seed=0, method="ploc") -> LightTree:
+               seed=0, clustering=None) -> LightTree:
     """Builds the light tree of one light kind.
 
     positions: (n, 3) light positions (directional lights: their directions, points on the unit
@@ -90,29 +87,12 @@ def build_tree(positions, intensity, axes=None, *, scene_diagonal=1.0, represent
     side put every cluster's representative at the same corner of its cluster, so that the
     errors of a cut's clusters all had one sign — measured on scenes/glossy_plates.xml, a
     −1.6% bias at threshold 2%, −1.0% still at 0.5%).
-    method: "ploc" (fast) or "greedy" (exact reference, see build_tree_greedy).
+    clustering: the merge order, a function (nodes, c2) that merges every cluster of ``nodes``
+    (a :class:`_Nodes`, leaves in Morton order) through ``nodes.merge``; None is PLOC.
     """
-    if method == "greedy":
-        return build_tree_greedy(positions, intensity, axes, scene_diagonal=scene_diagonal,
-                                 representative=representative, seed=seed)
-    if method != "ploc":
-        raise ValueError(f"unknown method {method!r}: expected 'ploc' or 'greedy'")
     pos, rgb, ax, c2 = _validate(positions, intensity, axes, scene_diagonal, representative)
     nodes = _Nodes(pos, rgb, ax, representative, seed, order=_morton_order(pos))
-    _ploc(nodes, c2)
-    return nodes.finish()
-
-
-def build_tree_greedy(positions, intensity, axes=None, *, scene_diagonal=1.0,
-                      representative="random", seed=0) -> LightTree:
-    """Exact greedy agglomerative build: always merges the pair with the globally smallest
-    metric.  O(n²) time, O(n) memory; refuses more than GREEDY_MAX_LIGHTS lights."""
-    pos, rgb, ax, c2 = _validate(positions, intensity, axes, scene_diagonal, representative)
-    if pos.shape[0] > GREEDY_MAX_LIGHTS:
-        raise ValueError(f"build_tree_greedy is O(n^2): {pos.shape[0]} lights exceed the limit "
-                         f"of {GREEDY_MAX_LIGHTS}; use build_tree(method='ploc')")
-    nodes = _Nodes(pos, rgb, ax, representative, seed, order=np.arange(pos.shape[0]))
-    _greedy(nodes, c2)
+    (clustering or _ploc)(nodes, c2)
     return nodes.finish()
 
 
@@ -545,53 +525,6 @@ def _ploc(nodes: _Nodes, c2):
         keep[second] = False
         ids = ids[keep]
         data = data[:, keep]
-
-
-def _greedy(nodes: _Nodes, c2):
-    """Exact greedy clustering with a heap of each cluster's nearest neighbour and lazy
-    invalidation.  Exact because the metric only grows when a cluster grows: a cached best
-    stays a lower bound, and it is recomputed when its partner has been merged away."""
-    n = nodes.n
-    node_of = np.arange(n)  # node id held by each slot; -1 once the slot is merged away
-    cones = nodes.axis is not None and c2 > 0
-    inten = nodes.scalar[:n].copy()
-    lo = nodes.bmin[:n].T.astype(np.float64)
-    hi = nodes.bmax[:n].T.astype(np.float64)
-    ax = nodes.axis[:n].T.astype(np.float64) if cones else None
-    ang = nodes.angle[:n].copy() if cones else None
-
-    def nearest(x):
-        cone = (ax[:, x:x + 1], ang[x], ax, ang) if cones else ()
-        d = _pair_metric(inten[x], lo[:, x:x + 1], hi[:, x:x + 1], inten, lo, hi, c2, *cone)
-        valid = node_of >= 0
-        valid[x] = False
-        d = np.where(valid, d, np.inf)
-        cand = np.flatnonzero(valid & (d == d.min()))
-        hashes = _pair_hash(np.full(cand.size, node_of[x]), node_of[cand])
-        y = cand[np.argmin(hashes)]
-        return float(d[y]), int(hashes.min()), int(node_of[x]), int(node_of[y]), x, int(y)
-
-    heap = [nearest(x) for x in range(n)] if n > 1 else []
-    heapq.heapify(heap)
-    for step in range(n - 1):
-        while True:
-            _, _, nx, ny, x, y = heapq.heappop(heap)
-            if node_of[x] != nx:
-                continue  # x itself was merged into another cluster
-            if node_of[y] == ny:
-                break
-            heapq.heappush(heap, nearest(x))
-        new = nodes.merge(np.array([nx]), np.array([ny]))[0]
-        node_of[x] = new
-        node_of[y] = -1
-        inten[x] = nodes.scalar[new]
-        lo[:, x] = nodes.bmin[new]
-        hi[:, x] = nodes.bmax[new]
-        if cones:
-            ax[:, x] = nodes.axis[new]
-            ang[x] = nodes.angle[new]
-        if step < n - 2:  # clusters other than the new one remain
-            heapq.heappush(heap, nearest(x))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Material bounds M^bound over a cluster's directions (system.md §2 "Material bound").
+"""Material bounds M^bound over a cluster's directions (thesis ch. 3–4.1 "Material bound").
 
 At a shading point a supported BSDF's ``f·cosθo`` is bounded by a sum of *lobes*, each
 conservative over a box of light directions (vectors from the shading point):
@@ -32,7 +32,7 @@ lit from behind (``twosided``, dielectrics, masks: the ``BackSide`` flag) is bou
 normal flipped to the viewer's side, with the relative IOR inverted. ``blendbsdf`` weights its
 children (the extremes of a texture weight), ``mask`` scales by the largest opacity. Delta
 components (``plastic``'s coat, mirrors, glass, a mask's pass-through) are not shaded here:
-the camera path follows them (:mod:`lightcuts.render`). Any other BSDF is refused by name when
+the camera path follows them (:mod:`lightcuts.integrators.base`). Any other BSDF is refused by name when
 the light set is prepared, never silently mis-bounded.
 """
 from __future__ import annotations
@@ -45,8 +45,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .arrays import floats, uints, vec3
-from .bounds import box_cos_bound, dist2_to_box
+from lightcuts.arrays import floats, uints, vec3
+from lightcuts.tree.geometric_bound import box_cos_bound, dist2_to_box
 
 DIFFUSE, UNIFORM, PHONG, GGX, BECKMANN, GTR1 = range(6)
 MICROFACET = {GGX, BECKMANN, GTR1}
@@ -240,7 +240,7 @@ def _walk(obj, weight, info: BsdfInfo, in_twosided: bool) -> None:
         info.lobes.append(Lobe(PHONG, weight * _hi(obj, "specular_reflectance", 0.2),
                                (float(hi[0]),) * 2, (float(hi[0]),) * 2))
     elif name == "Principled":
-        from .principled import principled_lobes
+        from lightcuts.materials.principled import principled_lobes
         for d in principled_lobes(mi.traverse(obj), "", weight):
             info.lobes.append(Lobe(_NAMES[d["kind"]], np.asarray(d["ks"], np.float64),
                                    tuple(d["alpha_u"]), tuple(d["alpha_v"]),

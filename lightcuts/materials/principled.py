@@ -1,7 +1,7 @@
-"""Conservative lobe bounds for Mitsuba's ``principled`` BSDF (system.md §2 "Material bound").
+"""Conservative lobe bounds for Mitsuba's ``principled`` BSDF (thesis ch. 3–4.1 "Material bound").
 
 Lightcuts needs, per BSDF, an upper bound of ``f·cosθo`` over a box of light directions; the
-kernel in :mod:`lightcuts.materials` evaluates sums of *lobes* (``diffuse``: ks·cos⁺θo,
+kernel in :mod:`lightcuts.materials.bounds` evaluates sums of *lobes* (``diffuse``: ks·cos⁺θo,
 ``uniform``: ks, ``ggx``: ks·D(θh_min)/(4cosθi), ``gtr1``: the same with Berry's NDF, and
 ``ggx`` with ``transmit``: ks·D(h_t)/(cosθi|wi+η wo|²)). This module maps a
 principled BSDF's parameters to such lobes. Each inequality below is over *every* shading
@@ -46,7 +46,7 @@ F_x = (1−c_x)⁵ ∈ [0, 1], cosθd = wh·wo, ρ the base colour.
 - **Specular transmission** (Radiance mode): sqrt(ρ)·bsdf·(1−F)·D·G·|wi·h||wo·h|·η²·s/
   (c_i(wi·h+η wo·h)²) with η = η_path and Mitsuba's radiance scale s = 1/η², so η²s = 1 and,
   with (1−F), G ≤ 1, it is at most ks·D(h)·|wi·h||wo·h|/(c_i(wi·h+η wo·h)²) ≤
-  ks·D(h)/(c_i|wi+η wo|²) (the ``transmit`` lobe of :mod:`lightcuts.materials`):
+  ks·D(h)/(c_i|wi+η wo|²) (the ``transmit`` lobe of :mod:`lightcuts.materials.bounds`):
   ks = sqrt(ρ)_max·bsdf_max on both sides.
 - **Camera inside** (c_i < 0; only with spec_trans): reflection is bsdf·F_diel·D·G/(4|c_i|)
   and transmission as above with η = 1/eta; diffuse, sheen and clearcoat are front-side only.

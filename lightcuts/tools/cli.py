@@ -2,7 +2,7 @@
 [--integrator NAME [-P key=value ...]] [--sensor K]``.
 
 Renders with the scene's own integrator (the shipped scenes default to ``lightcuts``) or,
-with ``--integrator``, with one of :data:`INTEGRATORS` built from the ``-P`` parameters in
+with ``--integrator``, with one of the registered integrators (:data:`lightcuts.plugins.INTEGRATORS`) built from the ``-P`` parameters in
 its place — the scene file is not touched, so a downloaded scene with ``<integrator
 type="path">`` renders as it is, with its own sensor, film and sampler. Writes the image (EXR
 with every film channel; a PNG preview with ``--png`` or a ``.png`` output) and prints a
@@ -15,9 +15,7 @@ import os
 import sys
 import time
 
-
-#: the plugins ``--integrator`` can put in place of the scene's own integrator
-INTEGRATORS = ("lightcuts", "linear", "ward", "stochastic_lightcuts", "light_tree_path")
+from lightcuts.plugins import INTEGRATORS
 
 
 def _parse_pairs(items: list[str], flag: str) -> dict[str, str]:
@@ -68,11 +66,11 @@ def _positive_threshold(text: str) -> float:
 
 
 def _antialiased(bitmap, threshold: float):
-    """``bitmap`` with MLAA (lightcuts.mlaa) applied to its RGB; other channels as they are."""
+    """``bitmap`` with MLAA (lightcuts.image.mlaa) applied to its RGB; other channels as they are."""
     import mitsuba as mi
     import numpy as np
 
-    from .mlaa import mlaa
+    from lightcuts.image.mlaa import mlaa
 
     arr = np.array(bitmap)
     arr[..., :3] = mlaa(arr[..., :3], threshold)
@@ -137,7 +135,7 @@ def cmd_render(args) -> int:
     lightcuts.render(scene, integrator=integrator, sensor=sensor, spp=args.spp or 0,
                      seed=args.seed)
     seconds = time.perf_counter() - t
-    from .mlaa import DEFAULT_THRESHOLD
+    from lightcuts.image.mlaa import DEFAULT_THRESHOLD
 
     mlaa_threshold = args.mlaa_threshold or (DEFAULT_THRESHOLD if args.mlaa else None)
     written = write_outputs(sensor.film(), args.output, args.png, mlaa_threshold)
@@ -147,15 +145,15 @@ def cmd_render(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from . import compare
+    import lightcuts.tools.compare as compare
 
     if args.integrator is None:
-        args.integrator = ",".join(compare.COMPARED)
+        args.integrator = ",".join(INTEGRATORS)
     integrators = tuple(v for v in args.integrator.split(",") if v)
-    unknown = [v for v in integrators if v not in compare.COMPARED]
+    unknown = [v for v in integrators if v not in INTEGRATORS]
     if unknown or not integrators:
         raise ValueError(f"--integrator {args.integrator!r}: expected a comma-separated "
-                         f"subset of {','.join(compare.COMPARED)}")
+                         f"subset of {','.join(INTEGRATORS)}")
     params = parse_params(args.param)
     started = []
 
@@ -185,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--stats", action="store_true",
                    help="add per-pixel statistics channels (cut_size, shadow_rays) to the EXR")
     r.add_argument("--mlaa", action="store_true",
-                   help="morphological antialiasing of the RGB before writing (lightcuts.mlaa)")
+                   help="morphological antialiasing of the RGB before writing (lightcuts.image.mlaa)")
     r.add_argument("--mlaa-threshold", type=_positive_threshold, default=None, metavar="T",
                    help="MLAA edge contrast on x/(1+x) values (implies --mlaa; default 0.1)")
     r.add_argument("-D", dest="define", action="append", default=[], metavar="KEY=VALUE",

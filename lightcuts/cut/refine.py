@@ -1,4 +1,4 @@
-"""Lightcuts cut refinement, batched in lock-step (system.md §2 "Cut refinement",
+"""Lightcuts cut refinement, batched in lock-step (thesis ch. 3–4.1 "Cut refinement",
 "Batched refinement"; thesis 3.3, 4.1.3, 4.2.4).
 
 Every lane (a camera sample's shading point) keeps its cut in a max-heap on the clusters'
@@ -51,7 +51,7 @@ one, where the binary heap of (bound, node, M·G·V) it replaces read seven arra
 per level, on twice the levels (render CPU time at 256², 100k lights: −6 to −19%, README "Where
 refinement time goes"). The representative's M·G·V sits in a per-lane side array by slot,
 written when the node enters the cut (slots are reused through a free-slot stack,
-:class:`lightcuts.heap.FreeSlots`); the node's id sits in the entry below the slot where both
+:class:`lightcuts.cut.heap.FreeSlots`); the node's id sits in the entry below the slot where both
 fit in 32 bits (:class:`_Words`; forests of up to 2^22 nodes, about 2M lights, at the default
 max_cut of 1000), else in a second side array: a Local read and up to two writes fewer a step
 (AL 0.97, ALT 0.98, EM 0.93 × the render CPU time with the side array; the order of entries is
@@ -67,7 +67,7 @@ clamping sum over the heap (a VPL-clamped Cornell box, 64²: 32 of 4096 pixels o
 relative, cuts equal): so it is done only where neither runs. The other child's M·G·V is
 written once, into whichever slot it takes (about AL 0.98, ALT 0.97, EM 0.96, from two paired
 runs). Images bit for bit the same. With the sift-down's literal first level and early end
-(:mod:`lightcuts.heap`), all of it: AL 0.88–0.89, ALT 0.87–0.94, EM 0.82–0.85 × the render CPU
+(:mod:`lightcuts.cut.heap`), all of it: AL 0.88–0.89, ALT 0.87–0.94, EM 0.82–0.85 × the render CPU
 time before (256², 100k lights, two runs of 21 paired rounds at load 1.4–3.2).
 
 Not kept (the heap): a two-tier heap sending entries that cannot be popped soon (bound below
@@ -81,7 +81,7 @@ refinements, not built.
 
 Node records: a step reads the popped node, its two children and the other child's
 representative light each with one packet gather of a 64-, 32- or 16-byte record
-(:class:`lightcuts.forest.NodeRecord`, :attr:`lightcuts.lights.PointLights.record`) instead of
+(:class:`lightcuts.tree.forest.NodeRecord`, :attr:`lightcuts.lights.light_set.PointLights.record`) instead of
 38 scalar gathers from per-field arrays (area lights); a node's kind comes from its id. Render
 CPU time at 256², 100k lights: −14 to −21% (AL 0.79, ALT 0.81, EM 0.86 × the per-field
 version; README "Where refinement time goes"). Not kept: each slot keeping its node's children
@@ -99,12 +99,12 @@ import functools
 import drjit as dr
 import mitsuba as mi
 
-from .bounds import geometric_bound
-from .forest import INVALID, LightForest, NodeRecord
-from .heap import FreeSlots, Heap
-from .lights import Kind
-from .materials import MaterialBound
-from .shading import Attenuation, clamp_excess, sample_any
+from lightcuts.tree.geometric_bound import geometric_bound
+from lightcuts.tree.forest import INVALID, LightForest, NodeRecord
+from lightcuts.cut.heap import FreeSlots, Heap
+from lightcuts.lights.light_set import Kind
+from lightcuts.materials.bounds import MaterialBound
+from lightcuts.lights.evaluate import Attenuation, clamp_excess, sample_any
 
 #: heap key of a leaf VPL kept in the cut only so that it can be clamped at the end
 CLAMP_KEY = -1.0
@@ -113,7 +113,7 @@ CLAMP_KEY = -1.0
 #: which pays where a level's fixed cost (index checks, the move) dominates. On
 #: benchmarks/refine_split.py's scenes 2, 4 and 8 were within the noise of the shared 2-core
 #: machine (±5%) of each other; 4 was ahead in the quieter runs. Re-measured with the literal
-#: first level and the early end (lightcuts.heap): 8 is 8–10% slower (AL, EM), 2 AL 0.99, EM 1.05.
+#: first level and the early end (lightcuts.cut.heap): 8 is 8–10% slower (AL, EM), 2 AL 0.99, EM 1.05.
 HEAP_ARITY = 4
 
 CRITERIA = ("max", "rms")
@@ -178,7 +178,7 @@ class Refiner:
     def visibility(self, node, est, ray, active):
         """(whether the node's representative is visible, whether a shadow ray was traced)
         where ``active``; ``est`` is its unoccluded estimate I·M·G. Reconstruction cuts
-        (:mod:`lightcuts.reconstruction`) answer some queries without a ray."""
+        (:mod:`lightcuts.cut.reconstruction`) answer some queries without a ray."""
         return self.visible(ray, active), active
 
 

@@ -1,5 +1,5 @@
 """Morphological antialiasing (Reshetov 2009, HPG "Morphological antialiasing") as a
-post-process on any image (beyond.md, section "Morphological antialiasing").
+post-process on any image (Reshetov 2009, "Morphological antialiasing").
 
 The four steps of the digest, on whole arrays (NumPy only, no Mitsuba; runs are found by
 prefix scans, so the cost does not depend on run lengths):

@@ -1,7 +1,7 @@
 """A light tree over a scene's Mitsuba emitters, for next-event estimation in a path tracer.
 
-Implements the light-tree NEE of beyond.md ("Light-tree next-event estimation": pbrt-v4's
-BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`lightcuts.tree`):
+Implements the light-tree NEE of light-tree next-event estimation (pbrt-v4's
+BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`lightcuts.tree.builder`):
 
 - **Leaves** are the scene's finite emitters themselves (one leaf per Mitsuba emitter: an
   emitter mesh is *not* split into triangles, because Mitsuba samples a mesh emitter as a whole
@@ -11,7 +11,7 @@ BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`l
   it only steers sampling, so it is chosen cheap to trace — see :func:`_powers`) and its
   emission cone (axis w, spread θ_o of the normals or
   spot axis, falloff θ_e beyond it: π/2 for area lights, the cutoff for spot lights).
-- **Inner nodes**: the topology comes from :func:`lightcuts.tree.build_tree` on the emitters'
+- **Inner nodes**: the topology comes from :func:`lightcuts.tree.builder.build_tree` on the emitters'
   box centres weighted by power; the node bounds are then unions of the leaves' (boxes, Φ
   summed, cones by the builder's exact cone union, θ_e the largest).
 - **Importance** of a node at a shading point x with normal n is pbrt-v4's
@@ -45,7 +45,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .tree import _cone_union, build_tree, reduce_up
+from lightcuts.tree.builder import _cone_union, build_tree, reduce_up
 
 #: Samples of ``emitter.sample_ray`` per non-area emitter for its power (only steers sampling).
 RAY_SAMPLES = 1024

@@ -1,4 +1,4 @@
-"""Exhaustive sums over light groups: the linear baseline (system.md §4, thesis A.4), and the
+"""Exhaustive sums over light groups: the linear baseline (thesis A.4–A.5, thesis A.4), and the
 VPL clamping pass that every integrator with VPLs shares (thesis §4.1.4).
 
 One symbolic loop per light group: each lane (shading point) visits every light of the group,
@@ -10,8 +10,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from .lights import LightSet
-from .shading import Attenuation, clamp_excess, sample_light, unshadowed
+from lightcuts.lights.light_set import LightSet
+from lightcuts.lights.evaluate import Attenuation, clamp_excess, sample_light, unshadowed
 
 
 def sum_group(scene, si, bsdf, group, active, L, rays, atten: Attenuation, clamp_total=None,

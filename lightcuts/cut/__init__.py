@@ -1,0 +1,1 @@
+"""The cut through the light tree: the per-lane heap, Lightcuts refinement, the stochastic cut and reconstruction cuts."""

@@ -1,0 +1,1 @@
+"""Image post-processing on rendered frames (morphological antialiasing)."""

@@ -1,0 +1,1 @@
+"""The light trees and the bounds of their clusters: the agglomerative builder, the forest of per-kind trees with its node records, the geometric bound per light kind, and the emitter tree of light-tree NEE."""
