@@ -25,6 +25,7 @@ as much as a separate emission pass took in all (README, "Time to error").
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 
@@ -38,6 +39,7 @@ from lightcuts.lights.light_set import Kind, LightSet
 from lightcuts.params import Params, check_hide_emitters
 from lightcuts.lights.evaluate import Attenuation
 from lightcuts.lights.vpl import generate_vpls
+from lightcuts.integrators.scene_cache import SceneCache
 
 #: largest emission_spp (a bound on the time: the rays are batched, memory does not grow)
 MAX_EMISSION_SPP = 1 << 16
@@ -62,14 +64,18 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
     STATS_MAX: tuple[str, ...] = ()
 
     def __init__(self, props):
+        check_variant(self.PLUGIN)
         check_hide_emitters(props, self.PLUGIN)
         super().__init__(props)
         p = Params(props, self.PLUGIN)
         self.parse(p)
         p.check_unknown()
         self.stats: dict = {}
-        self._lights_key = None
-        self._lights = None
+        self._lights = SceneCache()
+        #: per lane of the batch being shaded, whether its camera sample lies in the film's
+        #: crop (None: all do; False only for samples in the border of a film that
+        #: ``sample_border``\ s, whose ``pixel`` is the nearest crop pixel)
+        self.in_crop = None
 
     def parse(self, p: Params) -> None:
         self.area_samples = p.int("area_samples", 16384)
@@ -95,8 +101,11 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         self.atten = Attenuation(*coeffs, enabled=any(f"atten_{k}" in p.props for k in "abc"),
                                  dynamic=Attenuation(*dynamic, enabled=True) if dynamic_set
                                  else None)
-        # Mitsuba's SamplingIntegrator reads these itself.
-        p.known.update({"samples_per_pass", "timeout"})
+        # Mitsuba's SamplingIntegrator reads these too (as the C++ render loop's settings:
+        # ours honours them, see render()).
+        self.samples_per_pass = p.int("samples_per_pass", 0, 1, 1 << 31) \
+            if "samples_per_pass" in p.props else 0
+        self.timeout = p.float("timeout", -1.0)
 
     def to_string(self) -> str:
         return f"{type(self).__name__}[plugin={self.PLUGIN}]"
@@ -107,9 +116,10 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         return 0 if self.hide_emitters or self.indirect_only else self.emission_spp
 
     # -- light set -------------------------------------------------------------------------
-    def _key(self, scene):
-        return (id(scene), self.area_samples, self.env_samples, self.seed, self.vpls,
-                self.vpl_max_depth, self.indirect_only)
+    def _key(self):
+        """The parameters the light set depends on (the scene is the cache's own key)."""
+        return (self.area_samples, self.env_samples, self.seed, self.vpls, self.vpl_max_depth,
+                self.indirect_only)
 
     def use_lights(self, scene, lights: LightSet) -> None:
         """Renders ``scene`` with exactly ``lights`` instead of the set built from its
@@ -117,33 +127,33 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         if not len(lights):
             raise ValueError(f"{self.PLUGIN}: the light set is empty")
         memory.check_lights(len(lights), self.PLUGIN)
-        self._lights, self._lights_key = lights, self._key(scene)
+        self._lights.put(scene, self._key(), lights)
         self.prepare_lights(scene, lights)
 
     def light_set(self, scene):
-        """The scene's point lights, built once per scene and parameter set."""
-        key = self._key(scene)
-        if self._lights_key != key:
-            memory.check_lights(self.area_samples + self.env_samples + 3 * self.vpls,
-                                self.PLUGIN)
-            lights = light_set_from_scene(scene, self.area_samples, self.env_samples, self.seed)
-            if self.vpls:
-                vpls = generate_vpls(scene, self.vpls, self.vpl_max_depth, self.seed)
-                groups = {} if self.indirect_only else dict(lights.groups)
-                if len(vpls):
-                    groups[Kind.VPL] = vpls
-                lights = LightSet(groups, lights.emitters, lights.scene_bbox)
-            self._lights = lights
-            self._lights_key = key
-            self.prepare_lights(scene, self._lights)
-        return self._lights
+        """The scene's point lights, built once per scene and parameter set (a scene at a
+        freed scene's address gets its own: :mod:`lightcuts.integrators.scene_cache`)."""
+        hit, lights = self._lights.lookup(scene, self._key())
+        if hit:
+            return lights
+        memory.check_lights(self.area_samples + self.env_samples + 3 * self.vpls, self.PLUGIN)
+        lights = light_set_from_scene(scene, self.area_samples, self.env_samples, self.seed)
+        if self.vpls:
+            vpls = generate_vpls(scene, self.vpls, self.vpl_max_depth, self.seed)
+            groups = {} if self.indirect_only else dict(lights.groups)
+            if len(vpls):
+                groups[Kind.VPL] = vpls
+            lights = LightSet(groups, lights.emitters, lights.scene_bbox)
+        self._lights.put(scene, self._key(), lights)
+        self.prepare_lights(scene, lights)
+        return lights
 
     def prepare_lights(self, scene, lights) -> None:
         """Hook for per-scene set-up after the light set is built (light trees, ...)."""
 
     def invalidate(self) -> None:
         """Forget cached lights (call after the scene's emitters or geometry changed)."""
-        self._lights_key = None
+        self._lights.clear()
 
     # -- Mitsuba interface -------------------------------------------------------------------
     def aov_names(self):
@@ -172,36 +182,49 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         if spp:
             sampler.set_sample_count(spp)
         spp = sampler.sample_count()
-        sampler.set_samples_per_wavefront(spp)
+        spp_pass = self.pass_samples(spp)
+        n_passes = spp // spp_pass
+        sampler.set_samples_per_wavefront(spp_pass)
         film.prepare(self.aov_names())
         block = film.create_block()
-        block.set_coalesce(block.coalesce() and spp >= 4)
+        block.set_coalesce(block.coalesce() and spp_pass >= 4)
 
-        size = film.crop_size()
-        n_pixels = int(size[0]) * int(size[1])
-        self.batch_used = memory.fit_batch(self.batch_size, spp)
-        pixels_per_batch = max(1, min(self.batch_used // spp, self.max_batch_pixels()))
+        grid = SampleGrid.of(film)
+        n_pixels = grid.count
+        self.batch_used = memory.fit_batch(self.batch_size, spp_pass)
+        pixels_per_batch = max(1, min(self.batch_used // spp_pass, self.max_batch_pixels()))
         starts = range(0, n_pixels, pixels_per_batch)
         totals = {name: 0.0 for name in self.STATS_AOVS}
         maxima = {name: 0.0 for name in self.STATS_AOVS}
         t1 = time.perf_counter()
-        emission = _EmissionSamples(sensor, self.emission_samples, spp, seed,
-                                    block.has_border()) if self.emission_samples else None
-        bar = tqdm(total=n_pixels, unit="px", delay=3.0, leave=False,
+        emission = _EmissionSamples(sensor, grid, self.emission_samples, spp_pass, n_passes,
+                                    seed, block.has_border()) if self.emission_samples else None
+        bar = tqdm(total=n_pixels * n_passes, unit="px", delay=3.0, leave=False,
                    desc=self.PLUGIN, disable=not self.progress)
-        for b, start in enumerate(starts):
-            count = min(pixels_per_batch, n_pixels - start)
-            # Batch 0 is seeded like Mitsuba's single-pass render.
-            self.prepare_batch(scene, sensor, start, count)
-            sampler.seed(seed if b == 0 else mi.sample_tea_32(seed, b)[0], count * spp)
-            stats = self._render_batch(scene, sensor, sampler, block, start, count, spp,
-                                       emission and emission.batch(b, count))
-            dr.eval(block.tensor(), *stats, *(emission.state() if emission else ()))
-            for name, s in zip(self.STATS_AOVS, stats):
-                totals[name] += float(dr.sum(mi.Float64(s))[0])
-                maxima[name] = max(maxima[name], float(dr.max(s)[0]))
-            bar.update(count)
+        passes = emission_spp = 0
+        for p in range(n_passes):
+            for b, start in enumerate(starts):
+                count = min(pixels_per_batch, n_pixels - start)
+                k = p * len(starts) + b  # the batch's sampler stream
+                self.prepare_batch(scene, sensor, *grid.crop_span(start, count))
+                # Batch 0 of pass 0 is seeded like Mitsuba's single-pass render.
+                sampler.seed(seed if k == 0 else mi.sample_tea_32(seed, k)[0],
+                             count * spp_pass)
+                stats = self._render_batch(scene, sensor, sampler, block, grid, start, count,
+                                           spp_pass, emission and emission.batch(p, k, count))
+                dr.eval(block.tensor(), *stats, *(emission.state() if emission else ()))
+                for name, s in zip(self.STATS_AOVS, stats):
+                    totals[name] += float(dr.sum(mi.Float64(s))[0])
+                    maxima[name] = max(maxima[name], float(dr.max(s)[0]))
+                bar.update(count)
+            passes += 1
+            emission_spp += emission.pass_spp(p) if emission else 0
+            # Mitsuba's timeout (Integrator::should_stop): here checked after each pass, so
+            # every pixel has its first pass; the film normalises by the samples it got.
+            if 0 < self.timeout < time.perf_counter() - t1:
+                break
         bar.close()
+        self.in_crop = None
         if emission:
             block = emission.added_to(block, sensor)
         film.put_block(block)
@@ -209,10 +232,22 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         if develop:
             dr.eval(image)
         render_seconds = time.perf_counter() - t1
-        self.stats = self.summarize(lights, totals, maxima, n_pixels * spp,
+        self.stats = self.summarize(lights, totals, maxima, n_pixels * spp_pass * passes,
                                     build_seconds=build_seconds, render_seconds=render_seconds)
-        self.stats.update(emission_rays=n_pixels * self.emission_samples)
+        self.stats.update(emission_rays=n_pixels * emission_spp, spp=spp_pass * passes,
+                          passes=passes)
         return image
+
+    def pass_samples(self, spp: int) -> int:
+        """Samples per pixel of one pass: ``samples_per_pass`` (at most ``spp``, of which it
+        must be a divisor, as Mitsuba's SamplingIntegrator::render requires), else all."""
+        if not self.samples_per_pass:
+            return spp
+        per_pass = min(self.samples_per_pass, spp)
+        if spp % per_pass:
+            raise ValueError(f"{self.PLUGIN}: the sample count ({spp}) must be a multiple of "
+                             f"parameter 'samples_per_pass' ({per_pass})")
+        return per_pass
 
     def max_batch_pixels(self) -> int:
         """Most pixels per batch for this integrator's own per-pixel memory (reconstruction
@@ -232,16 +267,54 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
             out["max_cut_size"] = int(maxima["cut_size"])
         return out
 
-    def _render_batch(self, scene, sensor, sampler, block, start, count, spp, emission):
-        ray, weight, idx, splat = camera_rays(sensor, sampler, start, count, spp)
+    def _render_batch(self, scene, sensor, sampler, block, grid, start, count, spp, emission):
+        ray, weight, idx, splat = camera_rays(sensor, sampler, start, count, spp, grid)
         si = scene.ray_intersect(ray) if emission is None else \
             first_hits(scene, sensor, ray, idx, emission)
-        L, stats = self.radiance(scene, sampler, si, idx)
+        pixel, self.in_crop = grid.crop_pixel(idx)
+        L, stats = self.radiance(scene, sampler, si, pixel)
         channels = [c for c in (L * weight)]
         if mi.has_flag(sensor.film().flags(), mi.FilmFlags.Alpha):
-            channels.append(mi.Float(1.0))
+            channels.append(dr.select(self.coverage(scene, si, idx), 1.0, 0.0))
         block.put(splat, channels + [mi.Float(1.0)] + (stats if self.collect_stats else []))
         return stats
+
+    def coverage(self, scene, si, lane):
+        """The alpha of camera samples whose first hit is ``si``, as Mitsuba's ``path``
+        (src/integrators/path.cpp, ``valid_ray``) writes it: true where the environment is
+        shown (``hide_emitters`` off), else where the ray reaches a surface. Crossings of
+        ``null``-BSDF surfaces do not count: the ray goes on through them (a ``mask``'s
+        pass-through chosen with its probability, by a hash of the lane, not the render's
+        sampler)."""
+        if scene.environment() is not None and not (self.hide_emitters or self.indirect_only):
+            return dr.full(mi.Bool, True, dr.width(lane))
+        if not null_bsdfs(scene):
+            return mi.Bool(si.is_valid())
+        ctx = mi.BSDFContext()
+        seed = dr.opaque(mi.UInt32, self.seed)
+
+        def crosses(si, active):
+            return active & si.is_valid() & \
+                mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.Null)
+
+        def cond(si, active, depth):
+            return crosses(si, active) & (depth < self.max_depth)
+
+        def body(si, active, depth):
+            m = crosses(si, active) & (depth < self.max_depth)
+            u = [mi.sample_tea_float32(lane, seed + 2 * depth + i, 4) for i in range(3)]
+            bs, _ = si.bsdf().sample(ctx, si, u[0], mi.Point2f(u[1], u[2]), m)
+            go = m & mi.has_flag(bs.sampled_type, mi.BSDFFlags.Null)
+            si_next = scene.ray_intersect(si.spawn_ray(si.to_world(bs.wo)), go)
+            si[go] = si_next
+            active &= ~m | go
+            return si, active, depth + 1
+
+        dr.make_opaque(si)
+        si, active, _ = dr.while_loop((si, mi.Bool(si.is_valid()),
+                                       dr.zeros(mi.UInt32, dr.width(lane))), cond, body,
+                                      label="coverage")
+        return active & si.is_valid()
 
     def radiance(self, scene, sampler, si, pixel):
         """A camera ray's first hit ``si`` → radiance: emission, delta chains, and
@@ -291,6 +364,16 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
                      for name, a, b in zip(self.STATS_AOVS, stats, extra)]
         return L, stats
 
+    def follow_delta(self, scene, sampler, si, active):
+        """Follows the camera rays whose first hits are ``si`` through purely delta surfaces
+        (mirror, glass) up to ``max_depth``, as the render does before shading: the surfaces
+        they reach and which lanes are still active there (reconstruction's grid samples)."""
+        n = dr.width(active)
+        zero = dr.zeros(mi.Color3f, n)
+        si, _, _, active, _ = self._delta_chain(scene, sampler, si, zero, zero + 1.0, active,
+                                                dr.zeros(mi.UInt32, n))
+        return si, active
+
     def _delta_chain(self, scene, sampler, si, L, throughput, active, depth):
         """Follows purely delta surfaces (mirror, glass) until a surface with a smooth
         component, adding the emission seen through them."""
@@ -324,22 +407,94 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         return si, L, throughput, active & ~is_delta(si, active), depth
 
 
-def camera_rays(sensor, sampler, start: int, count: int, spp: int):
-    """The primary rays of pixels [start, start + count) (row-major in the film's crop),
+def check_variant(plugin: str) -> None:
+    """The integrators compute in RGB (Color3f light sets, luminance bounds): refuse any other
+    Mitsuba variant at construction, with its name (spectral and monochrome variants fail deep
+    in the render otherwise)."""
+    variant = mi.variant() or ""
+    if not variant.endswith("_rgb") or variant.startswith("scalar"):
+        raise ValueError(f"{plugin}: variant {variant} is not supported; use an *_rgb JIT "
+                         "variant (llvm_ad_rgb, cuda_ad_rgb)")
+
+
+@dataclasses.dataclass(frozen=True)
+class SampleGrid:
+    """The integer positions a render's camera samples start from, as Mitsuba's
+    SamplingIntegrator::render lays them out (src/render/integrator.cpp): the film's crop,
+    ``width`` × ``height`` pixels, grown by ``border`` pixels on each side when the film
+    ``sample_border``\ s (the reconstruction filter's ``border_size()``: 0 for the box filter,
+    2 for the default Gaussian), so that samples just outside the crop splat their filter
+    tails onto its edge pixels. Lanes are row-major over the grown grid."""
+    width: int
+    height: int
+    border: int = 0
+
+    @classmethod
+    def of(cls, film) -> "SampleGrid":
+        size = film.crop_size()
+        border = int(film.rfilter().border_size()) if film.sample_border() else 0
+        return cls(int(size[0]), int(size[1]), border)
+
+    @property
+    def columns(self) -> int:
+        return self.width + 2 * self.border
+
+    @property
+    def rows(self) -> int:
+        return self.height + 2 * self.border
+
+    @property
+    def count(self) -> int:
+        return self.columns * self.rows
+
+    def position(self, index):
+        """Each lane's sample position in pixels from the crop's corner (Vector2u, or Vector2i
+        with a border: negative outside)."""
+        if not self.border:
+            return mi.Vector2u(index % self.width, index // self.width)
+        return mi.Vector2i(mi.Int32(index % self.columns) - self.border,
+                           mi.Int32(index // self.columns) - self.border)
+
+    def crop_pixel(self, index):
+        """(the nearest crop pixel, row-major, whether the position is in the crop) of each
+        lane; the mask is None without a border (every position is a pixel of the crop)."""
+        if not self.border:
+            return index, None
+        pos = self.position(index)
+        inside = (pos.x >= 0) & (pos.x < self.width) & (pos.y >= 0) & (pos.y < self.height)
+        x = mi.UInt32(dr.clip(pos.x, 0, self.width - 1))
+        y = mi.UInt32(dr.clip(pos.y, 0, self.height - 1))
+        return y * self.width + x, inside
+
+    def crop_span(self, start: int, count: int) -> tuple[int, int]:
+        """(start, count) in the crop's row-major pixels of the whole rows whose nearest
+        pixels lanes [start, start + count) have (themselves without a border)."""
+        if not self.border:
+            return start, count
+        first = min(max(start // self.columns - self.border, 0), self.height - 1)
+        last = min(max((start + count - 1) // self.columns - self.border, 0), self.height - 1)
+        return first * self.width, (last - first + 1) * self.width
+
+
+def camera_rays(sensor, sampler, start: int, count: int, spp: int, grid=None):
+    """The primary rays of sample positions [start, start + count) (row-major in ``grid``,
+    by default the film's :class:`SampleGrid`: its crop, and its border if it samples one),
     ``spp`` each, sampled as Mitsuba's own integrators sample them; with each ray its weight,
-    its pixel index and where the film splats it (the pixel for the box filter, the sample's
-    position otherwise)."""
+    its position index and where the film splats it (the pixel for the box filter, the
+    sample's position otherwise)."""
     idx = dr.arange(mi.UInt32, count * spp)
     idx = idx // dr.opaque(mi.UInt32, spp) + dr.opaque(mi.UInt32, start)
-    ray, weight, splat = camera_ray(sensor, sampler, idx)
+    ray, weight, splat = camera_ray(sensor, sampler, idx, grid=grid)
     return ray, weight, idx, splat
 
 
-def camera_ray(sensor, sampler, pixel, active=True):
-    """(ray, weight, splat position) of one camera sample in each lane's ``pixel``."""
+def camera_ray(sensor, sampler, index, active=True, grid=None):
+    """(ray, weight, splat position) of one camera sample at each lane's position ``index`` of
+    ``grid`` (by default the film's :class:`SampleGrid`)."""
     film = sensor.film()
     size = film.crop_size()
-    pos = mi.Vector2u(pixel % size[0], pixel // size[0])
+    grid = grid or SampleGrid.of(film)
+    pos = grid.position(index)
     pos_f = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset()) + sampler.next_2d(active)
     scale = dr.rcp(mi.ScalarVector2f(size))
     offset = -mi.ScalarVector2f(film.crop_offset()) * scale
@@ -357,13 +512,17 @@ def camera_ray(sensor, sampler, pixel, active=True):
 
 class _EmissionSamples:
     """The emission samples' block (RGB + weight, the film's size, filter and border) and
-    their sampler, seeded per shading batch from its own stream."""
+    their sampler, seeded per shading batch from its own stream. With several passes, pass p
+    traces its share of ``emission_spp`` (:meth:`pass_spp`)."""
 
-    def __init__(self, sensor, emission_spp: int, spp: int, seed: int, border: bool):
+    def __init__(self, sensor, grid: SampleGrid, emission_spp: int, spp: int, n_passes: int,
+                 seed: int, border: bool):
         film = sensor.film()
         self.seed = seed
+        self.grid = grid
+        self.emission_spp, self.n_passes = emission_spp, n_passes
         # A shading batch's lanes share its pixels' emission samples (first_hits).
-        self.per_lane, self.extra = divmod(emission_spp, spp)
+        self.per_lane, self.extra = divmod(self.pass_spp(0), spp)
         self.shading_spp = spp
         self.block = mi.ImageBlock(film.crop_size(), film.crop_offset(), EMISSION_CHANNELS,
                                    film.rfilter(), border=border, coalesce=emission_spp >= 4)
@@ -371,9 +530,16 @@ class _EmissionSamples:
         self.sampler.set_sample_count(spp)
         self.sampler.set_samples_per_wavefront(spp)
 
-    def batch(self, b: int, count: int) -> "_EmissionSamples":
-        # Its own stream: the shading batches are seeded with seed and TEA(seed, b < 2^31).
-        self.sampler.seed(mi.sample_tea_32(self.seed, EMISSION_STREAM + b)[0],
+    def pass_spp(self, p: int) -> int:
+        """Emission samples per pixel of pass ``p``."""
+        share, rest = divmod(self.emission_spp, self.n_passes)
+        return share + (p < rest)
+
+    def batch(self, p: int, k: int, count: int) -> "_EmissionSamples":
+        """Set up for the batch of stream ``k`` (shading batches: 0, 1, ...) of pass ``p``."""
+        self.per_lane, self.extra = divmod(self.pass_spp(p), self.shading_spp)
+        # Its own stream: the shading batches are seeded with seed and TEA(seed, k < 2^31).
+        self.sampler.seed(mi.sample_tea_32(self.seed, EMISSION_STREAM + k)[0],
                           count * self.shading_spp)
         return self
 
@@ -410,7 +576,7 @@ def first_hits(scene, sensor, ray, pixel, emission: _EmissionSamples):
         go = j <= share
         shading = go & (j == 0)
         sample = go & ~shading
-        ray_e, weight, splat = camera_ray(sensor, sampler, pixel, sample)
+        ray_e, weight, splat = camera_ray(sensor, sampler, pixel, sample, emission.grid)
         si = scene.ray_intersect(mi.Ray3f(dr.select(shading, ray, ray_e)), go)
         value = si.emitter(scene, sample).eval(si, sample) * weight
         emission.block.put(splat, [c for c in value] + [mi.Float(1.0)], sample)
@@ -454,3 +620,10 @@ def delta_bsdfs(scene) -> tuple[bool, bool]:
     has = lambda f, flag: mi.has_flag(f, flag)
     delta = [f for f in flags if has(f, mi.BSDFFlags.Delta)]
     return bool(delta), any(has(f, mi.BSDFFlags.Smooth) for f in delta)
+
+
+def null_bsdfs(scene) -> bool:
+    """Whether some BSDF of the scene has a null (pass-through) component (``null``,
+    ``mask``): only then does :meth:`ManyLightIntegrator.coverage` follow crossings."""
+    return any(mi.has_flag(b.flags(), mi.BSDFFlags.Null)
+               for b in (shape.bsdf() for shape in scene.shapes()) if b is not None)
