@@ -306,7 +306,13 @@ def _leaf_bounds(emitter):
 
 def _shape_normals(shape):
     """Every normal an emitting shape can have (its faces' and vertices'), or None where they
-    are not enumerable (spheres, cylinders: the tree then treats them as emitting everywhere)."""
+    are not enumerable (spheres, cylinders: the tree then treats them as emitting everywhere).
+
+    ``emitter.get_shape()`` returns a plain ``mi.Shape`` even for meshes (OBJ, PLY,
+    ``serialized``): it has no ``has_vertex_normals``, so the mesh data come from
+    ``mi.traverse`` (world-space positions; ``vertex_normals`` is empty when the mesh uses
+    face normals). ``flip_normals`` negates every normal Mitsuba emits along (``ps.n`` of
+    ``sample_position``) but not the stored vertex normals, so it is applied here."""
     # mi.traverse costs ~50 µs a shape (50 ms for 1,000 lamps): only where vertices can be.
     params = mi.traverse(shape) if shape.is_mesh() else {}
     if "vertex_positions" in params and "faces" in params:
@@ -315,9 +321,13 @@ def _shape_normals(shape):
         nrm = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
         length = np.linalg.norm(nrm, axis=1)
         nrm = nrm[length > 0] / length[length > 0, None]
-        if shape.has_vertex_normals() and "vertex_normals" in params:
-            vn = np.array(params["vertex_normals"], np.float64).reshape(-1, 3)
-            nrm = np.concatenate([nrm, vn / np.linalg.norm(vn, axis=1, keepdims=True)])
+        vn = np.array(params["vertex_normals"], np.float64).reshape(-1, 3) \
+            if "vertex_normals" in params else np.zeros((0, 3))
+        if len(vn) == len(v):  # per-vertex shading normals (none with face_normals)
+            vlen = np.linalg.norm(vn, axis=1)
+            nrm = np.concatenate([nrm, vn[vlen > 0] / vlen[vlen > 0, None]])
+        if shape.has_flipped_normals():
+            nrm = -nrm
         return nrm if len(nrm) else None
     if shape.class_name() in ("Rectangle", "Disk"):
         ps = shape.sample_position(0.0, mi.Point2f(0.5, 0.5))
