@@ -74,7 +74,7 @@ class LightTree:
 
 
 def build_tree(positions, intensity, axes=None, *, scene_diagonal=1.0, representative="random",
-               seed=0, clustering=None) -> LightTree:
+               seed=0, clustering=None, cone_angles=None, bounds=None) -> LightTree:
     """Builds the light tree of one light kind.
 
     positions: (n, 3) light positions (directional lights: their directions, points on the unit
@@ -89,9 +89,20 @@ def build_tree(positions, intensity, axes=None, *, scene_diagonal=1.0, represent
     −1.6% bias at threshold 2%, −1.0% still at 0.5%).
     clustering: the merge order, a function (nodes, c2) that merges every cluster of ``nodes``
     (a :class:`_Nodes`, leaves in Morton order) through ``nodes.merge``; None is PLOC.
+
+    Leaves that are not points (the emitters of :mod:`lightcuts.tree.emitter_tree`):
+    cone_angles: (n,) half-angles in [0, π] of each leaf's own cone around its axis (needs
+    axes; None: 0, the cone of one direction), so that the metric's cone term sees the leaves'
+    spread of directions from the first merge on; an angle ≥ π is the whole sphere.
+    bounds: (lo, hi), each (n, 3), each leaf's own bounding box (containing its position, which
+    still orders the Morton curve; None: the point itself), so that the metric's L sees the
+    leaves' extent. Leaf boxes and cosines are rounded outwards to float32 like merged ones.
+    With both None the tree is the one of points and directions, bit for bit.
     """
     pos, rgb, ax, c2 = _validate(positions, intensity, axes, scene_diagonal, representative)
-    nodes = _Nodes(pos, rgb, ax, representative, seed, order=_morton_order(pos))
+    angles, box = _validate_leaf_bounds(pos, ax, cone_angles, bounds)
+    nodes = _Nodes(pos, rgb, ax, representative, seed, order=_morton_order(pos),
+                   cone_angles=angles, bounds=box)
     (clustering or _ploc)(nodes, c2)
     return nodes.finish()
 
@@ -180,6 +191,44 @@ def _validate(positions, intensity, axes, scene_diagonal, representative):
     return pos, rgb, ax, c2
 
 
+def _validate_leaf_bounds(pos, ax, cone_angles, bounds):
+    n = pos.shape[0]
+    angles = box = None
+    if cone_angles is not None:
+        if ax is None:
+            raise ValueError("cone_angles need axes")
+        angles = np.asarray(cone_angles, dtype=np.float64)
+        if angles.shape != (n,):
+            raise ValueError(f"cone_angles must have shape ({n},), got {angles.shape}")
+        if not (np.isfinite(angles).all() and (angles >= 0).all()):
+            raise ValueError("cone_angles must be finite and >= 0")
+        angles = np.minimum(angles, np.pi)
+    if bounds is not None:
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+        if lo.shape != (n, 3) or hi.shape != (n, 3):
+            raise ValueError(f"bounds must be two ({n}, 3) arrays, got {lo.shape}, {hi.shape}")
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+            raise ValueError("bounds contain NaN or Inf")
+        if np.maximum(np.abs(lo), np.abs(hi)).max() > _F32_MAX:
+            raise ValueError("bounds exceed the float32 range")
+        if not ((lo <= pos).all() and (pos <= hi).all()):
+            raise ValueError("every leaf's bounds must contain its position")
+        box = (lo, hi)
+    return angles, box
+
+
+def _leaf_cos(angles):
+    """float32 cosines of the leaves' cone half-angles, rounded down (the stored cone holds
+    the given one), and the half-angles they stand for (float64, as merged nodes keep)."""
+    target = np.cos(angles)
+    cos = target.astype(np.float32)
+    cos = np.where(cos > target, np.nextafter(cos, np.float32(-2)), cos)
+    cos = np.where((angles > 0) & (cos == 1), np.nextafter(np.float32(1), np.float32(0)), cos)
+    cos = np.where(angles >= np.pi, np.float32(-1), np.maximum(cos, np.float32(-1)))
+    angle = np.where(angles >= np.pi, np.pi, np.arccos(cos.astype(np.float64)))
+    return cos.astype(np.float32), angle
+
+
 class _Nodes:
     """Node arrays during the build.  Boxes, axes and cosines are the float32 values that end up
     in the tree (merging computes in float64 and rounds conservatively), so later merges bound
@@ -188,7 +237,8 @@ class _Nodes:
     Internal leaf k is input light order[k] (PLOC passes the Morton order, so that its gathers
     walk memory nearly sequentially); finish() maps back to input order."""
 
-    def __init__(self, pos, rgb, axes, representative, seed, order):
+    def __init__(self, pos, rgb, axes, representative, seed, order, cone_angles=None,
+                 bounds=None):
         n = pos.shape[0]
         m = 2 * n - 1
         self.n = n
@@ -201,6 +251,11 @@ class _Nodes:
             "rgb": rgb, "scalar": rgb.sum(axis=1),
             "bmin": np.where(p32 > pos, np.nextafter(p32, np.float32(-np.inf)), p32),
             "bmax": np.where(p32 < pos, np.nextafter(p32, np.float32(np.inf)), p32)}
+        if bounds is not None:
+            lo, hi = bounds
+            lo32, hi32 = lo.astype(np.float32), hi.astype(np.float32)
+            self.leaf["bmin"] = np.where(lo32 > lo, np.nextafter(lo32, np.float32(-np.inf)), lo32)
+            self.leaf["bmax"] = np.where(hi32 < hi, np.nextafter(hi32, np.float32(np.inf)), hi32)
         self.left = np.full(m, -1, np.int32)
         self.right = np.full(m, -1, np.int32)
         self.rep = np.full(m, -1, np.int32)
@@ -217,6 +272,9 @@ class _Nodes:
             self.axis = np.empty((m, 3), np.float32)
             self.angle = np.zeros(m)
             self.cos = np.empty(m, np.float32)
+            if cone_angles is not None:
+                self.leaf["cos"], leaf_angle = _leaf_cos(cone_angles)
+                self.angle[:n] = leaf_angle[order]
         for name, rows in self.leaf.items():
             getattr(self, name)[:n] = np.take(rows, order, axis=0)
         self.brightest = representative == "brightest"

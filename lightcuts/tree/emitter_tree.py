@@ -11,9 +11,12 @@ BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`l
   it only steers sampling, so it is chosen cheap to trace — see :func:`_powers`) and its
   emission cone (axis w, spread θ_o of the normals or
   spot axis, falloff θ_e beyond it: π/2 for area lights, the cutoff for spot lights).
-- **Inner nodes**: the topology comes from :func:`lightcuts.tree.builder.build_tree` on the emitters'
-  box centres weighted by power; the node bounds are then unions of the leaves' (boxes, Φ
-  summed, cones by the builder's exact cone union, θ_e the largest).
+- **Inner nodes** come from :func:`lightcuts.tree.builder.build_tree` (the engine's one
+  builder, PLOC) fed with the very bounds sampling uses: each leaf's box, power, and normal
+  cone (axis, half-angle θ_o), so that its metric Φ · (L² + c² (1 − cos β)²) — extent and
+  spread of orientations, pbrt-v4's split cost has the same two ingredients in product form
+  (surface area × M_Ω) — groups lamps that are near *and* face alike. Node bounds are the
+  builder's (boxes and cones rounded outwards to float32), Φ summed, θ_e the largest.
 - **Importance** of a node at a shading point x with normal n is pbrt-v4's
   ``LightBounds::Importance``: Φ · cos θ' · cos θ_i' / d², θ' = max(0, θ_w − θ_o − θ_b), zero
   beyond θ_e; d² is clamped below by the squared half-diagonal (so a point inside the box gets
@@ -45,7 +48,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from lightcuts.tree.builder import _cone_union, build_tree, reduce_up
+from lightcuts.tree.builder import build_tree, reduce_up
 
 #: Samples of ``emitter.sample_ray`` per non-area emitter for its power (only steers sampling).
 RAY_SAMPLES = 1024
@@ -98,19 +101,29 @@ class LightTreeSampler:
         angle = np.array([b[3] for b in leaves])
         cos_e = np.array([b[4] for b in leaves])
         power = _powers(scene, emitters, finite)
-        tree = build_tree(0.5 * (lo + hi), np.repeat(power[:, None], 3, 1))
-        cone = reduce_up(tree, np.concatenate([axis, angle[:, None]], 1), _union_cones)
+        # One builder for the engine: the leaves enter with their own boxes and normal cones,
+        # so the metric I · (L² + c² (1 − cos β)²) clusters by extent *and* orientation
+        # (c = scene diagonal / 16; sphere-covering leaves add the constant 4c²). The node
+        # bounds are the builder's: boxes and cones rounded outwards to float32.
+        diag = float(np.linalg.norm(hi.max(0) - lo.min(0)))
+        bb = scene.bbox()
+        if bb.valid():
+            diag = max(diag, float(np.linalg.norm(np.array(bb.max) - np.array(bb.min))))
+        tree = build_tree(0.5 * (lo + hi), np.repeat(power[:, None] / 3.0, 3, 1), axis,
+                          scene_diagonal=diag if np.isfinite(diag) else 0.0,
+                          cone_angles=angle, bounds=(lo, hi))
+        self.tree = tree
         self.depth, self.root, n = tree.depth, int(tree.root), len(finite)
         self._root = mi.UInt32(self.root)
         # The root's parent -1 becomes 0: the walk up stops at the root before reading it.
         self._left, self._right, self._parent = (mi.UInt32(np.maximum(a, 0).astype(np.uint32))
                                                  for a in (tree.left, tree.right, tree.parent))
-        self._lo = _vec3(reduce_up(tree, lo, np.minimum))
-        self._hi = _vec3(reduce_up(tree, hi, np.maximum))
+        self._lo = _vec3(tree.bbox_min.astype(np.float64))
+        self._hi = _vec3(tree.bbox_max.astype(np.float64))
         self._phi = mi.Float(reduce_up(tree, power, np.add).astype(np.float32))
         self._count = mi.Float(reduce_up(tree, np.ones(n), np.add).astype(np.float32))
-        self._axis = _vec3(cone[:, :3])
-        self._cos_o = mi.Float(np.cos(cone[:, 3]).astype(np.float32))
+        self._axis = _vec3(tree.cone_axis.astype(np.float64))
+        self._cos_o = mi.Float(tree.cone_cos)
         self._cos_e = mi.Float(reduce_up(tree, cos_e, np.minimum).astype(np.float32))
         self._n_leaves = mi.UInt32(n)
 
@@ -265,11 +278,6 @@ def _sub_clamped(cos_a, sin_a, cos_b, sin_b):
     inside = cos_a > cos_b
     return (dr.select(inside, 1.0, cos_a * cos_b + sin_a * sin_b),
             dr.select(inside, 0.0, sin_a * cos_b - cos_a * sin_b))
-
-
-def _union_cones(a, b):
-    axis, angle, _ = _cone_union(a[:, :3], a[:, 3], b[:, :3], b[:, 3])
-    return np.concatenate([axis.astype(np.float64), angle[:, None]], 1)
 
 
 def _leaf_bounds(emitter):
