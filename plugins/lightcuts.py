@@ -78,12 +78,12 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from lightcuts import errors, memory
+from lightcuts import errors
 from lightcuts.arrays import floats
 from lightcuts.cut.refine import CRITERIA, Refiner, refine
 from lightcuts.tree.forest import LightForest
 from lightcuts.materials.bounds import MaterialTable
-from lightcuts.cut.reconstruction import SLOTS, Grid, ReconstructingRefiner, record_grid
+from lightcuts.cut.reconstruction import Reconstruction
 from lightcuts.integrators.base import ManyLightIntegrator
 
 
@@ -104,8 +104,10 @@ class LightcutsIntegrator(ManyLightIntegrator):
         self.reconstruction = p.bool("reconstruction", False)
         self.reconstruction_spacing = p.int("reconstruction_spacing", 4, 1, 64)
         self.reconstruction_tolerance = p.float("reconstruction_tolerance", 0.25, 0.0)
-        self._samples = None
-        self._sparse_rays = 0
+        #: the reconstruction-cuts strategy (None: plain lightcuts everywhere)
+        self.reconstructor = Reconstruction(
+            self.reconstruction_spacing, self.reconstruction_tolerance, self.refine_at,
+            self.follow_delta) if self.reconstruction else None
         self.threshold_map_path = p.string("threshold_map", "")
         self._threshold_map = None
         if self.threshold_map_path:
@@ -147,39 +149,30 @@ class LightcutsIntegrator(ManyLightIntegrator):
             if (w, h) != (int(size[0]), int(size[1])):
                 raise ValueError(f"lightcuts: {self._threshold_map_name} is "
                                  f"{w}x{h} but the film is {size[0]}x{size[1]}")
-        self._sparse_rays = 0
+        if self.reconstructor:
+            self.reconstructor.reset()
         try:
             return super().render(scene, sensor, seed, spp, develop, evaluate)
         finally:
-            self._samples = None
+            if self.reconstructor:
+                self.reconstructor.samples = None
 
     def max_batch_pixels(self):
-        if not self.reconstruction:
+        if not self.reconstructor:
             return super().max_batch_pixels()
-        # A table of SLOTS 8-byte entries per grid sample, within a quarter of the memory
-        # budget (the rest is the batch's own state).
-        per_pixel = SLOTS * 8 / self.reconstruction_spacing ** 2
-        return max(1, int(memory.BUDGET * memory.available_bytes() / 4 / per_pixel))
+        return self.reconstructor.max_batch_pixels()
 
     def prepare_batch(self, scene, sensor, start, count):
-        if not self.reconstruction:
-            return
-        size = sensor.film().crop_size()
-        grid = Grid(self.reconstruction_spacing, int(size[0]), int(size[1]))
-        # A film one pixel wide or high has no cells (plain lightcuts there).
-        if grid.columns > 1 and grid.rows > 1:
-            self._samples, rays = record_grid(self, scene, sensor, grid,
-                                              grid.rows_for(start, count))
-            self._sparse_rays += rays
-        else:
-            self._samples = None
+        if self.reconstructor:
+            self.reconstructor.prepare(scene, sensor, start, count)
 
     def summarize(self, lights, totals, maxima, n_samples, **times):
-        if self.reconstruction:  # the grid samples' rays are the pixels' too
-            totals = dict(totals, shadow_rays=totals["shadow_rays"] + self._sparse_rays)
+        sparse = self.reconstructor.sparse_rays if self.reconstructor else 0
+        if self.reconstructor:  # the grid samples' rays are the pixels' too
+            totals = dict(totals, shadow_rays=totals["shadow_rays"] + sparse)
         out = super().summarize(lights, totals, maxima, n_samples, **times)
-        if self.reconstruction:
-            out["sparse_shadow_rays"] = self._sparse_rays
+        if self.reconstructor:
+            out["sparse_shadow_rays"] = sparse
         return out
 
     def refine_at(self, scene, si, bsdf, active, pixel, make_refiner):
@@ -195,12 +188,13 @@ class LightcutsIntegrator(ManyLightIntegrator):
                       self.criterion), base
 
     def shade(self, scene, si, bsdf, active, pixel):
-        samples = self._samples
-        if samples is not None:
-            def make(threshold, *args):
-                return ReconstructingRefiner(samples, pixel, active, threshold,
-                                             self.reconstruction_tolerance, *args)
-        else:
+        make = None
+        if self.reconstructor:
+            # Samples in the film's border (sample_border) trace their own rays: their grid
+            # cell would be extrapolated beyond its samples.
+            make = self.reconstructor.make_refiner(
+                pixel, active if self.in_crop is None else active & self.in_crop)
+        if make is None:
             def make(threshold, *args):
                 return Refiner(*args)
         res, _ = self.refine_at(scene, si, bsdf, active, pixel, make)

@@ -37,6 +37,10 @@ pixel share cache lines. The queries run in the refinement's SIMD loop, where ev
 executes every instruction: one merged table per grid cell (a single load per query) measured
 slower on the LLVM backend than these four loads, for the merging kernel over every cell and
 slot (~0.2 s at 256²).
+
+:class:`Reconstruction` is the strategy the lightcuts integrator owns: it records the grid
+samples of each batch (with the integrator's refinement and delta-chain functions, passed in)
+and hands out the refiners that borrow from them.
 """
 from __future__ import annotations
 
@@ -45,6 +49,9 @@ import dataclasses
 import drjit as dr
 import mitsuba as mi
 
+from typing import Callable
+
+from lightcuts import memory
 from lightcuts.cut.refine import Refiner
 from lightcuts.integrators.base import delta_bsdfs
 
@@ -215,10 +222,72 @@ class ReconstructingRefiner(Refiner):
         return active & vis, trace
 
 
-def record_grid(integ, scene, sensor, grid: Grid, rows: range):
+class Reconstruction:
+    """Reconstruction cuts as a strategy of the lightcuts integrator (module doc).
+
+    ``refine(scene, si, bsdf, active, pixel, make_refiner)`` is the integrator's lightcut at
+    shading points ``si`` (film pixels ``pixel``) with the refiner that
+    ``make_refiner(threshold, scene, forest, si, bsdf, material, atten)`` builds: the
+    CutResult and the emission there. ``follow_delta(scene, sampler, si, active)`` follows
+    camera rays through purely delta surfaces as the render does: (si, active). Per batch of
+    pixels, :meth:`prepare` records the grid samples around them; :meth:`make_refiner` then
+    gives the factory for the batch's pixels (None: plain lightcuts)."""
+
+    def __init__(self, spacing: int, tolerance: float, refine: Callable,
+                 follow_delta: Callable):
+        self.spacing, self.tolerance = spacing, tolerance
+        self.refine, self.follow_delta = refine, follow_delta
+        self.samples: SparseSamples | None = None
+        #: shadow rays the grid samples traced since :meth:`reset`
+        self.sparse_rays = 0
+        self._span = None
+
+    def reset(self) -> None:
+        """Forget the grid samples and zero the ray count (before and after a render)."""
+        self.samples, self.sparse_rays, self._span = None, 0, None
+
+    def max_batch_pixels(self) -> int:
+        """Most pixels per batch: a table of SLOTS 8-byte entries per grid sample, within a
+        quarter of the memory budget (the rest is the batch's own state)."""
+        per_pixel = SLOTS * 8 / self.spacing ** 2
+        return max(1, int(memory.BUDGET * memory.available_bytes() / 4 / per_pixel))
+
+    def prepare(self, scene, sensor, start: int, count: int) -> None:
+        """Records the grid samples around the pixels [start, start + count) (row-major in
+        the film's crop); the same span again (the next pass of a one-batch render) keeps
+        them."""
+        size = sensor.film().crop_size()
+        grid = Grid(self.spacing, int(size[0]), int(size[1]))
+        span = (grid, start, count)
+        if span == self._span:
+            return
+        self._span = span
+        # A film one pixel wide or high has no cells (plain lightcuts there).
+        if grid.columns > 1 and grid.rows > 1:
+            self.samples, rays = record_grid(scene, sensor, grid, grid.rows_for(start, count),
+                                             self.refine, self.follow_delta)
+            self.sparse_rays += rays
+        else:
+            self.samples = None
+
+    def make_refiner(self, pixel, active):
+        """The refiner factory for the lanes ``pixel`` (``active``: those that may borrow),
+        or None where the batch has no grid samples."""
+        samples = self.samples
+        if samples is None:
+            return None
+
+        def make(threshold, *args):
+            return ReconstructingRefiner(samples, pixel, active, threshold, self.tolerance,
+                                         *args)
+        return make
+
+
+def record_grid(scene, sensor, grid: Grid, rows: range, refine: Callable,
+                follow_delta: Callable):
     """Lightcuts at the grid samples of ``rows`` (one ray through each grid pixel's centre,
     followed through delta chains), their visibility queries recorded; with the shadow rays
-    they traced. ``integ`` is the lightcuts integrator (its ``refine_at`` and delta chain)."""
+    they traced. ``refine`` and ``follow_delta``: as for :class:`Reconstruction`."""
     pixel = grid.pixels(rows)
     n = dr.width(pixel)
     pos = mi.Vector2f(mi.Vector2u(pixel % grid.width, pixel // grid.width)) + 0.5
@@ -230,12 +299,10 @@ def record_grid(integ, scene, sensor, grid: Grid, rows: range):
     if delta_bsdfs(scene)[0]:
         sampler = mi.load_dict({"type": "independent"})
         sampler.seed(0, n)
-        zero = dr.zeros(mi.Color3f, n)
-        si, _, _, active, _ = integ._delta_chain(scene, sampler, si, zero, zero + 1.0, active,
-                                                 dr.zeros(mi.UInt32, n))
+        si, active = follow_delta(scene, sampler, si, active)
     samples = SparseSamples.alloc(grid, rows, si, active)
-    res, base = integ.refine_at(scene, si, si.bsdf(), active, pixel,
-                                lambda threshold, *args: RecordingRefiner(samples, *args))
+    res, base = refine(scene, si, si.bsdf(), active, pixel,
+                       lambda threshold, *args: RecordingRefiner(samples, *args))
     samples.total = mi.luminance(res.L + base)
     samples.blind = active & (res.shadow_rays > 0) & (samples.total <= 0.0)
     # One kernel: evaluating the rays apart would run the refinement (and its table writes) a

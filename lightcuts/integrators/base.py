@@ -66,7 +66,13 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
     def __init__(self, props):
         check_variant(self.PLUGIN)
         check_hide_emitters(props, self.PLUGIN)
-        super().__init__(props)
+        base = props
+        if "samples_per_pass" in props:
+            # Mitsuba's constructor warns that it is deprecated in favour of its own choice of
+            # passes, which this render loop does not use; it honours the parameter (render).
+            base = mi.Properties(props)
+            del base["samples_per_pass"]
+        super().__init__(base)
         p = Params(props, self.PLUGIN)
         self.parse(p)
         p.check_unknown()
@@ -74,7 +80,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         self._lights = SceneCache()
         #: per lane of the batch being shaded, whether its camera sample lies in the film's
         #: crop (None: all do; False only for samples in the border of a film that
-        #: ``sample_border``\ s, whose ``pixel`` is the nearest crop pixel)
+        #: has ``sample_border`` set, whose ``pixel`` is the nearest crop pixel)
         self.in_crop = None
 
     def parse(self, p: Params) -> None:
@@ -422,7 +428,7 @@ class SampleGrid:
     """The integer positions a render's camera samples start from, as Mitsuba's
     SamplingIntegrator::render lays them out (src/render/integrator.cpp): the film's crop,
     ``width`` × ``height`` pixels, grown by ``border`` pixels on each side when the film
-    ``sample_border``\ s (the reconstruction filter's ``border_size()``: 0 for the box filter,
+    has ``sample_border`` set (the reconstruction filter's ``border_size()``: 0 for the box filter,
     2 for the default Gaussian), so that samples just outside the crop splat their filter
     tails onto its edge pixels. Lanes are row-major over the grown grid."""
     width: int
