@@ -131,7 +131,7 @@ def direct(args):
 def subtree_sums(forest, est):
     """Each node's exact contribution: the sum of its leaves' (children precede parents)."""
     exact = est.copy()
-    other, shared = np.array(forest.other), np.array(forest.shared)
+    other, shared = forest.columns["other"], forest.columns["shared"]
     for node in np.flatnonzero(other != INVALID):
         exact[node] = exact[shared[node]] + exact[other[node]]
     return exact

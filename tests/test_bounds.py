@@ -181,8 +181,8 @@ def test_bound_covers_every_member(kind, bsdf):
         bound = np.array(refiner.bound(node, active))
         s = sample_light(lights, mi.UInt32(lane_leaf), si, active)
         mg = material_geometric(bsdf_ptr, mi.BSDFContext(), si, s, active)
-        value = np.array(mi.luminance(mg * dr.gather(mi.Color3f, forest.intensity, node)))
-        inner = np.array(forest.other)[lane_node] != 0xFFFFFFFF
+        value = np.array(mi.luminance(mg * NodeRecord(forest, node, True).intensity))
+        inner = forest.columns["other"][lane_node] != 0xFFFFFFFF
         assert np.isfinite(value).all() and not np.isnan(bound).any()
         ok = ~inner | (value <= bound * (1 + 1e-4) + 1e-7)
         assert ok.all(), (f"{(~ok).sum()} violations, e.g. value {value[~ok][:3]} > "
@@ -244,7 +244,7 @@ def test_a_parameter_texture_without_bound_is_refused_by_name():
 
 def test_packed_records_equal_the_field_arrays():
     """The forest's node records and the lights' records (read with packet gathers by the
-    refinement kernel and by shading) hold the same bits as the per-field arrays, for every
+    refinement kernel and by shading) hold the same bits as the host-side columns, for every
     kind at once (ids as float bits, INVALID included), masked lanes reading 0. (What
     shading computes from them is tested against Mitsuba's direct, tests/test_linear.py.)"""
     rng = np.random.default_rng(7)
@@ -256,8 +256,11 @@ def test_packed_records_equal_the_field_arrays():
     m = node % 3 != 1
     r = NodeRecord(f, node, m)
     keep = np.array(m)
-    for name in ("rep", "shared", "other", "intensity", "bmin", "bmax", "axis", "cone_cos"):
-        got, want = np.array(getattr(r, name)), np.array(getattr(f, name))
+    for name, column in (("rep", "rep"), ("shared", "shared"), ("other", "other"),
+                         ("intensity", "intensity"), ("bmin", "bmin"), ("bmax", "bmax"),
+                         ("axis", "axis"), ("cone_cos", "cos")):
+        got, want = np.array(getattr(r, name)), f.columns[column]
+        want = want.T if want.ndim == 2 else want
         assert np.array_equal(got, np.where(keep, want, 0)), name
     for kind, g in groups.items():
         rec = np.array(g.record).reshape(len(g), g.record_width)

@@ -198,14 +198,14 @@ def per_point_tables(scene, forest, lights, ray, n):
 def node_estimates(forest, mgv):
     """Each node's estimate at one point: the luminance of I_C × its representative's M·G·V
     (exact for leaves)."""
-    return (np.array(forest.intensity).T * mgv[np.array(forest.rep)]) @ Y
+    return (forest.columns["intensity"] * mgv[forest.columns["rep"]]) @ Y
 
 
 def heapq_refine(forest, bound, est, threshold, criterion, max_cut):
     """The refinement written plainly at one point, from one tree's root: a heapq on the
     bounds, the RMS of the bounds recomputed at every step. Returns the cut size and the
     clusters (nodes with a non-zero bound) left in the cut."""
-    shared, other = np.array(forest.shared), np.array(forest.other)
+    shared, other = forest.columns["shared"], forest.columns["other"]
     root = forest.roots[0]
     heap = [(-bound[root], root)] if bound[root] > 0 else []
     L, cut = est[root], 1

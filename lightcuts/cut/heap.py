@@ -1,33 +1,19 @@
-"""Per-lane d-ary heaps in Dr.Jit local memory, for symbolic loops (thesis ch. 3–4.1 "Cut
-refinement": the cut kept in a max-heap on the error bound; also Ward's top-k selection).
+"""Per-lane d-ary heaps in Dr.Jit local memory, for symbolic loops (the cut kept in a max-heap
+on the error bound, thesis 4.1.3; also Ward's top-k selection).
 
 A heap is ``dr.Local`` arrays of one capacity: a key (Float by default), optionally a value
 (UInt32) and optionally a payload (Color3f by default). ``before(k1, v1, k2, v2)`` says whether
 entry 1 belongs nearer the root (``k1 > k2`` makes a max-heap); without it the heap is a
-max-heap on the key alone and reads a value only where an entry moves. A sift level reads the
-keys of up to ``arity`` children and moves one entry, so a level costs less the fewer arrays
-an entry has: refinement (lightcuts.cut.refine) packs its whole entry into one UInt64 key and keeps
-its data in side arrays indexed by a slot number (:class:`FreeSlots`).
-
-What a sift-down level costs in the LLVM backend: a Local access at an index *variable* first
-tests whether the packet's 16 indices are equal (a max and a min reduction, then a branch) and
-then loads or gathers, and a packet's loop runs until its deepest lane is done. So the first
-level — the root and its children, at fixed positions — is read and written at literal (int)
-indices, which compile to plain vector loads and stores; and a hole without children ends the
-sift at once instead of after one more level that reads nothing. In refinement most entries
-sink to the bottom: counted on recorded refinements (64², 100k lights), a packet's sift-down
-loop ran 3.9 → 3.0 iterations per step (benchmarks' AL) and 4.6 → 3.7 (EM). Render CPU time at
-256², 100k lights, paired with the version before: the literal level AL 0.97, ALT 0.98, EM 0.96;
-the early end then AL 0.96, ALT 0.94, EM 0.92. Not kept: the second level at literal indices
-too (16 reads, each masked to the lanes whose hole is there): AL 0.99, ALT 1.00, EM 1.00; the
-root, or the root and its children, in loop-state variables instead of Local (before the literal
-level): within ±2%; a child's four children in four arrays, read at one index under one mask
-(one uniformity test), a heap-only benchmark +20 to +40% (the moves become four masked
-writes, or four writes of the whole group).
-
-Locals must be loop state, so the functions take and return them; every index variable starts
-from a full-width array (a width-1 index variable would trigger the Dr.Jit 1.5 Local-array bug:
-every lane would use the largest lane's index); fixed positions are Python ints.
+max-heap on the key alone and reads a value only where an entry moves. A sift level costs
+less the fewer arrays an entry has, so refinement packs its whole entry into one UInt64 key
+and keeps its data in side arrays indexed by a slot number (:class:`FreeSlots`). In the LLVM
+backend a Local access at an index *variable* first tests whether the packet's indices are
+equal, so sift-down's first level — the root and its children, at fixed positions — is read
+at literal (int) indices, and a hole without children ends the sift at once (measured:
+docs/refinement.md). Locals must be loop state, so the functions take and return them; every
+index variable starts from a full-width array (a width-1 index variable would trigger the
+Dr.Jit 1.5 Local-array bug: every lane would use the largest lane's index); fixed positions
+are Python ints.
 """
 from __future__ import annotations
 

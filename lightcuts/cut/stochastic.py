@@ -7,8 +7,10 @@ Per shading point (a lane):
    *importance* is split into its children until the cut holds ``cut_size`` nodes or only
    leaves are left (at most ``SPLIT_STEPS_PER_NODE × cut_size`` splits). The cut lives in a
    per-lane max-heap in local memory (:class:`lightcuts.cut.heap.Heap`), all lanes of a batch in
-   one symbolic loop. With fewer ``cut_size`` slots than trees the cut is one virtual node
-   above the roots.
+   one symbolic loop, on the same storage as Lightcuts' refinement: one packed word a node
+   (importance above node id, :func:`lightcuts.cut.refine._pack`), nodes read from the
+   forest's records, leafness from the node id. With fewer ``cut_size`` slots than trees the
+   cut is one virtual node above the roots.
 2. **Sampling.** In every cut node one light is drawn by descending its subtree: at each inner
    node the child is chosen with probability :func:`choice_probabilities` of the children's
    importances, with a random number from the render's sampler per level (no re-used bits).
@@ -40,11 +42,12 @@ import functools
 import drjit as dr
 import mitsuba as mi
 
-from lightcuts.cut.refine import ClusterGeometry
-from lightcuts.tree.forest import INVALID, LightForest
 from lightcuts.cut.heap import Heap
-from lightcuts.materials.bounds import MaterialTable
+from lightcuts.cut.refine import HEAP_ARITY, _pack, _unpack
 from lightcuts.lights.evaluate import Attenuation, sample_any
+from lightcuts.materials.bounds import MaterialTable
+from lightcuts.tree.cluster import ClusterGeometry
+from lightcuts.tree.forest import LightForest, NodeRecord
 
 #: Share of every split handed out uniformly among the children of non-zero importance (the
 #: rest ∝ importance). It keeps every probability of a child that can contribute ≥ FLOOR/2,
@@ -88,8 +91,8 @@ class Importance:
         self.forest, self.si, self.atten = forest, si, atten
         self.mat, self.known = table.at(si, bsdf, active)
 
-    def __call__(self, node, active):
-        c = ClusterGeometry(self.forest, self.si.p, node, active, self.atten)
+    def __call__(self, node, active, record: NodeRecord | None = None):
+        c = ClusterGeometry(self.forest, self.si.p, node, active, self.atten, record=record)
         y = mi.luminance(c.intensity)
         if self.mat is not None:
             y = dr.select(self.known, mi.luminance(self.mat.bound(c.dmin, c.dmax) * c.intensity),
@@ -136,78 +139,76 @@ class StochasticCut:
         """(L, cut nodes, shadow rays) per lane."""
         if cut_size < len(self.forest.roots):
             return self._estimate_over_roots()
-        key, val, count = self.select_cut(cut_size)
-        return self._estimate_cut(key, val, count)
+        key, count = self.select_cut(cut_size)
+        return self._estimate_cut(key, count)
 
     # -- cut selection ------------------------------------------------------------------------
     def select_cut(self, cut_size: int):
-        """(heap keys, heap nodes, count): each lane's cut, leaves keyed LEAF_KEY."""
+        """(heap words, count): each lane's cut as packed (importance, node) words, leaves
+        keyed LEAF_KEY."""
         f, active, n = self.forest, self.active, dr.width(self.active)
-        heap = Heap.alloc(cut_size, lambda k1, v1, k2, v2: k1 > k2)
+        heap = Heap.alloc(cut_size, payload=None, arity=HEAP_ARITY, key=mi.UInt64, value=None)
         count = dr.zeros(mi.UInt32, n)
-        none = dr.zeros(mi.Color3f, n)  # the heap's payload slot, unused here
         for root in f.roots:
             node = dr.full(mi.UInt32, root, n)
-            k, keep = self._entry(node, active)
-            heap = heap.sift_up((k, node, none), count, keep)
+            k, keep = self._entry(node, active, NodeRecord(f, node, active))
+            heap = heap.sift_up((_pack(k, node),), count, keep)
             count = dr.select(keep, count + 1, count)
-        zero = dr.zeros(mi.UInt32, n)
         max_steps = SPLIT_STEPS_PER_NODE * cut_size
 
         def should_split(key, count, steps):
-            return active & (count > 0) & (count < cut_size) & (steps < max_steps) & \
-                (key.read(zero, count > 0) > 0)
+            top, _ = _unpack(key.read(0, count > 0))
+            return active & (count > 0) & (count < cut_size) & (steps < max_steps) & (top > 0)
 
-        def body(key, val, pay, count, steps, go):
-            h = heap.with_locals(key, val, pay)
-            node = val.read(zero, go)
-            a = dr.gather(mi.UInt32, f.shared, node, go)
-            b = dr.gather(mi.UInt32, f.other, node, go)
-            ka, push_a = self._entry(a, go)
-            kb, push_b = self._entry(b, go)
+        def body(key, count, steps, go):
+            h = heap.with_locals(key)
+            _, node = _unpack(key.read(0, go))
+            parent = NodeRecord(f, node, go)
+            a, b = parent.shared, parent.other
+            ka, push_a = self._entry(a, go, NodeRecord(f, a, go))
+            kb, push_b = self._entry(b, go, NodeRecord(f, b, go))
             # As in lightcuts.cut.refine: the first child takes the root's place (sift-down),
             # a second one is pushed; with none, the last entry takes the root's place.
-            last = h.read(count - 1, go)
-            count[go & ~push_a & ~push_b] = count - 1
-            first = tuple(dr.select(push_a, x, dr.select(push_b, y, z))
-                          for x, y, z in zip((ka, a, none), (kb, b, none), last))
-            h = h.sift_down(first, count, go & (count > 0))
+            none = go & ~push_a & ~push_b
+            last, = h.read(count - 1, none)
+            count[none] = count - 1
+            first = dr.select(none, last, dr.select(push_a, _pack(ka, a), _pack(kb, b)))
+            h = h.sift_down((first,), count, go & (count > 0))
             both = push_a & push_b
-            h = h.sift_up((kb, b, none), count, both)
+            h = h.sift_up((_pack(kb, b),), count, both)
             count[both] = count + 1
             steps = steps + 1
             return (*h.locals(), count, steps, should_split(h.key, count, steps))
 
         steps = dr.zeros(mi.UInt32, n)
-        key, val, _, count, _, _ = dr.while_loop(
+        key, count, _, _ = dr.while_loop(
             (*heap.locals(), count, steps, should_split(heap.key, count, steps)),
             lambda *state: state[-1], body, label="stochastic_cut")
-        return key, val, count
+        return key, count
 
-    def _entry(self, node, m):
+    def _entry(self, node, m, record: NodeRecord):
         """(heap key, whether the node enters the cut): a node of zero importance holds no
         light that can contribute and is left out."""
-        w = self.importance(node, m)
-        leaf = dr.gather(mi.UInt32, self.forest.other, node, m) == INVALID
-        return dr.select(leaf, LEAF_KEY, w), m & (w > 0)
+        w = self.importance(node, m, record)
+        return dr.select(self.forest.is_leaf(node), LEAF_KEY, w), m & (w > 0)
 
     # -- sampling -------------------------------------------------------------------------------
-    def _estimate_cut(self, key, val, count):
+    def _estimate_cut(self, key, count):
         n = dr.width(self.active)
 
-        def cond(sampler, key, val, i, L, rays):
+        def cond(sampler, key, i, L, rays):
             return self.active & (i < count)
 
-        def body(sampler, key, val, i, L, rays):
+        def body(sampler, key, i, L, rays):
             m = self.active & (i < count)
-            node = val.read(i, m)
+            _, node = _unpack(key.read(i, m))
             c, traced = self._sample_node(node, dr.full(mi.Float, 1.0, n), m)
             L[m] = L + c
             rays[traced] = rays + 1
-            return sampler, key, val, i + 1, L, rays
+            return sampler, key, i + 1, L, rays
 
-        _, _, _, _, L, rays = dr.while_loop(
-            (self.sampler, key, val, dr.zeros(mi.UInt32, n), dr.zeros(mi.Color3f, n),
+        _, _, _, L, rays = dr.while_loop(
+            (self.sampler, key, dr.zeros(mi.UInt32, n), dr.zeros(mi.Color3f, n),
              dr.zeros(mi.UInt32, n)), cond, body, label="stochastic_sample")
         return L, dr.select(self.active, count, 0), rays
 
@@ -231,7 +232,7 @@ class StochasticCut:
         """(M·G·V·I / p of one light drawn below ``node``, whether a shadow ray was traced);
         ``p`` is the probability of having reached ``node``."""
         leaf, p = self._descend(node, p, m)
-        light = dr.gather(mi.UInt32, self.forest.rep, leaf, m)
+        light = NodeRecord(self.forest, leaf, m).rep
         s = sample_any(self.forest.lights, light, self.si, m, self.atten)
         fval = self.bsdf.eval(self.ctx, self.si, self.si.to_local(s.wo), m)
         c = dr.select(m & (p > 0), fval * s.g * s.intensity / p, 0.0)
@@ -244,14 +245,14 @@ class StochasticCut:
         f = self.forest
 
         def go(node, depth):
-            return m & (depth < self.max_depth) & \
-                (dr.gather(mi.UInt32, f.other, node, m) != INVALID)
+            return m & (depth < self.max_depth) & ~f.is_leaf(node)
 
         def body(sampler, node, p, depth):
             g = go(node, depth)
-            a = dr.gather(mi.UInt32, f.shared, node, g)
-            b = dr.gather(mi.UInt32, f.other, node, g)
-            pa, _ = choice_probabilities([self.importance(a, g), self.importance(b, g)])
+            parent = NodeRecord(f, node, g)
+            a, b = parent.shared, parent.other
+            pa, _ = choice_probabilities([self.importance(a, g, NodeRecord(f, a, g)),
+                                          self.importance(b, g, NodeRecord(f, b, g))])
             take_a = sampler.next_1d(g) < pa
             node[g] = dr.select(take_a, a, b)
             p[g] = p * dr.select(take_a, pa, 1.0 - pa)

@@ -1,27 +1,20 @@
-"""The light trees of all kinds of a light set, as flat Dr.Jit arrays (thesis ch. 3–4.1 "Light
-tree"): one tree per light kind present (a kind the scene lacks builds nothing), their nodes
-concatenated so that a node id is global and the refinement kernel needs one gather per node
-(its record, below).
+"""The light trees of all kinds of a light set, as one flat node layout on the device (thesis
+ch. 3–4.1; Walter et al. 2005 §4): one tree per light kind present (a kind the scene lacks
+builds nothing), their nodes concatenated so that a node id is global.
 
-Per node: the representative light (a global light index, see ``LightSet.offsets``), the
-child that shares the representative and the other child (``INVALID`` for leaves), the RGB
-intensity, the bounding box of the positions (directions for directional lights) and, for
-lights with an axis, the bounding cone; its kind follows from its id (``kind_ranges``). Spot
-trees also carry the largest beam and cutoff angles below each node, which their bound needs.
-
-Node records (``record``, read with :class:`NodeRecord`): the same data once more, per node in
-one record of 16 floats (64 bytes, one cache line, 64-byte aligned): box, intensity, axis,
-cone cosine and, as float bits, the representative and both children. Dr.Jit 1.5 reads a
-power-of-two run of contiguous floats with packet loads (``JitFlag.PacketOps``; here two
-8-float loads per lane and a transpose, ``@gather_8xf32`` in the IR), so a refinement step
-reads each of the three nodes it touches with one gather instead of up to 14 scalar ones
-(``vgatherdps`` into arrays of 200k nodes, each element a cache miss of its own; the kind
-follows from the node id, ``kind_ranges``). Measured (render CPU time at 256², 100k lights,
-paired interleaved renders against the per-field gathers, 7 rounds, load 2–2.3): −15% AL,
-−20% ALT, −14% EM; the light records of :mod:`lightcuts.lights.light_set` a further −3 to −5%. Not
-kept: the two halves read apart, the box half skipped for leaf children (+3 to +7%). The
-per-field arrays stay for the other modules (stochastic lightcuts, tests); spot trees' beam
-and cutoff sit in a two-float record of their own (``spot_angles``).
+A node is one record of 16 floats (64 bytes, one cache line, 64-byte aligned; read with
+:class:`NodeRecord`): the bounding box of its lights' positions (directions for directional
+lights), the RGB intensity, the bounding cone (axis, cosine) and, as float bits, the
+representative light (a global light index, see ``LightSet.offsets``), the child that shares
+the representative and the other child (``INVALID`` for leaves). Dr.Jit reads a power-of-two
+run of contiguous floats with packet loads, so a node costs one gather instead of up to 14
+scalar ones into arrays of 200k nodes. Nothing else about a node needs a read: its kind,
+whether it is a leaf and whether it is a VPL follow from its id, because each tree's leaves
+are its first ``n_lights`` nodes and the trees are concatenated in kind order
+(:meth:`LightForest.kind_of`, :meth:`LightForest.is_leaf`, :meth:`LightForest.in_kinds`).
+Spot trees also carry the largest beam and cutoff angles below each node (``spot_angles``,
+two floats a node), which their bound needs. The host-side trees (``trees``) and the
+concatenated host columns (``columns``) stay for tests and benchmarks.
 """
 from __future__ import annotations
 
@@ -31,7 +24,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from lightcuts.arrays import floats, uints, vec3
+from lightcuts.arrays import floats
 from lightcuts.lights.light_set import Kind, LightSet
 from lightcuts.tree.builder import build_tree, reduce_up
 
@@ -111,14 +104,8 @@ class LightForest:
             offset += n
         self.n_nodes = offset
         cat = {k: np.concatenate(v) for k, v in cols.items()}
-        self.rep = uints(cat["rep"])
-        self.shared = uints(cat["shared"])
-        self.other = uints(cat["other"])
-        self.intensity = vec3(mi.Color3f, cat["intensity"])
-        self.bmin = vec3(mi.Point3f, cat["bmin"])
-        self.bmax = vec3(mi.Point3f, cat["bmax"])
-        self.axis = vec3(mi.Vector3f, cat["axis"])
-        self.cone_cos = floats(cat["cos"])
+        #: the nodes' fields as host (numpy) arrays, for tests and benchmarks
+        self.columns = cat
         self.has_spot = Kind.SPOT in lights.groups
         #: some cluster of emitter samples faces directions more than 90° apart (sphere
         #: emitters): its M·G·V ranges from 0 (facing away) to its bound (VPLs, always wide,
@@ -138,7 +125,31 @@ class LightForest:
         #: the spot trees' (beam, cutoff) per node, as a record of two floats
         self.spot_angles = floats(np.stack([cat["beam"], cat["cutoff"]], 1)) \
             if self.has_spot else None
-        dr.eval(self.rep, self.shared, self.other, self.intensity, self.bmin, self.bmax,
-                self.axis, self.cone_cos, self.record, self.spot_angles)
+        dr.eval(self.record, self.spot_angles)
         self.build_seconds = time.perf_counter() - t0
+
+    # -- what a node id tells without a read (see the module doc) -----------------------------
+    def kind_of(self, node):
+        """The kind of each lane's node (a UInt32 of ``Kind``), from its id."""
+        kind = mi.UInt32(int(self.kind_ranges[0][0]))
+        for k, lo, _ in self.kind_ranges[1:]:
+            kind = dr.select(node >= lo, int(k), kind)
+        return kind
+
+    def is_leaf(self, node):
+        """Whether each lane's node is a leaf (a light), from its id."""
+        leaf = mi.Bool(False)
+        for k, lo, _ in self.kind_ranges:
+            leaf |= (node >= lo) & (node < lo + self.trees[k].n_lights)
+        return leaf
+
+    def in_kinds(self, node, kinds):
+        """Whether each lane's node belongs to the tree of one of ``kinds``, from its id."""
+        if all(k in kinds for k in self.kinds):
+            return mi.Bool(True)
+        inside = mi.Bool(False)
+        for k, lo, hi in self.kind_ranges:
+            if k in kinds:
+                inside |= (node >= lo) & (node < hi)
+        return inside
 

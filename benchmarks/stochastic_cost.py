@@ -1,0 +1,81 @@
+"""Time per camera sample of ``stochastic_lightcuts`` against Mitsuba's ``path`` on the same
+scene, and the relMSE each reaches against a converged reference.
+
+    .venv/bin/python benchmarks/stochastic_cost.py                      # matpreview + Cornell box
+    .venv/bin/python benchmarks/stochastic_cost.py --scenes matpreview --res 64 --repeats 5
+
+Per scene, each integrator renders once to warm up (kernels compiled, light set and trees
+built), then ``--repeats`` rounds in which every integrator renders once, the order rotating
+(the machine is shared: load drifts hit all alike); the table shows the median wall time per
+render and per camera sample, and the ratio to ``path`` measured in the same rounds. ``path``
+renders with ``max_depth`` 2 (direct light, like the light-set integrators without VPLs) so
+the two estimate the same image; its relMSE and stochastic lightcuts' are against a
+``--ref-spp`` ``path`` render.
+"""
+from __future__ import annotations
+
+import argparse
+import pathlib
+import statistics
+import time
+
+import lightcuts
+import mitsuba as mi
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SCENES = {
+    # a plastic ball under an HDR sky: 16,384 environment directions
+    "matpreview": (ROOT / "scenes" / "matpreview.xml", {"env_samples": 16384}),
+    # one area light, 16,384 points
+    "cornell_box": (ROOT / "scenes" / "cornell_box.xml", {"area_samples": 16384}),
+}
+
+
+def rel_mse(img, ref):
+    return float(np.mean((img - ref) ** 2 / (ref ** 2 + 1e-2)))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
+    ap.add_argument("--res", type=int, default=128)
+    ap.add_argument("--spp", type=int, default=4)
+    ap.add_argument("--cut-size", type=int, default=16)
+    ap.add_argument("--path-spp", type=int, default=64)
+    ap.add_argument("--ref-spp", type=int, default=1024)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+    print(f"{'scene':<12} {'integrator':<22} {'spp':>5} {'s/render':>9} {'us/sample':>10} "
+          f"{'x path':>7} {'relMSE':>9}")
+    for name in args.scenes:
+        path, params = SCENES[name]
+        scene = lightcuts.load_file(str(path), res=args.res, spp=args.spp)
+        runs = {
+            "stochastic_lightcuts": (lightcuts.load_dict({
+                "type": "stochastic_lightcuts", "cut_size": args.cut_size, "clamp": 0.0,
+                **params}), args.spp),
+            "path": (lightcuts.load_dict({"type": "path", "max_depth": 2}), args.path_spp),
+        }
+        ref = np.array(mi.render(scene, integrator=runs["path"][0], spp=args.ref_spp, seed=99))
+        times = {k: [] for k in runs}
+        images = {}
+        for k, (integ, spp) in runs.items():
+            images[k] = np.array(mi.render(scene, integrator=integ, spp=spp, seed=1))
+        for r in range(args.repeats):
+            order = list(runs)[r % len(runs):] + list(runs)[:r % len(runs)]
+            for k in order:
+                integ, spp = runs[k]
+                t0 = time.perf_counter()
+                mi.render(scene, integrator=integ, spp=spp, seed=2 + r)
+                times[k].append(time.perf_counter() - t0)
+        pixels = args.res * args.res
+        per_sample = {k: statistics.median(v) / (pixels * runs[k][1]) for k, v in times.items()}
+        for k in runs:
+            print(f"{name:<12} {k:<22} {runs[k][1]:>5} {statistics.median(times[k]):>9.3f} "
+                  f"{per_sample[k] * 1e6:>10.3f} {per_sample[k] / per_sample['path']:>7.1f} "
+                  f"{rel_mse(images[k], ref):>9.2e}")
+
+
+if __name__ == "__main__":
+    main()

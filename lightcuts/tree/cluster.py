@@ -1,0 +1,43 @@
+"""What the bounds of a light cluster need at a shading point, shared by every consumer of
+the trees: Lightcuts' error bound (:mod:`lightcuts.cut.refine`) and the stochastic cut's
+importance (:mod:`lightcuts.cut.stochastic`) are both M^bound · G^bound · I of this geometry,
+so they cannot drift apart (Walter et al. 2005 §4.1; thesis 4.1.3.1; Yuksel 2019 §3).
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from lightcuts.lights.evaluate import Attenuation
+from lightcuts.tree.forest import LightForest, NodeRecord
+from lightcuts.tree.geometric_bound import geometric_bound
+
+
+class ClusterGeometry:
+    """A node's cluster seen from each lane's point ``x``: its box, kind, cone and intensity,
+    G^bound (per kind, selected per lane) and the box of light directions ``[dmin, dmax]`` the
+    material bound takes. Read from the node's record (``record``, or one gather of it where
+    ``m``)."""
+
+    def __init__(self, f: LightForest, x, node, m, atten: Attenuation, intensity=None,
+                 record: NodeRecord | None = None):
+        r = NodeRecord(f, node, m) if record is None else record
+        self.bmin, self.bmax = r.bmin, r.bmax
+        self.kind = f.kind_of(node) if len(f.kinds) > 1 else None
+        axis = self.cone = None
+        if any(k.has_axis for k in f.kinds):
+            axis, self.cone = r.axis, r.cone_cos
+        beam = cutoff = None
+        if f.has_spot:
+            beam, cutoff = dr.gather(mi.Array2f, f.spot_angles, node, m)
+        self.g = self.dmin = self.dmax = None
+        for k in f.kinds:
+            gk, (lo, hi) = geometric_bound(k, x, self.bmin, self.bmax, axis, self.cone, beam,
+                                           cutoff, atten)
+            if self.g is None:
+                self.g, self.dmin, self.dmax = gk, lo, hi
+            else:
+                s = self.kind == int(k)
+                self.g = dr.select(s, gk, self.g)
+                self.dmin, self.dmax = dr.select(s, lo, self.dmin), dr.select(s, hi, self.dmax)
+        self.intensity = r.intensity if intensity is None else intensity
