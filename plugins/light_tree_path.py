@@ -36,6 +36,7 @@ import drjit as dr
 import mitsuba as mi
 
 from lightcuts import errors
+from lightcuts.integrators.scene_cache import SceneCache
 from lightcuts.tree.emitter_tree import LightTreeSampler
 from lightcuts.params import Params, check_hide_emitters
 
@@ -56,18 +57,16 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         p.bool("hide_emitters", False)
         p.known.update({"samples_per_pass", "timeout"})  # read by mi.SamplingIntegrator
         p.check_unknown()
-        self._tree, self._tree_key = None, None
+        self._trees = SceneCache()
 
     def light_tree(self, scene) -> LightTreeSampler:
-        """The scene's light tree, built once per scene (call :meth:`invalidate` after
-        editing its emitters)."""
-        key = (id(scene), len(scene.emitters()))
-        if self._tree_key != key:
-            self._tree, self._tree_key = LightTreeSampler(scene, self.mix), key
-        return self._tree
+        """The scene's light tree, built once per scene (a scene at a freed scene's address
+        gets its own: :mod:`lightcuts.integrators.scene_cache`; call :meth:`invalidate` after
+        editing its emitters in place)."""
+        return self._trees.get(scene, self.mix, lambda: LightTreeSampler(scene, self.mix))
 
     def invalidate(self) -> None:
-        self._tree_key = None
+        self._trees.clear()
 
     @errors.reported
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):

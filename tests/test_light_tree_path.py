@@ -296,3 +296,25 @@ def test_degenerate_light_sets(repo, monkeypatch, lights):
         tree = LightTreeSampler(scene)
         x, n = _points(16)
         np.testing.assert_allclose(_pmf_table(tree, x, n, 16), 1.0, rtol=1e-6)
+
+
+def test_tree_cache_is_per_scene_not_per_address():
+    """Scenes loaded one after another, each freed before the next (so addresses get reused;
+    how often depends on the allocator) with as many emitters, each get their own tree: the
+    cache once keyed by id(scene) and the emitter count could serve a freed scene's tree."""
+    import gc
+
+    integ = mi.load_dict({"type": "light_tree_path"})
+    addresses, reused = set(), 0
+    for k in range(40):
+        x = 0.1 * k
+        scene = mi.load_dict({"type": "scene", "floor": {"type": "rectangle"},
+                              "lamp": {"type": "point", "position": [x, 1.0, 0.0]}})
+        reused += id(scene) in addresses
+        addresses.add(id(scene))
+        tree = integ.light_tree(scene)
+        assert float(np.array(tree._lo.x)[tree.root]) == pytest.approx(x, abs=1e-6), reused
+        assert integ.light_tree(scene) is tree  # and a hit while the scene lives
+        del scene, tree
+        gc.collect()
+    integ.invalidate()
