@@ -126,6 +126,25 @@ def render(scene_dict, spp=None, seed=0):
     return np.array(img), s
 
 
+LUMINANCE = np.array([0.212671, 0.715160, 0.072169])
+
+
+def assert_nontrivial(img, what="reference", min_lit=1):
+    """Asserts that an image used as a reference is worth comparing against: finite, at least
+    ``min_lit`` pixels with luminance > 0, and not constant (an all-black or flat regression in
+    the reference *and* the image under test would otherwise pass any relative comparison).
+    ``img``: (..., ≥3) RGB(+AOV) pixels, or luminance already (a 2-D or 1-D array). Returns the
+    image, so that ``ref = assert_nontrivial(render(...))`` reads as one step."""
+    a = np.asarray(img, np.float64)
+    y = a[..., :3] @ LUMINANCE if a.ndim >= 3 and a.shape[-1] >= 3 else a
+    assert np.isfinite(y).all(), f"{what} has NaN or Inf pixels"
+    lit = int((y > 0).sum())
+    assert lit >= min_lit, f"{what} is unlit: {lit} pixels with luminance > 0 (want ≥ {min_lit})"
+    assert y.max() - y.min() > 1e-6 * max(abs(y).max(), 1e-30), \
+        f"{what} is constant (luminance {y.max():.3g} everywhere)"
+    return img
+
+
 def rel_mse(a, ref, eps=1e-3):
     a, ref = np.asarray(a, np.float64)[..., :3], np.asarray(ref, np.float64)[..., :3]
     return float(np.mean((a - ref) ** 2 / (ref ** 2 + eps)))

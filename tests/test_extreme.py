@@ -14,8 +14,8 @@ from lightcuts.cut.refine import Refiner, refine
 from lightcuts.tree.forest import LightForest
 from lightcuts.lights.light_set import Kind, LightSet, PointLights
 from lightcuts.materials.bounds import MaterialTable
-from scenes import T, area_rect, diffuse, envmap, floor, objects_on_floor, ortho_down, \
-    perspective, point_light, scene, smooth_envmap
+from scenes import T, area_rect, assert_nontrivial, diffuse, envmap, floor, objects_on_floor, \
+    ortho_down, perspective, point_light, scene, smooth_envmap
 
 ROOT = pathlib.Path(__file__).parents[1]
 
@@ -42,15 +42,21 @@ def render_both(d, lights=None, lc=None, lin=None, spp=None):
     return out
 
 
-def assert_criterion(img, ref, threshold=0.02, mean_factor=1.0, tail_factor=4.0):
+def assert_criterion(img, ref, threshold=0.02, mean_factor=1.0, tail_factor=4.0,
+                     min_lit=0.1):
     """Agreement with linear: mean relative error below the threshold, 99% of the pixels
     within 4× the threshold. (The per-cluster criterion bounds each cluster's error by
     threshold × total; where hundreds of comparable clusters form a cut — unstructured light
-    clouds, VPLs — their errors add up to a 99th percentile of ~3× the threshold, measured.)"""
+    clouds, VPLs — their errors add up to a 99th percentile of ~3× the threshold, measured.)
+    The reference must be worth comparing with: lit and not constant, and the compared (lit)
+    pixels at least ``min_lit`` of the image — an all-black or all-flat regression of both
+    integrators fails here instead of passing on no pixels."""
+    assert_nontrivial(ref, "linear reference")
     rel = lum_errors(img, ref)
-    if rel.size:
-        assert rel.mean() < mean_factor * threshold
-        assert (rel < tail_factor * threshold).mean() >= 0.99, np.percentile(rel, 99)
+    assert rel.size >= min_lit * ref[..., 0].size, \
+        f"only {rel.size} of {ref[..., 0].size} pixels lit in the reference"
+    assert rel.mean() < mean_factor * threshold, rel.mean()
+    assert (rel < tail_factor * threshold).mean() >= 0.99, np.percentile(rel, 99)
 
 
 def light_set(kind, pos, intensity, axis=None, **spot):
@@ -111,6 +117,7 @@ def test_coincident_lights_and_single_light():
     assert_criterion(img, ref)
     assert lc.stats["mean_cut_size"] < 5  # one point: the root's estimate is exact
     (ref, _), (img, _) = render_both(floor_scene(), light_set(Kind.OMNI, pos[:1], [[1, 1, 1]]))
+    assert_nontrivial(ref)
     np.testing.assert_allclose(img[..., :3], ref[..., :3], rtol=1e-5)
 
 
@@ -149,7 +156,10 @@ def test_two_million_lights():
     img = np.array(lightcuts.render(s, integrator=lc))
     assert np.isfinite(img).all()
     assert lc.stats["total_lights"] == 2_000_000
-    assert lum_errors(img, ref).mean() < 0.02
+    assert_nontrivial(ref)
+    rel = lum_errors(img, ref)
+    assert rel.size >= 0.5 * ref[..., 0].size  # the box's walls fill the image
+    assert rel.mean() < 0.02
 
 
 def scaled_scene(scale, integrator):
@@ -176,7 +186,8 @@ def scaled_scene(scale, integrator):
 def test_scene_scale(scale):
     """Radiance is scale-invariant for area lights: the image at scale 1e±4 equals scale 1."""
     params = {"type": "lightcuts", "area_samples": 4096, "hide_emitters": True}
-    one = np.array(lightcuts.render(lightcuts.load_dict(scaled_scene(1.0, params))))
+    one = assert_nontrivial(np.array(lightcuts.render(lightcuts.load_dict(
+        scaled_scene(1.0, params)))), "the scale-1 image")
     other = np.array(lightcuts.render(lightcuts.load_dict(scaled_scene(scale, params))))
     assert np.isfinite(other).all()
     lin = np.array(lightcuts.render(lightcuts.load_dict(
@@ -208,6 +219,7 @@ def test_vpls_very_close_to_the_receiver(clamp):
     ls = light_set(Kind.VPL, pos, np.full((n, 3), 1e-3), axis)
     exact = {"threshold": 0.0, "max_cut": 4096, "clamp": clamp}
     (ref, _), (img, _) = render_both(floor_scene(), ls, lc=exact, lin={"clamp": clamp})
+    assert_nontrivial(ref, min_lit=ref[..., 0].size // 2)
     np.testing.assert_allclose(img[..., :3], ref[..., :3], rtol=2e-4, atol=1e-6)
     (ref, _), (img, _) = render_both(floor_scene(), ls, lc={"clamp": clamp}, lin={"clamp": clamp})
     assert np.isfinite(img).all()
@@ -225,7 +237,9 @@ def test_fully_shadowed_region_stops_at_max_cut():
     d["sensor"]["to_world"] = T().look_at(origin=[0, 0.5, 0], target=[0, 0, 0], up=[0, 0, -1])
     (ref, _), (img, lc) = render_both(d, ls, lc={"max_cut": 300})
     assert ref[..., :3].max() == 0 and img[..., :3].max() == 0
-    assert lc.stats["max_cut_size"] <= 300
+    # Black because refinement ran to the limit (the bound stays > 0 = the estimate), not
+    # because nothing was evaluated: every floor pixel's cut reaches max_cut.
+    assert lc.stats["max_cut_size"] == 300
     assert lc.stats["mean_shadow_rays"] <= 300
 
 
@@ -260,7 +274,6 @@ def test_zero_area_triangles_in_an_area_emitter():
             "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [5, 5, 5]}}}
     d = scene({"type": "linear"}, perspective(16), floor=floor(), light=mesh)
     (ref, _), (img, _) = render_both(d)
-    assert ref[..., :3].max() > 0
     assert_criterion(img, ref)
 
 
@@ -278,7 +291,10 @@ def _write_obj(v, faces):
 def test_coarse_settings_stay_finite(params):
     d = scene({"type": "linear"}, perspective(16), light=area_rect(), **objects_on_floor())
     (ref, _), (img, lc) = render_both(d, lc=params)
-    assert img[..., :3].mean() > 0
+    assert_nontrivial(ref)
+    assert_nontrivial(img, "lightcuts image")
+    # Coarse, not wrong: a cut of representatives keeps the image's brightness roughly.
+    assert 0.5 < img[..., :3].mean() / ref[..., :3].mean() < 2.0
     if "max_cut" in params:
         assert lc.stats["max_cut_size"] == 1
 
@@ -288,7 +304,7 @@ def test_max_cut_smaller_than_the_number_of_trees():
     lc = lightcuts.load_dict({"type": "lightcuts", "max_cut": 1, "stats": True})
     lin = lightcuts.load_dict({"type": "linear"})
     img = np.array(lightcuts.render(s, integrator=lc))
-    ref = np.array(lightcuts.render(s, integrator=lin))
+    ref = assert_nontrivial(np.array(lightcuts.render(s, integrator=lin)))
     assert lc.stats["max_cut_size"] == 3  # one root per kind: the cut cannot be smaller
     np.testing.assert_allclose(img[..., :3], ref[..., :3], rtol=1e-5, atol=1e-6)
 

@@ -7,7 +7,7 @@ import pytest
 
 import lightcuts
 from lightcuts.cut.reconstruction import Grid
-from scenes import T, diffuse, floor, ortho_down, point_light, scene
+from scenes import T, assert_nontrivial, diffuse, floor, ortho_down, point_light, scene
 from test_lightcuts import relative_errors
 
 SCENES = pathlib.Path(__file__).parents[1] / "scenes"
@@ -35,6 +35,7 @@ def test_hard_shadow_edge_stays_sharp():
     crosses; those cells' pixels trace their own ray, every other pixel borrows it."""
     s = blocker_scene(point_light((0.0, 2.0, 0.0), (4.0, 4.0, 4.0)))
     ref, _ = render(s, {"type": "linear"})
+    assert_nontrivial(ref)
     img, st = render(s, {"type": "lightcuts", "reconstruction": True})
     shadowed = ref[..., 0] < 1e-6
     assert 0.2 < shadowed.mean() < 0.8  # the edge crosses the image
@@ -58,6 +59,7 @@ def test_penumbra_of_a_small_area_light_meets_the_criterion():
     s = blocker_scene(light, res=96)
     common = {"area_samples": 4096}
     ref, _ = render(s, {"type": "linear", **common})
+    assert_nontrivial(ref)
     plain, st0 = render(s, {"type": "lightcuts", **common})
     img, st = render(s, {"type": "lightcuts", "reconstruction": True, **common})
     y = ref[..., :3] @ [0.2126, 0.7152, 0.0722]
@@ -82,6 +84,7 @@ def test_smooth_lighting_fewer_rays_same_criterion(name, params, ratio):
     a grid cell that an edge crosses; 256² below."""
     s = lightcuts.load_file(str(SCENES / name), res=128, spp=1)
     ref, _ = render(s, {"type": "linear", **params})
+    assert_nontrivial(ref, min_lit=ref[..., 0].size // 2)
     plain, st0 = render(s, {"type": "lightcuts", **params})
     img, st = render(s, {"type": "lightcuts", "reconstruction": True, **params})
     assert np.isfinite(img).all()
@@ -92,13 +95,23 @@ def test_smooth_lighting_fewer_rays_same_criterion(name, params, ratio):
 
 
 def test_three_times_fewer_rays_at_256():
-    """Large area lights at 256²: the issue's target is 3× fewer shadow rays per pixel;
-    measured 3.07× here (3.7× on the textured light; the error at this size is in
-    benchmarks/reconstruction.py, the 128² test above checks it)."""
+    """Large area lights at 256²: the issue's target is 3× fewer shadow rays per pixel, the
+    grid samples' included. What this measures is a ratio of ray counts at a fixed seed, so it
+    is deterministic for the code (no statistical flakiness): measured 3.07× at seed 0, and
+    3.072–3.078× over seeds 0–2 — the 2.5 % between it and the target is 25× the seed spread,
+    and a change that costs it is a change that misses the issue's target (3.7× on the
+    textured light). The rays saved must not cost the image: against plain lightcuts (the
+    linear reference at 256² costs 40 s; the criterion against linear is checked at 128²
+    above and in benchmarks/reconstruction.py) measured mean 0.014 %, 99.9 % within 2·t."""
     s = lightcuts.load_file(str(SCENES / "many_lights.xml"), res=256, spp=1)
-    _, st0 = render(s, {"type": "lightcuts"})
-    _, st = render(s, {"type": "lightcuts", "reconstruction": True})
-    assert 3.0 * st["mean_shadow_rays"] <= st0["mean_shadow_rays"]
+    plain, st0 = render(s, {"type": "lightcuts"})
+    img, st = render(s, {"type": "lightcuts", "reconstruction": True})
+    assert 3.0 * st["mean_shadow_rays"] <= st0["mean_shadow_rays"], \
+        st0["mean_shadow_rays"] / st["mean_shadow_rays"]
+    assert_nontrivial(plain, "plain lightcuts", min_lit=plain[..., 0].size // 2)
+    rel = relative_errors(img, plain)
+    assert (rel < 2 * 0.02).mean() >= 0.995 and rel.mean() < 0.002, (rel.mean(),
+                                                                     np.percentile(rel, 99))
 
 
 def test_several_batches_and_samples_per_pixel():
@@ -107,6 +120,7 @@ def test_several_batches_and_samples_per_pixel():
     s = lightcuts.load_file(str(SCENES / "many_lights.xml"), res=40, spp=4)
     common = {"batch_size": 9 * 40 * 4}
     ref, _ = render(s, {"type": "linear", **common}, spp=4)
+    assert_nontrivial(ref, min_lit=ref[..., 0].size // 2)
     plain, st0 = render(s, {"type": "lightcuts", **common}, spp=4)
     img, st = render(s, {"type": "lightcuts", "reconstruction": True,
                          "reconstruction_spacing": 2, **common}, spp=4)
@@ -120,6 +134,7 @@ def test_delta_and_glossy_scene():
     chains find grid samples behind the same chains, or trace."""
     s = lightcuts.load_file(str(SCENES / "room.xml"), res=48, spp=1)
     ref, _ = render(s, {"type": "linear"})
+    assert_nontrivial(ref, min_lit=ref[..., 0].size // 2)
     img, st = render(s, {"type": "lightcuts", "reconstruction": True})
     rel = relative_errors(img, ref)
     assert (rel < 2 * 0.02).mean() >= 0.99 and rel.mean() < 0.02
@@ -138,6 +153,7 @@ def test_a_one_pixel_film_renders_as_plain_lightcuts():
     s = lightcuts.load_file(str(SCENES / "many_lights.xml"), res=1, spp=1)
     plain, _ = render(s, {"type": "lightcuts"})
     img, st = render(s, {"type": "lightcuts", "reconstruction": True})
+    assert plain[0, 0, :3].sum() > 0  # one pixel: lit is all a reference can be
     np.testing.assert_array_equal(img, plain)
     assert st["sparse_shadow_rays"] == 0
 

@@ -8,7 +8,7 @@ import pytest
 
 import lightcuts
 from lightcuts.lights.vpl import generate_vpls
-from scenes import T, point_light, rel_mse
+from scenes import T, assert_nontrivial, point_light, rel_mse
 
 CORNELL = str(pathlib.Path(__file__).parents[1] / "scenes" / "cornell_box.xml")
 
@@ -79,23 +79,29 @@ def cornell(res=32, spp=4):
 
 def test_gi_matches_path_traced_reference():
     """Cornell box with 10k light paths (≈22k VPLs, up to 5 bounces) against Mitsuba's path
-    tracer with the same depth (max_depth 7 = camera + 6 reflections). Allowed: relMSE below
-    the noise of a 256-spp path render of the same scene, and a total energy within 3%.
-    The clamping bias (clamp 1%: a leaf VPL gives at most 1% of a pixel) measured here is
-    about −1% of the energy, concentrated in the box's corners; unclamped it is +1% (the
-    residual of VPL discretisation)."""
-    s = cornell()
+    tracer with the same depth (max_depth 7 = camera + 6 reflections), 16², every render at
+    an explicit spp (``render(spp=…)`` sets the scene's sampler for later renders too). Allowed:
+    relMSE at 256 spp below the noise of a 256-spp path render of the same scene, and a total
+    energy within 3%. Measured (seeds 0, 1): GI 1.0–1.1e-3 against path 2.2–2.8e-3 — GI's
+    floor is its bias, the pixels' jitter noise being ~3e-4 at 256 spp; at 64 spp GI gives
+    2.0–2.3e-3, too close to path's noise to test, so 256 it is (16² costs a quarter of the
+    32² it used to run at, with the same margin). The clamping bias (clamp 1%: a leaf VPL
+    gives at most 1% of a pixel) is about −0.5% of the energy here (measured −0.5 to −0.7%),
+    concentrated in the box's corners; unclamped it is +1% (the residual of VPL
+    discretisation)."""
+    s = cornell(res=16)
     path = lambda spp, seed: np.array(lightcuts.render(
         s, integrator=lightcuts.load_dict({"type": "path", "max_depth": 7, "hide_emitters": True}),
         spp=spp, seed=seed))[..., :3]
     ref, noisy = path(4096, 1), path(256, 2)
+    assert_nontrivial(ref, "path reference", min_lit=ref[..., 0].size)
     gi = np.array(lightcuts.render(s, integrator=lightcuts.load_dict(
-        {"type": "lightcuts", "vpls": 10000, "hide_emitters": True})))[..., :3]
+        {"type": "lightcuts", "vpls": 10000, "hide_emitters": True}), spp=256))[..., :3]
     assert np.isfinite(gi).all()
     assert rel_mse(gi, ref) < rel_mse(noisy, ref)
     assert abs(gi.mean() / ref.mean() - 1) < 0.03
     direct = np.array(lightcuts.render(s, integrator=lightcuts.load_dict(
-        {"type": "lightcuts", "hide_emitters": True})))[..., :3]
+        {"type": "lightcuts", "hide_emitters": True}), spp=16))[..., :3]
     assert direct.mean() < 0.7 * gi.mean()  # the VPLs do carry the indirect light
 
 
@@ -112,7 +118,7 @@ def test_ward_threshold_zero_equals_linear_with_vpls():
     lin = lightcuts.load_dict({"type": "linear", "stats": True, **common})
     ward = lightcuts.load_dict({"type": "ward", "threshold": 0.0, "stats": True,
                                 "sorted_lights": 64, **common})
-    a = np.array(lightcuts.render(s, integrator=lin))
+    a = assert_nontrivial(np.array(lightcuts.render(s, integrator=lin)))
     b = np.array(lightcuts.render(s, integrator=ward))
     np.testing.assert_allclose(b[..., :3], a[..., :3], rtol=1e-4, atol=1e-6 * a.max())
     assert ward.stats["shadow_rays"] == lin.stats["shadow_rays"]
@@ -139,6 +145,7 @@ def test_lightcuts_with_vpls_against_linear():
     s = cornell(res=32, spp=1)
     common = {"vpls": 2000, "area_samples": 4096}
     ref = np.array(lightcuts.render(s, integrator=lightcuts.load_dict({"type": "linear", **common})))
+    assert_nontrivial(ref, min_lit=ref[..., 0].size // 2)
     img = np.array(lightcuts.render(s, integrator=lightcuts.load_dict(
         {"type": "lightcuts", **common})))
     rel = luminance_errors(img, ref)
@@ -155,6 +162,8 @@ def test_indirect_only_renders_only_vpl_light():
     indirect = np.array(lightcuts.render(s, integrator=lightcuts.load_dict(
         {"type": "linear", "vpls": 500, "area_samples": 1024, "clamp": 0.0,
          "indirect_only": True})))
+    assert_nontrivial(indirect, "indirect light")
+    assert_nontrivial(direct, "direct light")
     np.testing.assert_allclose(direct + indirect, both, rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="indirect_only"):
         lightcuts.load_dict({"type": "lightcuts", "indirect_only": True})
@@ -167,6 +176,7 @@ def test_attenuation_removes_the_spike_and_is_bounded():
     common = {"vpls": 500, "area_samples": 512, "atten_a": 0.5, "atten_c": 4.0,
               "indirect_only": True, "clamp": 0.0}
     a = np.array(lightcuts.render(s, integrator=lightcuts.load_dict({"type": "linear", **common})))
+    assert_nontrivial(a, "attenuated indirect light", min_lit=a[..., 0].size // 2)
     b = np.array(lightcuts.render(s, integrator=lightcuts.load_dict(
         {"type": "lightcuts", "threshold": 0.0, "max_cut": 4096, **common})))
     np.testing.assert_allclose(b[..., :3], a[..., :3], rtol=1e-4, atol=1e-6)
