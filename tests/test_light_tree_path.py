@@ -313,7 +313,7 @@ def test_tree_cache_is_per_scene_not_per_address():
         reused += id(scene) in addresses
         addresses.add(id(scene))
         tree = integ.light_tree(scene)
-        assert float(np.array(tree._lo.x)[tree.root]) == pytest.approx(x, abs=1e-6), reused
+        assert float(tree.node_bounds["lo"][tree.root, 0]) == pytest.approx(x, abs=1e-6), reused
         assert integ.light_tree(scene) is tree  # and a hit while the scene lives
         del scene, tree
         gc.collect()

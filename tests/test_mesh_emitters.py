@@ -201,8 +201,8 @@ def test_light_tree_cone_contains_emission(kind, tmp_path):
     u = rng.random((4096, 2)).astype(np.float32)
     ps = shape.sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
     n = np.array(ps.n).T.reshape(-1, 3)
-    axis = np.array(tree._axis).T.reshape(-1, 3)[tree.root]
-    cos_o = float(np.array(tree._cos_o)[tree.root])
+    axis = tree.node_bounds["axis"][tree.root].astype(np.float64)
+    cos_o = float(tree.node_bounds["cos_o"][tree.root])
     assert (n @ axis >= cos_o - 1e-6).all()
     assert axis[1] < -0.9  # downwards; obj_flipped: wound upwards, flip_normals turns it
 

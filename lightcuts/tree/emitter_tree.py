@@ -48,6 +48,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from lightcuts.arrays import floats, uints
 from lightcuts.tree.builder import build_tree, reduce_up
 
 #: Samples of ``emitter.sample_ray`` per non-area emitter for its power (only steers sampling).
@@ -57,6 +58,14 @@ UV_GRID = 8
 #: Widening (radians) of a measured normal cone: covers float rounding of the normals.
 _CONE_SLACK = 1e-4
 _NONE = 0xFFFFFFFF
+#: Floats per inner node's pair record (128 bytes, read with one packet gather): the bounds
+#: of both children (CHILD floats each: centre, squared radius, cone axis, power, cos and sin
+#: of θ_o, cos θ_e), the children's ids and the node's parent (as float bits), the left
+#: child's share of the emitters below the node (the ``mix`` term).
+PAIR = 32
+CHILD = 12
+C, R2, AXIS, PHI, COS_O, SIN_O, COS_E = 0, 3, 4, 7, 8, 9, 10
+LEFT, RIGHT, PARENT, SHARE = 24, 25, 26, 27
 #: Cap of one node's importance: the sum of two stays far from float32's overflow.
 _MAX_IMPORTANCE = 1e30
 
@@ -114,88 +123,73 @@ class LightTreeSampler:
                           cone_angles=angle, bounds=(lo, hi))
         self.tree = tree
         self.depth, self.root, n = tree.depth, int(tree.root), len(finite)
-        self._root = mi.UInt32(self.root)
-        # The root's parent -1 becomes 0: the walk up stops at the root before reading it.
-        self._left, self._right, self._parent = (mi.UInt32(np.maximum(a, 0).astype(np.uint32))
-                                                 for a in (tree.left, tree.right, tree.parent))
-        self._lo = _vec3(tree.bbox_min.astype(np.float64))
-        self._hi = _vec3(tree.bbox_max.astype(np.float64))
-        self._phi = mi.Float(reduce_up(tree, power, np.add).astype(np.float32))
-        self._count = mi.Float(reduce_up(tree, np.ones(n), np.add).astype(np.float32))
-        self._axis = _vec3(tree.cone_axis.astype(np.float64))
-        self._cos_o = mi.Float(tree.cone_cos)
-        self._cos_e = mi.Float(reduce_up(tree, cos_e, np.minimum).astype(np.float32))
-        self._n_leaves = mi.UInt32(n)
+        self._n_leaves = n
+        phi = reduce_up(tree, power, np.add)
+        count = reduce_up(tree, np.ones(n), np.add)
+        cos_e = reduce_up(tree, cos_e, np.minimum)
+        #: host copies of every node's bounds (leaves, then inner nodes), for tests
+        self.node_bounds = dict(lo=tree.bbox_min, hi=tree.bbox_max, axis=tree.cone_axis,
+                                cos_o=tree.cone_cos, cos_e=cos_e, phi=phi, count=count)
+        self._record = floats(_pair_records(tree, phi, count, cos_e))
+        parent = np.where(tree.parent[:n] < 0, self.root, tree.parent[:n])
+        self._leaf_parent = uints(parent)
+        dr.eval(self._record, self._leaf_parent)
 
     # -- per node (device) ------------------------------------------------------------------
-    def importance(self, node, x, n, active=True):
-        """pbrt-v4's LightBounds::Importance of ``node`` at point x with normal n."""
-        lo = dr.gather(mi.Vector3f, self._lo, node, active)
-        hi = dr.gather(mi.Vector3f, self._hi, node, active)
-        phi = dr.gather(mi.Float, self._phi, node, active)
-        axis = dr.gather(mi.Vector3f, self._axis, node, active)
-        cos_o = dr.gather(mi.Float, self._cos_o, node, active)
-        cos_e = dr.gather(mi.Float, self._cos_e, node, active)
-        v = x - 0.5 * (lo + hi)
-        dist2 = dr.squared_norm(v)
-        r2 = 0.25 * dr.squared_norm(hi - lo)
-        wi = v * dr.rsqrt(dr.maximum(dist2, 1e-30))
-        cos_w = dr.dot(axis, wi)
-        # Half-angle of the box's bounding sphere seen from x (everything if x is inside).
-        cos_b = dr.select(dist2 > r2, dr.safe_sqrt(1.0 - r2 / dr.maximum(dist2, 1e-30)), -1.0)
-        sin_b = dr.safe_sqrt(1.0 - cos_b * cos_b)
-        cos_x, sin_x = _sub_clamped(cos_w, dr.safe_sqrt(1.0 - cos_w * cos_w), cos_o,
-                                    dr.safe_sqrt(1.0 - cos_o * cos_o))
-        cos_p, _ = _sub_clamped(cos_x, sin_x, cos_b, sin_b)
-        cos_i = dr.abs(dr.dot(wi, n))
-        cos_ip, _ = _sub_clamped(cos_i, dr.safe_sqrt(1.0 - cos_i * cos_i), cos_b, sin_b)
-        imp = phi * cos_p * cos_ip / dr.maximum(dr.maximum(dist2, r2), 1e-30)
-        # Finite even at a point light's own position, so that I_L / (I_L + I_R) is no NaN.
-        imp = dr.clip(imp, 0.0, _MAX_IMPORTANCE)
-        return dr.select(active & (cos_p > cos_e), imp, 0.0)
+    def _pair(self, node, active):
+        """The pair record of inner ``node`` (one packet gather, see :func:`_pair_records`)."""
+        return dr.gather(mi.ArrayXf, self._record, node - self._n_leaves, active,
+                         shape=(PAIR, dr.width(node)))
 
-    def p_left(self, node, x, n, active=True):
-        """Probability of going to ``node``'s left child at x (see module doc)."""
-        left = dr.gather(mi.UInt32, self._left, node, active)
-        right = dr.gather(mi.UInt32, self._right, node, active)
-        wl = self.importance(left, x, n, active)
-        wr = self.importance(right, x, n, active)
-        share = dr.gather(mi.Float, self._count, left, active) / \
-            dr.gather(mi.Float, self._count, node, active)
+    def _p_left(self, v, x, n):
+        """Probability of going to the left child of the node whose pair record is v."""
+        wl = _importance(v, 0, x, n)
+        wr = _importance(v, CHILD, x, n)
+        share = v[SHARE]
         w = wl + wr
         p = dr.select(w > 0, wl / w, share)
         return (1.0 - self.mix) * p + self.mix * share
 
+    def p_left(self, node, x, n, active=True):
+        """Probability of going to inner ``node``'s left child at x (see module doc)."""
+        return self._p_left(self._pair(node, active), x, n)
+
     # -- selection ---------------------------------------------------------------------------
     @dr.syntax
     def _descend(self, x, n, u, active):
-        """Leaf chosen by the descent with the uniform number u, and its probability."""
+        """Leaf chosen by the descent with the uniform number u, and its probability: per
+        level one packet gather of the node's pair record, the two children's importance."""
         node = dr.full(mi.UInt32, self.root, dr.width(u))
         prob = dr.full(mi.Float, 1.0, dr.width(u))
         active = mi.Bool(active)
         while active & (node >= self._n_leaves):
-            pl = self.p_left(node, x, n)
+            v = self._pair(node, True)
+            pl = self._p_left(v, x, n)
             go_left = u < pl
             u = dr.select(go_left, u / pl, (u - pl) / (1.0 - pl))
             u = dr.clip(u, 0.0, dr.one_minus_epsilon(mi.Float))
             prob *= dr.select(go_left, pl, 1.0 - pl)
-            node = dr.select(go_left, dr.gather(mi.UInt32, self._left, node),
-                             dr.gather(mi.UInt32, self._right, node))
+            node = dr.reinterpret_array(mi.UInt32, dr.select(go_left, v[LEFT], v[RIGHT]))
         return node, prob
 
     @dr.syntax
     def _leaf_pmf(self, leaf, x, n, active):
-        """Probability that the descent at x ends in ``leaf``: the walk up to the root."""
+        """Probability that the descent at x ends in ``leaf``: the walk up to the root, one
+        pair record per level (it holds the parent's own parent too)."""
         node = mi.UInt32(leaf)
+        valid = mi.Bool(active)
+        parent = dr.gather(mi.UInt32, self._leaf_parent, leaf, valid)
         prob = dr.full(mi.Float, 1.0, dr.width(node))
-        active = mi.Bool(active)
-        while active & (node != self._root):
-            parent = dr.gather(mi.UInt32, self._parent, node)
-            pl = self.p_left(parent, x, n)
-            is_left = dr.gather(mi.UInt32, self._left, parent) == node
+        active = valid & (node != self.root)
+        while active:
+            v = self._pair(parent, True)
+            pl = self._p_left(v, x, n)
+            is_left = dr.reinterpret_array(mi.UInt32, v[LEFT]) == node
             prob *= dr.select(is_left, pl, 1.0 - pl)
-            node = parent
-        return dr.select(active, prob, 0.0)
+            node = mi.UInt32(parent)
+            parent = dr.reinterpret_array(mi.UInt32, v[PARENT])
+            active &= node != self.root
+        return dr.select(valid, prob, 0.0)
 
     def sample(self, x, n, u, active=True):
         """Index into ``scene.emitters_dr()`` chosen at x (normal n) with the uniform number
@@ -269,8 +263,64 @@ def _in_dr_order(scene, ids):
     return [by_id[int(i)] for i in ids]
 
 
-def _vec3(a):
-    return mi.Vector3f(*(mi.Float(a[:, k].astype(np.float32)) for k in range(3)))
+def _pair_records(tree, phi, count, cos_e) -> np.ndarray:
+    """(max(n − 1, 1), PAIR) float32 pair records of the inner nodes, in node order (inner
+    node n + k is row k; see PAIR). A child's sphere (centre, radius²) contains its box: the
+    centre is rounded to float32 and the radius covers that rounding, rounded up."""
+    n = tree.n_lights
+    lo = tree.bbox_min.astype(np.float64)
+    hi = tree.bbox_max.astype(np.float64)
+    c64 = 0.5 * (lo + hi)
+    c32 = c64.astype(np.float32)
+    r = 0.5 * np.linalg.norm(hi - lo, axis=1) + np.linalg.norm(c32 - c64, axis=1)
+    r2 = (r * r).astype(np.float32)
+    r2 = np.where(r2 < r * r, np.nextafter(r2, np.float32(np.inf)), r2)
+    cos_o = tree.cone_cos.astype(np.float64)
+    child = np.zeros((2 * n - 1, CHILD), np.float32)
+    child[:, C:C + 3] = c32
+    child[:, R2] = r2
+    child[:, AXIS:AXIS + 3] = tree.cone_axis
+    child[:, PHI] = np.minimum(phi, np.finfo(np.float32).max)
+    child[:, COS_O] = tree.cone_cos
+    child[:, SIN_O] = np.sqrt(np.maximum(1.0 - cos_o * cos_o, 0.0))
+    child[:, COS_E] = cos_e
+    rec = np.zeros((max(n - 1, 1), PAIR), np.float32)
+    if n > 1:
+        left, right = tree.left[n:], tree.right[n:]
+        rec[:, 0:CHILD] = child[left]
+        rec[:, CHILD:2 * CHILD] = child[right]
+        parent = np.where(tree.parent[n:] < 0, tree.root, tree.parent[n:])
+        for col, ids in ((LEFT, left), (RIGHT, right), (PARENT, parent)):
+            rec[:, col] = ids.astype(np.uint32).view(np.float32)
+        rec[:, SHARE] = count[left] / count[n:]
+    return rec
+
+
+def _importance(v, k, x, n):
+    """pbrt-v4's LightBounds::Importance at point x with normal n of the child whose bounds
+    start at float k of the pair record v (see module doc)."""
+    c = mi.Point3f(v[k + C], v[k + C + 1], v[k + C + 2])
+    r2 = v[k + R2]
+    axis = mi.Vector3f(v[k + AXIS], v[k + AXIS + 1], v[k + AXIS + 2])
+    d = x - c
+    dist2 = dr.squared_norm(d)
+    inv = dr.rsqrt(dr.maximum(dist2, 1e-30))
+    wi = d * inv
+    cos_w = dr.dot(axis, wi)
+    # Half-angle of the bounding sphere seen from x (everything if x is inside).
+    sin_b2 = r2 * inv * inv
+    outside = dist2 > r2
+    cos_b = dr.select(outside, dr.safe_sqrt(1.0 - sin_b2), -1.0)
+    sin_b = dr.select(outside, dr.safe_sqrt(sin_b2), 0.0)
+    cos_x, sin_x = _sub_clamped(cos_w, dr.safe_sqrt(1.0 - cos_w * cos_w), v[k + COS_O],
+                                v[k + SIN_O])
+    cos_p, _ = _sub_clamped(cos_x, sin_x, cos_b, sin_b)
+    cos_i = dr.abs(dr.dot(wi, n))
+    cos_ip, _ = _sub_clamped(cos_i, dr.safe_sqrt(1.0 - cos_i * cos_i), cos_b, sin_b)
+    imp = v[k + PHI] * cos_p * cos_ip / dr.maximum(dr.maximum(dist2, r2), 1e-30)
+    # Finite even at a point light's own position, so that I_L / (I_L + I_R) is no NaN.
+    imp = dr.clip(imp, 0.0, _MAX_IMPORTANCE)
+    return dr.select(cos_p > v[k + COS_E], imp, 0.0)
 
 
 def _sub_clamped(cos_a, sin_a, cos_b, sin_b):
