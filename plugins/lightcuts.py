@@ -59,7 +59,8 @@ traced together.
      ``threshold`` × the sample's total (dimmer ones cannot break the criterion) (default:
      0.25).
  * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, atten_a, atten_b,
-     atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, emission_spp, batch_size, progress
+     atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, emission_spp, batch_size, progress,
+     samples_per_pass, timeout
    -
    - As for ``linear``.
  * - stats

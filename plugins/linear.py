@@ -4,6 +4,11 @@ At the first non-delta hit of every camera ray it sums M·G·V·I over *every* p
 the scene's light set, tracing one shadow ray for each light with M·G·I > 0. Exact for the
 light set, and the reference every approximation in this package is measured against.
 
+The render loop (``lightcuts/integrators/base.py``, shared by ``ward``, ``lightcuts`` and
+``stochastic_lightcuts``) follows Mitsuba's SamplingIntegrator: the same camera samples, a
+film's ``sample_border`` (samples over the filter's border around the crop), ``path``'s
+alpha (1 where a surface is hit or a visible environment shows). RGB JIT variants only.
+
 .. pluginparameters::
 
  * - area_samples
@@ -67,6 +72,15 @@ light set, and the reference every approximation in this package is measured aga
    - |float|
    - The same for VPLs on moving geometry (kind ``vpl_dynamic``, crowd framework: own tree,
      own law) when any is given; otherwise they follow ``atten_*`` (default: unset).
+ * - samples_per_pass
+   - |int|
+   - Render in passes of this many samples per pixel, accumulated in the film; the sample
+     count must be a multiple of it, as in Mitsuba (default: unset, one pass).
+ * - timeout
+   - |float|
+   - Seconds after which no further pass starts, checked after each pass (the first always
+     completes; the film normalises each pixel by the samples it got). Mitsuba's own JIT
+     render ignores it. ≤ 0: none (default: -1).
 """
 from __future__ import annotations
 

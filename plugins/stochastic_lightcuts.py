@@ -21,7 +21,7 @@ noise falls as 1/spp. Algorithm and floors: :mod:`lightcuts.cut.stochastic`.
      unbiased; the estimate matches ``linear`` with ``clamp=0``.
  * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, atten_a, atten_b,
      atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, emission_spp, batch_size,
-     progress
+     progress, samples_per_pass, timeout
    -
    - As for ``linear`` (the same parameters give the same light set).
  * - stats

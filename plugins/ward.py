@@ -19,7 +19,7 @@ threshold 0 it equals ``linear``.
      lights, when the criterion needs them, are tested in index order.
  * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, clamp, atten_a,
      atten_b, atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, emission_spp, stats,
-     batch_size, progress
+     batch_size, progress, samples_per_pass, timeout
    -
    - As for ``linear``.
 """
