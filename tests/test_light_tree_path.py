@@ -318,3 +318,12 @@ def test_tree_cache_is_per_scene_not_per_address():
         del scene, tree
         gc.collect()
     integ.invalidate()
+
+
+def test_benchmark_runs(tmp_path):
+    """benchmarks/light_tree_path.py at tiny sizes (its numbers are in the report, not here)."""
+    from test_scripts import run
+
+    out = run("light_tree_path.py", "--quick", "--out", tmp_path)
+    assert "## (a) Cornell box" in out and "## (b) many_lamps.xml" in out
+    assert "nan" not in out.lower()

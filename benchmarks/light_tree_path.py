@@ -1,0 +1,183 @@
+"""light_tree_path against Mitsuba's `path`: time per camera sample on the one-lamp Cornell
+box, and relMSE at equal time on the many-lamps street (issue 18, part 4).
+
+    .venv/bin/python benchmarks/light_tree_path.py                 # 1,000 lamps, 64²
+    .venv/bin/python benchmarks/light_tree_path.py --scale 10 --res 128
+    .venv/bin/python benchmarks/light_tree_path.py --quick         # smoke test (tiny sizes)
+
+(a) ``scenes/cornell_box.xml`` at ``--cb-res``² and ``--cb-spp``, each integrator warmed up
+    once (kernels compiled), then ``--repeats`` frames of each, interleaved so that load
+    drifts hit both alike; the median frame time over res² · spp camera samples. Both trace
+    full paths (``max_depth`` -1, Russian roulette from depth 5, Mitsuba's defaults).
+(b) The street of ``scenes/make_many_lamps.py`` at ``--scale`` K (K × 1,000 spherical lamps;
+    K > 1 is written to ``--out``) at ``--res``², ``--max-depth`` as given to both (default
+    -1: full paths). Reference: `light_tree_path` (unbiased, the same expectation as `path`:
+    tests/test_light_tree_path.py) at ``--ref-spp``, in passes of at most 1,024 spp with
+    their own seeds, cached in ``--out``. Every spp of ``--spp`` renders once per seed of
+    ``--seeds`` for each integrator (interleaved), frame time measured around ``mi.render``
+    (the traced kernels' launch, so the per-frame tracing of the emitters' code counts too).
+    relMSE is ``lightcuts.tools.compare.rel_mse`` (mean of (x − ref)² / (ref² + 0.01)), the
+    median over seeds. "path @ equal time" interpolates path's measured (time, relMSE) rows
+    log-log at each light_tree_path row's time (extrapolated as relMSE ∝ 1/time beyond them,
+    marked '*'); the ratio is that over light_tree_path's relMSE.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import pathlib
+import statistics
+import time
+
+import drjit as dr
+import lightcuts
+import mitsuba as mi
+import numpy as np
+
+from lightcuts.tools.compare import rel_mse
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PASS_SPP = 1024
+
+
+def street(scale: int, out: pathlib.Path) -> pathlib.Path:
+    if scale == 1:
+        return ROOT / "scenes" / "stress" / "many_lamps.xml"
+    spec = importlib.util.spec_from_file_location("make_many_lamps",
+                                                  ROOT / "scenes" / "make_many_lamps.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    path = out / f"many_lamps_x{scale}.xml"
+    text = gen.scene_xml(scale)
+    if not path.exists() or path.read_text() != text:
+        path.write_text(text)
+    return path
+
+
+def integrator(name: str, max_depth: int):
+    return mi.load_dict({"type": name, "max_depth": max_depth})
+
+
+def timed_render(scene, integ, spp, seed=0):
+    t = time.perf_counter()
+    img = mi.render(scene, integrator=integ, spp=spp, seed=seed)
+    dr.eval(img)
+    dr.sync_thread()
+    return np.array(img, np.float64), time.perf_counter() - t
+
+
+def cornell(args):
+    scene = mi.load_file(str(ROOT / "scenes" / "cornell_box.xml"), res=args.cb_res,
+                         spp=args.cb_spp)
+    names = ("path", "light_tree_path")
+    integs = {n: integrator(n, -1) for n in names}
+    times = {n: [] for n in names}
+    for n in names:
+        timed_render(scene, integs[n], args.cb_spp, seed=1)  # compile
+    for r in range(args.repeats):
+        for n in (names if r % 2 == 0 else names[::-1]):
+            times[n].append(timed_render(scene, integs[n], args.cb_spp, seed=2 + r)[1])
+    samples = args.cb_res ** 2 * args.cb_spp
+    print(f"## (a) Cornell box, {args.cb_res}² × {args.cb_spp} spp, median of {args.repeats}")
+    print("| integrator | frame s | ns / camera sample | × path |")
+    print("|---|---|---|---|")
+    base = statistics.median(times["path"])
+    for n in names:
+        t = statistics.median(times[n])
+        print(f"| {n} | {t:.3f} | {1e9 * t / samples:.1f} | {t / base:.2f} |")
+    print()
+    return base, statistics.median(times["light_tree_path"])
+
+
+def reference(scene, file, args) -> np.ndarray:
+    cached = args.out / f"{file.stem}_ltp_ref_{args.res}_{args.ref_spp}_d{args.max_depth}.npy"
+    if cached.exists():
+        return np.load(cached)
+    integ = integrator("light_tree_path", args.max_depth)
+    passes = max(1, math.ceil(args.ref_spp / PASS_SPP))
+    acc = 0.0
+    for k in range(passes):
+        spp = min(PASS_SPP, args.ref_spp - k * PASS_SPP) if args.ref_spp > PASS_SPP \
+            else args.ref_spp
+        acc = acc + spp * timed_render(scene, integ, spp, seed=10_000 + k)[0]
+    ref = (acc / args.ref_spp)[..., :3]
+    np.save(cached, ref)
+    return ref
+
+
+def at_time(rows, t):
+    """path's relMSE at time t from its (time, relMSE) rows: log-log interpolation, relMSE ∝
+    1/time beyond them; (value, extrapolated)."""
+    rows = sorted(rows)
+    ts = np.log([r[0] for r in rows])
+    es = np.log([r[1] for r in rows])
+    lt = math.log(t)
+    if ts[0] <= lt <= ts[-1]:
+        return float(np.exp(np.interp(lt, ts, es))), False
+    k = 0 if lt < ts[0] else -1
+    return float(np.exp(es[k] + ts[k] - lt)), True
+
+
+def street_table(args):
+    file = street(args.scale, args.out)
+    scene = mi.load_file(str(file), res=args.res, spp=4)
+    t0 = time.perf_counter()
+    ref = reference(scene, file, args)
+    print(f"## (b) {file.name} (scale {args.scale}), {args.res}², max_depth {args.max_depth}; "
+          f"reference light_tree_path {args.ref_spp} spp ({time.perf_counter() - t0:.0f} s "
+          f"or cached); {len(args.seeds)} seed(s)")
+    names = ("path", "light_tree_path")
+    integs = {n: integrator(n, args.max_depth) for n in names}
+    for n in names:
+        timed_render(scene, integs[n], 1, seed=1)  # compile
+    res = {n: {} for n in names}
+    for spp in args.spp:
+        for si, seed in enumerate(args.seeds):
+            for n in (names if si % 2 == 0 else names[::-1]):
+                img, t = timed_render(scene, integs[n], spp, seed=seed * 7919 + spp)
+                res[n].setdefault(spp, []).append((t, rel_mse(img[..., :3], ref)))
+    rows = {n: [(statistics.median(t for t, _ in v), statistics.median(e for _, e in v))
+                for spp, v in sorted(res[n].items())] for n in names}
+    print("| spp | path s | path relMSE | ltp s | ltp relMSE | ratio @ equal spp | "
+          "path relMSE @ ltp's time | ratio @ equal time |")
+    print("|---|---|---|---|---|---|---|---|")
+    ratios = []
+    for spp, p, q in zip(sorted(res["path"]), rows["path"], rows["light_tree_path"]):
+        e, extra = at_time(rows["path"], q[0])
+        ratios.append(e / q[1])
+        print(f"| {spp} | {p[0]:.2f} | {p[1]:.4g} | {q[0]:.2f} | {q[1]:.4g} | "
+              f"{p[1] / q[1]:.1f} | {e:.4g}{'*' if extra else ''} | {e / q[1]:.1f} |")
+    print()
+    return ratios
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
+    ap.add_argument("--scale", type=int, default=1)
+    ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--spp", type=lambda s: [int(v) for v in s.split(",")],
+                    default=[16, 64, 256, 1024])
+    ap.add_argument("--seeds", type=lambda s: [int(v) for v in s.split(",")], default=[1, 2])
+    ap.add_argument("--ref-spp", type=int, default=16384)
+    ap.add_argument("--max-depth", type=int, default=-1)
+    ap.add_argument("--cb-res", type=int, default=128)
+    ap.add_argument("--cb-spp", type=int, default=64)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--skip-cornell", action="store_true")
+    ap.add_argument("--skip-street", action="store_true")
+    ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("/tmp/bench_out/light_tree_path"))
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.res, args.spp, args.seeds, args.ref_spp = 8, [1, 4], [1], 16
+        args.cb_res, args.cb_spp, args.repeats = 8, 4, 1
+    args.out.mkdir(parents=True, exist_ok=True)
+    if not args.skip_cornell:
+        cornell(args)
+    if not args.skip_street:
+        street_table(args)
+
+
+if __name__ == "__main__":
+    main()
