@@ -327,3 +327,82 @@ def test_benchmark_runs(tmp_path):
     out = run("light_tree_path.py", "--quick", "--out", tmp_path)
     assert "## (a) Cornell box" in out and "## (b) many_lamps.xml" in out
     assert "nan" not in out.lower()
+
+
+# -- the builder's leaf bounds (lightcuts/tree/builder.py: cone_angles, bounds) ----------------
+def _angle(a, b):
+    return np.arccos(np.clip((a * b).sum(-1) / np.linalg.norm(a, axis=-1)
+                             / np.linalg.norm(b, axis=-1), -1, 1))
+
+
+def test_builder_leaf_cones_and_boxes_are_bounded():
+    """Leaves given boxes and cone half-angles: every node's box holds its children's (the
+    leaves' the given boxes), every node's cone its children's (the leaves' the given)."""
+    from lightcuts.tree.builder import build_tree
+
+    rng = np.random.default_rng(7)
+    n = 300
+    lo = rng.uniform(-5, 5, (n, 3))
+    hi = lo + rng.uniform(0, 0.5, (n, 3))
+    ax = rng.normal(size=(n, 3))
+    ang = np.where(rng.random(n) < 0.1, np.pi, rng.uniform(0, 1.2, n))
+    tree = build_tree(0.5 * (lo + hi), rng.random((n, 3)), ax, scene_diagonal=10.0,
+                      cone_angles=ang, bounds=(lo, hi))
+    assert (tree.bbox_min[:n] <= lo).all() and (tree.bbox_max[:n] >= hi).all()
+    cone = np.arccos(tree.cone_cos.astype(np.float64))
+    axis = tree.cone_axis.astype(np.float64)
+    assert (cone[:n] >= ang - 1e-12).all()
+    for child in (tree.left[n:], tree.right[n:]):
+        assert (tree.bbox_min[n:] <= tree.bbox_min[child]).all()
+        assert (tree.bbox_max[n:] >= tree.bbox_max[child]).all()
+        full = cone[n:] >= np.pi
+        need = _angle(axis[n:], axis[child]) + cone[child]
+        assert (full | (need <= cone[n:] + 1e-6)).all()
+
+
+def test_builder_zero_cones_and_point_boxes_give_the_same_tree():
+    from lightcuts.tree.builder import build_tree
+
+    rng = np.random.default_rng(8)
+    pos, rgb, ax = rng.normal(size=(500, 3)), rng.random((500, 3)), rng.normal(size=(500, 3))
+    a = build_tree(pos, rgb, ax, scene_diagonal=3.0)
+    b = build_tree(pos, rgb, ax, scene_diagonal=3.0, cone_angles=np.zeros(500),
+                   bounds=(pos, pos))
+    for k, v in a.__dict__.items():
+        assert np.array_equal(v, b.__dict__[k]), k
+
+
+def test_builder_orientation_steers_clustering():
+    """Four lamps in a row facing up, down, up, down: with the cone term (a large scene, so
+    c² (1 − cos β)² outweighs 0.1 of spacing) the same-facing ones pair up; without axes
+    the neighbours do."""
+    from lightcuts.tree.builder import build_tree
+
+    pos = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0], [0.3, 0, 0]])
+    ax = np.array([[0.0, 1, 0], [0, -1, 0], [0, 1, 0], [0, -1, 0]])
+    rgb = np.ones((4, 3))
+
+    def pairs(tree):
+        return {frozenset((int(tree.left[k]), int(tree.right[k]))) for k in range(4, 7)
+                if tree.left[k] < 4 and tree.right[k] < 4}
+
+    assert pairs(build_tree(pos, rgb, ax, scene_diagonal=16.0,
+                            cone_angles=np.full(4, 0.1))) == {frozenset((0, 2)),
+                                                              frozenset((1, 3))}
+    assert pairs(build_tree(pos, rgb)) == {frozenset((0, 1)), frozenset((2, 3))}
+
+
+def test_builder_rejects_bad_leaf_bounds():
+    from lightcuts.tree.builder import build_tree
+
+    pos, rgb, ax = np.zeros((2, 3)), np.ones((2, 3)), np.ones((2, 3))
+    with pytest.raises(ValueError, match="need axes"):
+        build_tree(pos, rgb, cone_angles=[0.0, 0.0])
+    with pytest.raises(ValueError, match="cone_angles must have shape"):
+        build_tree(pos, rgb, ax, cone_angles=[0.0])
+    with pytest.raises(ValueError, match=">= 0"):
+        build_tree(pos, rgb, ax, cone_angles=[0.0, -1.0])
+    with pytest.raises(ValueError, match="contain its position"):
+        build_tree(pos, rgb, bounds=(np.ones((2, 3)), np.ones((2, 3))))
+    with pytest.raises(ValueError, match="bounds must be"):
+        build_tree(pos, rgb, bounds=(np.zeros((1, 3)), np.zeros((2, 3))))
