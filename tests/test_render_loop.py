@@ -219,10 +219,14 @@ def test_reconstruction_records_its_grid_once_for_every_pass():
 
 # -- the per-scene light cache ----------------------------------------------------------------
 
+def scene_dict(pos, rgb):
+    return scene({"type": "linear"}, sensor(res=8, spp=1), pt=point_light(pos, rgb),
+                 **objects_on_floor())
+
+
 def two_scenes():
     def make(pos, rgb):
-        return mi.load_dict(scene({"type": "linear"}, sensor(res=8, spp=1),
-                                  pt=point_light(pos, rgb), **objects_on_floor()))
+        return mi.load_dict(scene_dict(pos, rgb))
     return make, ((0.3, 2.0, 0.2), (4.0, 3.0, 2.0)), ((-0.8, 1.5, 0.4), (1.0, 2.0, 6.0))
 
 
@@ -250,21 +254,22 @@ def test_a_scene_at_a_recycled_address_gets_its_own_lights(monkeypatch):
 
 
 def test_a_real_recycled_address():
-    """The same without simulation: after scene A is freed, load scenes until one takes A's
-    address (usually within a few loads here), then check it got its own lights."""
+    """The same without simulation: render scene A, free it, load scene B; repeat until B
+    takes A's address, then check that B got its own lights."""
     make, a_light, b_light = two_scenes()
     integ = lightcuts.load_dict({"type": "linear"})
-    a = make(*a_light)
-    mi.render(a, integrator=integ)
-    address = id(a)
-    del a
-    for _ in range(100):
-        b = make(*b_light)
+    b_dict = scene_dict(*b_light)  # built before A is freed: fewer allocations between
+    for _ in range(60):
+        a = make(*a_light)
+        integ.light_set(a)  # what a render caches
+        address = id(a)
+        del a
+        b = mi.load_dict(b_dict)
         if id(b) == address:
             break
         del b
     else:
-        pytest.skip("no scene took the freed address in 100 loads")
+        pytest.skip("no scene took a freed scene's address in 60 loads")
     img = np.array(mi.render(b, integrator=integ))
     fresh = np.array(mi.render(make(*b_light), integrator=lightcuts.load_dict(
         {"type": "linear"})))

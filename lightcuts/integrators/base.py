@@ -9,6 +9,16 @@ refraction are handled by recursion before refinement), then the integrator's
 :meth:`ManyLightIntegrator.shade` at the first non-delta hit. Per-pixel statistics become film
 AOV channels, totals go to ``integrator.stats``.
 
+Mitsuba's semantics (its SamplingIntegrator::render, src/render/integrator.cpp, and ``path``'s
+sample, src/integrators/path.cpp): a film with ``sample_border`` is sampled over its crop grown
+by the filter's ``border_size()`` on every side (:class:`SampleGrid`; nothing for the box
+filter); ``samples_per_pass`` splits the samples into passes accumulated in one block (the
+sample count must be a multiple); the alpha channel is ``path``'s ``valid_ray`` — 1 where the
+environment shows, else where the camera ray reaches a surface (:meth:`coverage`). Mitsuba's
+JIT render ignores ``timeout``; here it is checked after each pass. The light set is cached
+per scene by :mod:`lightcuts.integrators.scene_cache` (not by ``id(scene)``: addresses are
+reused).
+
 Emission samples (``emission_spp`` > 0): the emission of the surfaces the camera sees directly
 is a pixel-coverage integral that needs many camera samples (a tiny lamp covers a fraction of a
 pixel), while a shading sample costs a whole cut. By linearity of the pixel integral the
