@@ -191,3 +191,21 @@ def test_module_paths_named_in_docs_exist():
             if not (REPO / path).exists():
                 missing.append(f"{doc.name}: {path}")
     assert not missing, "docs name paths that do not exist:\n" + "\n".join(sorted(missing))
+
+
+def test_parameter_tables_name_every_parameter():
+    """Every parameter the plugins read (``p.int("name", …)`` and friends in the shared render
+    loop and in plugins/*.py) appears in the README's Integrators section tables."""
+    sources = [REPO / "lightcuts" / "integrators" / "base.py"] + sorted((REPO / "plugins").glob("*.py"))
+    names = set()
+    for src in sources:
+        for m in re.finditer(r"\bp\.(?:int|float|bool|choice|string)\(\s*f?\"([A-Za-z0-9_{}]+)\"",
+                             src.read_text(encoding="utf-8")):
+            names.add(re.sub(r"\{\w+\}", "a", m.group(1)))  # atten_{k} -> atten_a
+    assert names, "no Params reads found: the pattern no longer matches the plugins' code"
+    text = README.read_text(encoding="utf-8")
+    section = next(body for name, body in _sections(text).items()
+                   if name.lower().startswith("integrators"))
+    cells = " ".join(" ".join(" ".join(row) for row in table) for table in _tables(section))
+    missing = sorted(n for n in names if f"`{n}" not in cells)
+    assert not missing, f"README.md's parameter tables lack {missing}"
