@@ -17,9 +17,10 @@ box, and relMSE at equal time on the many-lamps street (issue 18, part 4).
     ``--seeds`` for each integrator (interleaved), frame time measured around ``mi.render``
     (the traced kernels' launch, so the per-frame tracing of the emitters' code counts too).
     relMSE is ``lightcuts.tools.compare.rel_mse`` (mean of (x − ref)² / (ref² + 0.01)), the
-    median over seeds. "path @ equal time" interpolates path's measured (time, relMSE) rows
-    log-log at each light_tree_path row's time (extrapolated as relMSE ∝ 1/time beyond them,
-    marked '*'); the ratio is that over light_tree_path's relMSE.
+    median over seeds. "path @ equal time": path's frame time fitted as a + b · spp, so a
+    light_tree_path row's time t buys path (t − a) / b samples, at which path's relMSE is
+    interpolated log-log between its measured spp (as c / spp beyond them, marked '*'); the
+    ratio is that over light_tree_path's relMSE.
 """
 from __future__ import annotations
 
@@ -106,17 +107,24 @@ def reference(scene, file, args) -> np.ndarray:
     return ref
 
 
-def at_time(rows, t):
-    """path's relMSE at time t from its (time, relMSE) rows: log-log interpolation, relMSE ∝
-    1/time beyond them; (value, extrapolated)."""
-    rows = sorted(rows)
-    ts = np.log([r[0] for r in rows])
-    es = np.log([r[1] for r in rows])
-    lt = math.log(t)
-    if ts[0] <= lt <= ts[-1]:
-        return float(np.exp(np.interp(lt, ts, es))), False
-    k = 0 if lt < ts[0] else -1
-    return float(np.exp(es[k] + ts[k] - lt)), True
+def path_at_time(spps, rows, t):
+    """path's relMSE at frame time t: its frame time fitted as a + b · spp (least squares,
+    b > 0), so t buys spp* = (t − a) / b samples; its relMSE at spp* interpolated log-log
+    between the measured spp, as c / spp beyond them. (relMSE, extrapolated), or (None, _)
+    where t is below path's fixed per-frame cost a."""
+    x = np.array(spps, np.float64)
+    y = np.array([r[0] for r in rows])
+    b, a = np.polyfit(x, y, 1) if len(x) > 1 else (y[0] / x[0], 0.0)
+    b = max(b, 1e-12)
+    spp = (t - a) / b
+    if spp <= 0:
+        return None, True
+    lx, le = np.log(x), np.log([r[1] for r in rows])
+    ls = math.log(spp)
+    if lx[0] <= ls <= lx[-1]:
+        return float(np.exp(np.interp(ls, lx, le))), False
+    k = 0 if ls < lx[0] else -1
+    return float(np.exp(le[k] + lx[k] - ls)), True
 
 
 def street_table(args):
@@ -143,11 +151,14 @@ def street_table(args):
           "path relMSE @ ltp's time | ratio @ equal time |")
     print("|---|---|---|---|---|---|---|---|")
     ratios = []
-    for spp, p, q in zip(sorted(res["path"]), rows["path"], rows["light_tree_path"]):
-        e, extra = at_time(rows["path"], q[0])
-        ratios.append(e / q[1])
+    spps = sorted(res["path"])
+    for spp, p, q in zip(spps, rows["path"], rows["light_tree_path"]):
+        e, extra = path_at_time(spps, rows["path"], q[0])
+        ratios.append(None if e is None else e / q[1])
+        eq = "— (below path's per-frame cost)" if e is None else \
+            f"{e:.4g}{'*' if extra else ''} | {e / q[1]:.1f}"
         print(f"| {spp} | {p[0]:.2f} | {p[1]:.4g} | {q[0]:.2f} | {q[1]:.4g} | "
-              f"{p[1] / q[1]:.1f} | {e:.4g}{'*' if extra else ''} | {e / q[1]:.1f} |")
+              f"{p[1] / q[1]:.1f} | {eq} |")
     print()
     return ratios
 
