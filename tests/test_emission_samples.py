@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import lightcuts
-from scenes import area_rect, diffuse, floor, perspective, scene
+from scenes import area_rect, assert_nontrivial, diffuse, floor, perspective, scene
 
 FAMILY_ALPHA = 1e-3
 BLOCK = 4  # pixels a side: 16 blocks of a 16² image
@@ -91,12 +91,17 @@ def test_expectation_unchanged_and_a_5_percent_bias_is_caught():
 
 
 def test_emitter_pixels_error_falls_and_shading_cost_is_unchanged():
+    """On the pixels that see an emitter, 64 emission samples cut the squared error of the
+    4-spp images against a reference (64 spp, 1,024 emission samples) by more than 4×.
+    Measured: 0.115× (0.116× against a 256-spp reference, which cost 4× as much; the
+    reference's noise is < 1% of the errors compared)."""
     s = lamps()
     params = {"type": "lightcuts", **BASE}
     ref = lightcuts.load_dict({**params, "emission_spp": 1024})
-    reference = np.array(lightcuts.render(s, integrator=ref, spp=256, seed=99), np.float64)
+    reference = np.array(lightcuts.render(s, integrator=ref, spp=64, seed=99), np.float64)
+    assert_nontrivial(reference, min_lit=reference[..., 0].size)
     hidden = np.array(lightcuts.render(s, integrator=lightcuts.load_dict(
-        {**params, "hide_emitters": True}), spp=256, seed=99), np.float64)
+        {**params, "hide_emitters": True}), spp=64, seed=99), np.float64)
     # Pixels with some emission seen directly, the lamps' edges among them.
     lit = luminance(reference - hidden) > 1e-3
     assert lit.sum() >= 20
@@ -121,6 +126,7 @@ def test_hidden_emitters_and_indirect_only_trace_no_emission(params):
     a, stats = render(s, 3, emission_spp=16, **params)
     b, _ = render(s, 3, **params)
     assert stats["emission_rays"] == 0
+    assert_nontrivial(b, "the image without emission samples")
     np.testing.assert_array_equal(a, b)
     shown, _ = render(s, 3, emission_spp=16)
     assert luminance(shown).max() > 2 * luminance(a).max()  # the lamps are in view

@@ -147,8 +147,10 @@ def test_cone_extremes(normals):
 
 
 def test_two_million_lights():
-    """2M area lights on the Cornell box (tiny image): builds, renders, agrees with linear."""
-    s = lightcuts.load_file(str(ROOT / "scenes" / "cornell_box.xml"), res=8, spp=1)
+    """2M area lights on the Cornell box (tiny image): builds, renders, agrees with linear.
+    4² pixels: the tree build is the point (about 85% of the time at 4², 13 s on the 2-core
+    machine under load); linear's 2M shadow rays a pixel are the rest (8² cost 8 s more)."""
+    s = lightcuts.load_file(str(ROOT / "scenes" / "cornell_box.xml"), res=4, spp=1)
     params = {"area_samples": 2_000_000}
     lin = lightcuts.load_dict({"type": "linear", **params})
     lc = lightcuts.load_dict({"type": "lightcuts", "stats": True, **params})
