@@ -29,6 +29,11 @@ image is the same as ``path``'s (tests/test_light_tree_path.py).
    - Share of the uniform choice mixed into every node's child probability, in [0, 1]: keeps
      every emitter's probability above zero where the importance bound is approximate; 1 is
      Mitsuba's uniform emitter choice (default: 0.01).
+ * - split
+   - |float|
+   - Adaptive tree splitting, in [0, 0.5]: the first node of the descent whose children both
+     have probability ≥ ``split`` gets one next-event sample below each child (at most two
+     per vertex; :meth:`LightTreeSampler.sample_split`); 0 = off, one sample (default: 0).
 """
 from __future__ import annotations
 
@@ -54,6 +59,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         self.max_depth = _UNBOUNDED if depth < 0 else depth
         self.rr_depth = p.int("rr_depth", 5, 1, 2**31 - 1)
         self.mix = p.float("mix", 0.01, 0.0, 1.0)
+        self.split = p.float("split", 0.0, 0.0, 0.5)
         p.bool("hide_emitters", False)
         p.known.update({"samples_per_pass", "timeout"})  # read by mi.SamplingIntegrator
         p.check_unknown()
@@ -63,7 +69,8 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         """The scene's light tree, built once per scene (a scene at a freed scene's address
         gets its own: :mod:`lightcuts.integrators.scene_cache`; call :meth:`invalidate` after
         editing its emitters in place)."""
-        return self._trees.get(scene, self.mix, lambda: LightTreeSampler(scene, self.mix))
+        return self._trees.get(scene, (self.mix, self.split),
+                               lambda: LightTreeSampler(scene, self.mix, self.split))
 
     def invalidate(self) -> None:
         self._trees.clear()
@@ -78,7 +85,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
 
     def to_string(self) -> str:
         return (f"LightTreePathIntegrator[max_depth={self.max_depth}, "
-                f"rr_depth={self.rr_depth}, mix={self.mix}]")
+                f"rr_depth={self.rr_depth}, mix={self.mix}, split={self.split}]")
 
     @dr.syntax
     def sample(self, scene, sampler, ray, medium=None, active=True):
@@ -118,12 +125,33 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
             active_next = active & (depth + 1 < self.max_depth) & si.is_valid()
             # Next-event estimation with the emitter chosen through the tree.
             active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-            ds, em_weight = tree.sample_emitter_direction(scene, si, sampler.next_1d(),
-                                                          sampler.next_2d(), active_em)
-            active_em &= ds.pdf != 0
-            bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), active_em)
-            mis_em = dr.select(ds.delta, 1.0, _mis(ds.pdf, bsdf_pdf))
-            L[active_em] += beta * mis_em * bsdf_val * em_weight
+            if dr.hint(self.split > 0, mode="scalar"):
+                # Adaptive splitting: one or two emitters (LightTreeSampler.sample_split),
+                # each shaded in one traced loop body (the emitters' code traced once).
+                idx_a, p_a, idx_b, p_b = tree.sample_split(
+                    si.p, si.sh_frame.n, sampler.next_1d(), sampler.next_1d(),
+                    sampler.next_1d(), active_em)
+                k = dr.zeros(mi.UInt32, width)
+                more = mi.Bool(active_em)
+                while more:
+                    first = k == 0
+                    act = more & (dr.select(first, p_a, p_b) > 0)
+                    ds, em_weight = tree.sample_emitter_direction_of(
+                        scene, si, dr.select(first, idx_a, idx_b), dr.select(first, p_a, p_b),
+                        sampler.next_2d(), act)
+                    act &= ds.pdf != 0
+                    bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), act)
+                    mis_em = dr.select(ds.delta, 1.0, _mis(ds.pdf, bsdf_pdf))
+                    L[act] += beta * mis_em * bsdf_val * em_weight
+                    k += 1
+                    more &= (k < 2) & (p_b > 0)
+            else:
+                ds, em_weight = tree.sample_emitter_direction(scene, si, sampler.next_1d(),
+                                                              sampler.next_2d(), active_em)
+                active_em &= ds.pdf != 0
+                bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), active_em)
+                mis_em = dr.select(ds.delta, 1.0, _mis(ds.pdf, bsdf_pdf))
+                L[active_em] += beta * mis_em * bsdf_val * em_weight
 
             bs, bsdf_weight = bsdf.sample(ctx, si, sampler.next_1d(), sampler.next_2d(),
                                           active_next)

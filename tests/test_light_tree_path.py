@@ -216,6 +216,8 @@ def test_bad_parameters():
         lightcuts.load_dict({"type": "light_tree_path", "max_depth": -2})
     with pytest.raises(ValueError, match="unknown parameter"):
         lightcuts.load_dict({"type": "light_tree_path", "max_detph": 4})
+    with pytest.raises(ValueError, match="'split' = 0.6"):
+        lightcuts.load_dict({"type": "light_tree_path", "split": 0.6})
 
 
 # -- same expected image as Mitsuba's path ------------------------------------------------------
@@ -236,11 +238,12 @@ def _block_means(scene, integrator, seeds, block):
     return imgs.reshape(k, h // block, block, w // block, block, c).mean((2, 4)).reshape(k, -1)
 
 
-def assert_same_expectation(scene, max_depth=6, seeds=16, block=8, **params):
+def assert_same_expectation(scene, max_depth=6, seeds=16, block=8, ours_params=None, **params):
     """Welch's t on every block mean (and channel) of ``seeds`` renders per integrator; the
     critical value is Bonferroni-corrected over all blocks for FAMILY_ALPHA. ``params`` go
-    to both integrators."""
-    ours = mi.load_dict({"type": "light_tree_path", "max_depth": max_depth, **params})
+    to both integrators, ``ours_params`` to light_tree_path only."""
+    ours = mi.load_dict({"type": "light_tree_path", "max_depth": max_depth, **params,
+                         **(ours_params or {})})
     path = mi.load_dict({"type": "path", "max_depth": max_depth, **params})
     a = _block_means(scene, ours, range(seeds), block)
     b = _block_means(scene, path, range(1000, 1000 + seeds), block)
@@ -261,6 +264,40 @@ def test_matches_path_cornell_box(repo):
 
 def test_matches_path_many_kinds(kinds_scene):
     assert_same_expectation(kinds_scene)
+
+
+def test_splitting_matches_path_many_kinds(kinds_scene):
+    assert_same_expectation(kinds_scene, ours_params={"split": 0.2})
+
+
+@pytest.mark.parametrize("split", [0.05, 0.2, 0.5])
+def test_split_probabilities_match_pmf(kinds_scene, split):
+    """sample_split's two choices carry the pmf of their emitters (the walk that leaves the
+    split node's factor out), the pmf then sums to the expected number of samples (1 to 2),
+    and over many draws each emitter is chosen as often as its pmf says (so that weighting
+    each sample by 1 / its probability is unbiased)."""
+    tree = LightTreeSampler(kinds_scene, mix=0.01, split=split)
+    n_points = 1024
+    x, n = _points(n_points, seed=6)
+    table = _pmf_table(tree, x, n, n_points)
+    assert (table.sum(1) >= 1 - 1e-5).all() and (table.sum(1) <= 2 + 1e-5).all()
+    rng = np.random.default_rng(7)
+    counts = np.zeros_like(table)
+    draws = 200
+    lanes = np.arange(n_points)
+    for _ in range(draws):
+        u = [mi.Float(rng.random(n_points).astype(np.float32)) for _ in range(3)]
+        ia, pa, ib, pb = map(np.array, tree.sample_split(x, n, *u))
+        assert (pa > 0).all()
+        np.testing.assert_allclose(pa, table[lanes, ia], rtol=1e-4)
+        two = pb > 0
+        assert (ia[two] != ib[two]).all()
+        np.testing.assert_allclose(pb[two], table[lanes[two], ib[two]], rtol=1e-4)
+        np.add.at(counts, (lanes, ia), 1)
+        np.add.at(counts, (lanes[two], ib[two]), 1)
+    # binomial counts per (point, emitter): 6 sigma over all cells
+    sigma = np.sqrt(draws * table * (1 - np.minimum(table, 1)) + 1e-12)
+    assert (np.abs(counts - draws * table) <= 6 * sigma + 1).all()
 
 
 # -- every BSDF Mitsuba ships ------------------------------------------------------------------

@@ -75,10 +75,13 @@ class LightTreeSampler:
 
     ``mix`` in [0, 1] is the share of the uniform choice mixed in at every node."""
 
-    def __init__(self, scene: mi.Scene, mix: float = 0.01):
+    def __init__(self, scene: mi.Scene, mix: float = 0.01, split: float = 0.0):
         if not (0.0 <= mix <= 1.0):
             raise ValueError(f"light tree: mix = {mix!r} is invalid; allowed: [0, 1]")
+        if not (0.0 <= split <= 0.5):
+            raise ValueError(f"light tree: split = {split!r} is invalid; allowed: [0, 0.5]")
         self.mix = float(mix)
+        self.split = float(split)
         ids = np.array(dr.reinterpret_array(mi.UInt32, scene.emitters_dr()), np.int64)
         emitters = _in_dr_order(scene, ids)
         self.n_emitters = len(emitters)
@@ -155,22 +158,33 @@ class LightTreeSampler:
         return self._p_left(self._pair(node, active), x, n)
 
     # -- selection ---------------------------------------------------------------------------
+    def _splits(self, pl):
+        """Whether a node whose left-child probability is pl splits (see :meth:`sample_split`)."""
+        return dr.minimum(pl, 1.0 - pl) >= self.split
+
     @dr.syntax
-    def _descend(self, x, n, u, active):
-        """Leaf chosen by the descent with the uniform number u, and its probability: per
-        level one packet gather of the node's pair record, the two children's importance."""
-        node = dr.full(mi.UInt32, self.root, dr.width(u))
+    def _descend(self, x, n, u, active, start=None, to_split=False):
+        """Leaf chosen by the descent from ``start`` (default: the root) with the uniform
+        number u, and its probability: per level one packet gather of the node's pair record,
+        the two children's importance. ``to_split``: stop instead at the first node that
+        splits (returned with the probability of reaching it, and a flag)."""
+        node = dr.full(mi.UInt32, self.root, dr.width(u)) if start is None else mi.UInt32(start)
         prob = dr.full(mi.Float, 1.0, dr.width(u))
+        split = dr.zeros(mi.Bool, dr.width(u))
         active = mi.Bool(active)
         while active & (node >= self._n_leaves):
             v = self._pair(node, True)
             pl = self._p_left(v, x, n)
+            if dr.hint(to_split, mode="scalar"):
+                split = self._splits(pl)
             go_left = u < pl
             u = dr.select(go_left, u / pl, (u - pl) / (1.0 - pl))
             u = dr.clip(u, 0.0, dr.one_minus_epsilon(mi.Float))
-            prob *= dr.select(go_left, pl, 1.0 - pl)
-            node = dr.reinterpret_array(mi.UInt32, dr.select(go_left, v[LEFT], v[RIGHT]))
-        return node, prob
+            prob = dr.select(split, prob, prob * dr.select(go_left, pl, 1.0 - pl))
+            node = dr.select(split, node, dr.reinterpret_array(
+                mi.UInt32, dr.select(go_left, v[LEFT], v[RIGHT])))
+            active &= ~split
+        return node, prob, split
 
     @dr.syntax
     def _leaf_pmf(self, leaf, x, n, active):
@@ -180,16 +194,22 @@ class LightTreeSampler:
         valid = mi.Bool(active)
         parent = dr.gather(mi.UInt32, self._leaf_parent, leaf, valid)
         prob = dr.full(mi.Float, 1.0, dr.width(node))
+        # with splitting: the factor of the topmost ancestor that splits, which sampling
+        # leaves out (sample_split)
+        top = dr.full(mi.Float, 1.0, dr.width(node))
         active = valid & (node != self.root)
         while active:
             v = self._pair(parent, True)
             pl = self._p_left(v, x, n)
             is_left = dr.reinterpret_array(mi.UInt32, v[LEFT]) == node
-            prob *= dr.select(is_left, pl, 1.0 - pl)
+            factor = dr.select(is_left, pl, 1.0 - pl)
+            prob *= factor
+            if dr.hint(self.split > 0, mode="scalar"):
+                top = dr.select(self._splits(pl), factor, top)
             node = mi.UInt32(parent)
             parent = dr.reinterpret_array(mi.UInt32, v[PARENT])
             active &= node != self.root
-        return dr.select(valid, prob, 0.0)
+        return dr.select(valid, prob / top, 0.0)
 
     def sample(self, x, n, u, active=True):
         """Index into ``scene.emitters_dr()`` chosen at x (normal n) with the uniform number
@@ -206,13 +226,55 @@ class LightTreeSampler:
         if self.n_finite:
             u = dr.clip((u - self.p_infinite) / (1.0 - self.p_infinite), 0.0,
                         dr.one_minus_epsilon(mi.Float))
-            leaf, p = self._descend(x, n, u, active)
+            leaf, p, _ = self._descend(x, n, u, active)
             index[active] = dr.gather(mi.UInt32, self._finite, leaf, active)
             prob[active] = (1.0 - self.p_infinite) * p
         return index, prob
 
+    def sample_split(self, x, n, u, u_a, u_b, active=True):
+        """Adaptive tree splitting (after Conty Estevez & Kulla 2018), at most one split: the
+        descent from the root with u stops at the first node whose two children both have
+        probability ≥ ``split`` — where the choice between them is uncertain — and samples
+        one emitter below *each* child (with u_a, u_b; no further splits), else goes on to a
+        leaf as :meth:`sample` does. Returns (index_a, prob_a, index_b, prob_b): the second
+        choice has prob 0 where nothing split. Each probability leaves the split node's
+        factor out, so that each sample weighted by 1 / its probability is unbiased and the
+        two add up to the estimate; :meth:`pmf` gives the same probabilities."""
+        if not (self.n_finite and self.split > 0):
+            index, prob = self.sample(x, n, u, active)
+            return index, prob, dr.full(mi.UInt32, _NONE, dr.width(u)), \
+                dr.zeros(mi.Float, dr.width(u))
+        active = mi.Bool(active)
+        index = dr.full(mi.UInt32, _NONE, dr.width(u))
+        prob = dr.zeros(mi.Float, dr.width(u))
+        index_b = dr.full(mi.UInt32, _NONE, dr.width(u))
+        prob_b = dr.zeros(mi.Float, dr.width(u))
+        if self.n_infinite:
+            pick = active & (u < self.p_infinite)
+            k = dr.minimum(mi.UInt32(u / self.p_infinite * self.n_infinite), self.n_infinite - 1)
+            index[pick] = dr.gather(mi.UInt32, self._infinite, k, pick)
+            prob[pick] = self.p_infinite / self.n_infinite
+            active &= ~pick
+        u = dr.clip((u - self.p_infinite) / (1.0 - self.p_infinite), 0.0,
+                    dr.one_minus_epsilon(mi.Float))
+        node, p, split = self._descend(x, n, u, active, to_split=True)
+        split &= active
+        v = self._pair(node, split)
+        start_a = dr.select(split, dr.reinterpret_array(mi.UInt32, v[LEFT]), node)
+        start_b = dr.reinterpret_array(mi.UInt32, v[RIGHT])
+        leaf_a, p_a, _ = self._descend(x, n, u_a, active, start_a)
+        leaf_b, p_b, _ = self._descend(x, n, u_b, split, start_b)
+        scale = (1.0 - self.p_infinite) * p
+        index[active] = dr.gather(mi.UInt32, self._finite, leaf_a, active)
+        prob[active] = scale * p_a
+        index_b[split] = dr.gather(mi.UInt32, self._finite, leaf_b, split)
+        prob_b[split] = scale * p_b
+        return index, prob, index_b, prob_b
+
     def pmf(self, x, n, index, active=True):
-        """Probability that :meth:`sample` at x picks emitter ``index`` (0 for _NONE)."""
+        """Probability that :meth:`sample` at x picks emitter ``index`` (0 for _NONE); with
+        ``split`` > 0, that one of :meth:`sample_split`'s two choices is ``index`` (each
+        emitter is reachable by only one of them)."""
         active = mi.Bool(active) & (index < self.n_emitters)
         prob = dr.zeros(mi.Float, dr.width(index))
         if self.n_infinite:
@@ -238,6 +300,14 @@ class LightTreeSampler:
         if not self.n_emitters:
             return dr.zeros(mi.DirectionSample3f, dr.width(u)), dr.zeros(mi.Spectrum, dr.width(u))
         index, prob = self.sample(si.p, si.sh_frame.n, u, active)
+        return self.sample_emitter_direction_of(scene, si, index, prob, sample, active)
+
+    def sample_emitter_direction_of(self, scene, si, index, prob, sample, active):
+        """:meth:`sample_emitter_direction` for emitter ``index`` chosen with probability
+        ``prob`` (nothing where prob is 0)."""
+        if not self.n_emitters:
+            return dr.zeros(mi.DirectionSample3f, dr.width(prob)), \
+                dr.zeros(mi.Spectrum, dr.width(prob))
         active = active & (prob > 0)
         emitter = dr.gather(mi.EmitterPtr, scene.emitters_dr(), index, active)
         ds, weight = emitter.sample_direction(si, sample, active)
