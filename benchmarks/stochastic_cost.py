@@ -1,5 +1,7 @@
 """Time per camera sample of ``stochastic_lightcuts`` against Mitsuba's ``path`` on the same
-scene, and the relMSE each reaches against a converged reference.
+scene, and the relMSE each reaches against a converged reference; stochastic lightcuts with
+the environment sampled by Mitsuba (``env_sampling=emitter``, the default) and as
+``env_samples`` directional lights (``light_set``), whose relMSE has the light set's floor.
 
     .venv/bin/python benchmarks/stochastic_cost.py                      # matpreview + Cornell box
     .venv/bin/python benchmarks/stochastic_cost.py --scenes matpreview --res 64 --repeats 5
@@ -42,7 +44,7 @@ def main(argv=None):
     ap.add_argument("--res", type=int, default=128)
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--cut-size", type=int, default=16)
-    ap.add_argument("--path-spp", type=int, default=64)
+    ap.add_argument("--path-spp", type=int, default=256)
     ap.add_argument("--ref-spp", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
@@ -51,12 +53,14 @@ def main(argv=None):
     for name in args.scenes:
         path, params = SCENES[name]
         scene = lightcuts.load_file(str(path), res=args.res, spp=args.spp)
+        slc = {"type": "stochastic_lightcuts", "cut_size": args.cut_size, **params}
         runs = {
-            "stochastic_lightcuts": (lightcuts.load_dict({
-                "type": "stochastic_lightcuts", "cut_size": args.cut_size, "clamp": 0.0,
-                **params}), args.spp),
+            "slc": (lightcuts.load_dict(slc), args.spp),
             "path": (lightcuts.load_dict({"type": "path", "max_depth": 2}), args.path_spp),
         }
+        if "env_samples" in params:  # the environment as directional lights, for comparison
+            runs["slc light_set"] = (lightcuts.load_dict({**slc, "env_sampling": "light_set"}),
+                                     args.spp)
         ref = np.array(mi.render(scene, integrator=runs["path"][0], spp=args.ref_spp, seed=99))
         times = {k: [] for k in runs}
         images = {}

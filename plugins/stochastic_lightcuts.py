@@ -5,8 +5,11 @@ Per shading point a cut of at most ``cut_size`` nodes is chosen top-down by the 
 importance (their Lightcuts bound M·G·I; the geometric term alone for BSDFs without a material
 bound, so any Mitsuba BSDF works), one light is sampled in every cut node by descending its
 subtree with child probabilities ∝ importance, and its M·G·V·I is divided by its probability:
-one shadow ray per cut node. The expected image is ``linear``'s over the same light set; the
-noise falls as 1/spp. Algorithm and floors: :mod:`lightcuts.cut.stochastic`.
+one shadow ray per cut node. An environment map is sampled by Mitsuba instead (its own
+importance sampling, ``env_rays`` shadow rays), so the estimate is unbiased for the scene, with
+no discretisation floor; with ``env_sampling="light_set"`` the map is ``env_samples``
+directional lights in the trees and the expected image is ``linear``'s over the same light
+set. The noise falls as 1/spp. Algorithm and floors: :mod:`lightcuts.cut.stochastic`.
 
 .. pluginparameters::
 
@@ -15,6 +18,15 @@ noise falls as 1/spp. Algorithm and floors: :mod:`lightcuts.cut.stochastic`.
    - Cut nodes per shading point, hence shadow rays per sample, in [1, 1024] (default: 16).
      Below the number of light trees (light kinds in the scene) the cut is one node above
      them: one light per sample.
+ * - env_sampling
+   - |string|
+   - ``emitter`` (default): an ``envmap``/``constant`` emitter is sampled by Mitsuba, unbiased
+     for the scene; ``light_set``: as ``env_samples`` directional lights in the trees,
+     unbiased for the light set (``linear``'s expectation).
+ * - env_rays
+   - |int|
+   - Environment samples (shadow rays) per shading point with ``env_sampling=emitter``, in
+     [1, 64] (default: 1).
  * - clamp
    - |float|
    - Only 0 (the default): VPL clamping caps a VPL against the pixel's total and cannot be
@@ -23,7 +35,8 @@ noise falls as 1/spp. Algorithm and floors: :mod:`lightcuts.cut.stochastic`.
      atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, emission_spp, batch_size,
      progress, samples_per_pass, timeout
    -
-   - As for ``linear`` (the same parameters give the same light set).
+   - As for ``linear`` (the same parameters give the same light set; ``env_samples`` only
+     counts with ``env_sampling=light_set``).
  * - stats
    - |bool|
    - Add the AOV channels ``cut_size`` (the largest cut among a sample's shading points) and
@@ -31,14 +44,19 @@ noise falls as 1/spp. Algorithm and floors: :mod:`lightcuts.cut.stochastic`.
 """
 from __future__ import annotations
 
+import drjit as dr
 import mitsuba as mi
 
-from lightcuts.tree.forest import LightForest
-from lightcuts.integrators.base import ManyLightIntegrator
 from lightcuts.cut.stochastic import ImportanceTable, StochasticCut
+from lightcuts.integrators.base import ManyLightIntegrator
+from lightcuts.lights.environment import EnvironmentSampler
+from lightcuts.tree.forest import LightForest
 
-#: Largest cut: the per-lane heap lives in local memory (20 bytes an entry).
+#: Largest cut: the per-lane heap lives in local memory (8 bytes an entry).
 MAX_CUT_SIZE = 1024
+#: how an environment map is estimated: sampled by Mitsuba (unbiased for the scene) or as
+#: ``env_samples`` directional lights in the trees (unbiased for the light set, like ``linear``)
+ENV_SAMPLING = ("emitter", "light_set")
 
 
 class StochasticLightcutsIntegrator(ManyLightIntegrator):
@@ -54,10 +72,18 @@ class StochasticLightcutsIntegrator(ManyLightIntegrator):
                              "allowed: 0 (VPL clamping is biased; the estimator is unbiased "
                              "for the light set without it)")
         self.clamp = 0.0
+        self.env_sampling = p.choice("env_sampling", "emitter", ENV_SAMPLING)
+        self.env_rays = p.int("env_rays", 1, 1, 64)
+
+    def environment_in_light_set(self) -> bool:
+        return self.env_sampling == "light_set"
 
     def prepare_lights(self, scene, lights):
         self.table = ImportanceTable(scene)
-        self.forest = LightForest(lights, seed=self.seed)
+        # An environment-lit scene without other lights leaves the trees empty.
+        self.forest = LightForest(lights, seed=self.seed) if len(lights) else None
+        self.environment = None if self.environment_in_light_set() else \
+            EnvironmentSampler(scene, self.env_rays)
 
     def radiance(self, scene, sampler, si, pixel):
         # shade() has no sampler argument; its light choices come from the render's sampler.
@@ -65,9 +91,15 @@ class StochasticLightcutsIntegrator(ManyLightIntegrator):
         return super().radiance(scene, sampler, si, pixel)
 
     def shade(self, scene, si, bsdf, active, pixel):
-        cut = StochasticCut(scene, self.forest, self.table, si, bsdf, active, self._sampler,
-                            self.atten)
-        L, size, rays = cut.estimate(self.cut_size)
+        n = dr.width(active)
+        L, size, rays = dr.zeros(mi.Color3f, n), dr.zeros(mi.UInt32, n), dr.zeros(mi.UInt32, n)
+        if self.forest is not None:
+            cut = StochasticCut(scene, self.forest, self.table, si, bsdf, active,
+                                self._sampler, self.atten)
+            L, size, rays = cut.estimate(self.cut_size)
+        if self.environment is not None and self.environment.emitter is not None:
+            env, env_rays = self.environment.estimate(si, bsdf, self._sampler, active)
+            L, rays = L + env, rays + env_rays
         return L, [mi.Float(size), mi.Float(rays)]
 
 

@@ -28,6 +28,9 @@ from scenes import (area_rect, bsdf_grid_scene, diffuse, directional_light, envm
 
 SCENES = pathlib.Path(__file__).parents[1] / "scenes"
 LIGHTS = {"area_samples": 1024, "env_samples": 1024}
+#: stochastic lightcuts over the same light set as linear (the environment map as directional
+#: lights: its default samples the map itself, tests/test_environment.py)
+SLC = {"type": "stochastic_lightcuts", **LIGHTS, "env_sampling": "light_set"}
 Z_BLOCK = 4.0
 Z_IMAGE = 4.0
 BLOCK = 4  # pixels a side: 16 blocks of a 16² image
@@ -89,7 +92,7 @@ def assert_unbiased(d, ref, detectable=0.02):
 
 @pytest.mark.parametrize("cut_size", [1, 16])
 def test_mean_equals_linear_on_the_cornell_box(cut_size):
-    d, ref = paired_differences(cornell(), {"type": "stochastic_lightcuts", **LIGHTS,
+    d, ref = paired_differences(cornell(), {**SLC,
                                             "cut_size": cut_size})
     assert_unbiased(d, ref)
 
@@ -98,7 +101,7 @@ def test_mean_equals_linear_on_the_cornell_box(cut_size):
 def test_mean_equals_linear_with_every_light_kind(cut_size, detectable):
     """cut_size 2 is below the number of trees (4): the one-node cut above them, one light a
     sample, whose noise only resolves a 5% bias at this sample count."""
-    d, ref = paired_differences(all_kinds(), {"type": "stochastic_lightcuts", **LIGHTS,
+    d, ref = paired_differences(all_kinds(), {**SLC,
                                               "cut_size": cut_size})
     assert_unbiased(d, ref, detectable)
 
@@ -120,7 +123,7 @@ def test_variance_falls_as_one_over_spp():
     own spread is ~±10%)."""
     variance = {}
     for spp in (1, 4):
-        d, _ = paired_differences(cornell(spp=spp), {"type": "stochastic_lightcuts", **LIGHTS,
+        d, _ = paired_differences(cornell(spp=spp), {**SLC,
                                                      "cut_size": 4})
         variance[spp] = d.var(0, ddof=1).sum()
     assert 3.0 < variance[1] / variance[4] < 5.3, variance
@@ -174,7 +177,7 @@ def test_variance_below_uniform_light_sampling_at_equal_rays(make, factor, unifo
     image) must be lower by ``factor`` (measured: 11.7× on the Cornell box's one area light,
     2000× with every kind, where a uniform choice mostly lands on dim sky directions)."""
     s = make()
-    d_slc, _ = paired_differences(s, {"type": "stochastic_lightcuts", **LIGHTS, "cut_size": 8},
+    d_slc, _ = paired_differences(s, {**SLC, "cut_size": 8},
                                   seeds=8)
     d_uni, ref = paired_differences(s, {"type": "uniform_lights", **LIGHTS, "rays": 8},
                                     seeds=8)
@@ -192,7 +195,7 @@ def test_shadow_rays_never_exceed_the_cut_size():
     """No max_cut explosion in shadow: every sample traces at most cut_size rays, lit or
     occluded, and a lit Cornell-box pixel's cut is full (1024 lights, cut 12)."""
     s = cornell(res=32, spp=1)
-    integ = lightcuts.load_dict({"type": "stochastic_lightcuts", **LIGHTS, "cut_size": 12,
+    integ = lightcuts.load_dict({**SLC, "cut_size": 12,
                                  "stats": True})
     img = np.array(lightcuts.render(s, integrator=integ))
     cut, rays = img[..., 3], img[..., 4]
@@ -210,8 +213,8 @@ def test_any_bsdf_renders_unbiased(bsdf):
     """BSDFs without a material bound (lightcuts refuses them, tests/test_lightcuts.py) get
     the geometric importance: finite, and still linear's mean."""
     register_user_bsdf()
-    d, ref = paired_differences(all_kinds(bsdf=bsdf), {"type": "stochastic_lightcuts",
-                                                       **LIGHTS, "cut_size": 16}, seeds=8)
+    d, ref = paired_differences(all_kinds(bsdf=bsdf), {**SLC,
+                                                        "cut_size": 16}, seeds=8)
     assert np.isfinite(d).all() and ref.max() > 0
     assert_unbiased(d, ref, detectable=0.05)
 
@@ -221,6 +224,8 @@ def test_any_bsdf_renders_unbiased(bsdf):
     ({"cut_size": 1025}, r"'cut_size' = 1025 is invalid; allowed: \[1, 1024\]"),
     ({"cut_size": "many"}, r"'cut_size' = 'many' is invalid; allowed: an integer"),
     ({"clamp": 0.01}, r"'clamp' = 0.01 is invalid; allowed: 0 \(VPL clamping is biased"),
+    ({"env_sampling": "both"}, r"'env_sampling' = 'both' is invalid; allowed: emitter \| light_set"),
+    ({"env_rays": 0}, r"'env_rays' = 0 is invalid; allowed: \[1, 64\]"),
 ])
 def test_bad_parameters_are_refused(params, match):
     with pytest.raises(ValueError, match=match):
@@ -236,7 +241,7 @@ def test_every_bsdf_mitsuba_ships_renders_unbiased(monkeypatch):
     with 16)."""
     monkeypatch.chdir(SCENES.parent)
     s = lightcuts.load_dict(bsdf_grid_scene(res=24, spp=2))
-    d, ref = paired_differences(s, {"type": "stochastic_lightcuts", **LIGHTS, "cut_size": 16},
+    d, ref = paired_differences(s, {**SLC, "cut_size": 16},
                                 seeds=16)
     assert np.isfinite(d).all()
     assert_unbiased(d, ref, detectable=0.05)

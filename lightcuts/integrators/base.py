@@ -135,7 +135,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
     def _key(self):
         """The parameters the light set depends on (the scene is the cache's own key)."""
         return (self.area_samples, self.env_samples, self.seed, self.vpls, self.vpl_max_depth,
-                self.indirect_only)
+                self.indirect_only, self.environment_in_light_set())
 
     def use_lights(self, scene, lights: LightSet) -> None:
         """Renders ``scene`` with exactly ``lights`` instead of the set built from its
@@ -153,7 +153,8 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         if hit:
             return lights
         memory.check_lights(self.area_samples + self.env_samples + 3 * self.vpls, self.PLUGIN)
-        lights = light_set_from_scene(scene, self.area_samples, self.env_samples, self.seed)
+        lights = light_set_from_scene(scene, self.area_samples, self.env_samples, self.seed,
+                                      environment=self.environment_in_light_set())
         if self.vpls:
             vpls = generate_vpls(scene, self.vpls, self.vpl_max_depth, self.seed)
             groups = {} if self.indirect_only else dict(lights.groups)
@@ -166,6 +167,11 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
 
     def prepare_lights(self, scene, lights) -> None:
         """Hook for per-scene set-up after the light set is built (light trees, ...)."""
+
+    def environment_in_light_set(self) -> bool:
+        """Whether an ``envmap``/``constant`` emitter becomes ``env_samples`` directional lights
+        (False: the integrator samples it itself, :mod:`lightcuts.lights.environment`)."""
+        return True
 
     def invalidate(self) -> None:
         """Forget cached lights (call after the scene's emitters or geometry changed)."""

@@ -101,8 +101,10 @@ def ordered_emitters(scene: mi.Scene) -> list:
 
 
 def light_set_from_scene(scene: mi.Scene, area_samples: int = 16384, env_samples: int = 16384,
-                         seed: int = 0) -> LightSet:
-    """The point-light set of ``scene`` (see module doc)."""
+                         seed: int = 0, environment: bool = True) -> LightSet:
+    """The point-light set of ``scene`` (see module doc). ``environment`` False leaves an
+    ``envmap``/``constant`` emitter out (an estimator that samples it itself:
+    :mod:`lightcuts.lights.environment`); the random draws of the other lights stay the same."""
     validate_counts(area_samples, env_samples)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x1C]))
     emitters = ordered_emitters(scene)
@@ -148,7 +150,7 @@ def light_set_from_scene(scene: mi.Scene, area_samples: int = 16384, env_samples
     if areas:
         parts.setdefault(Kind.COSINE, []).append(
             _sample_area_lights(areas, area_samples, rng, labels))
-    if env is not None:
+    if env is not None and environment:
         parts.setdefault(Kind.DIRECTIONAL, []).append(
             _sample_environment(*env, env_samples, rng, labels[env[0]]))
 
