@@ -427,6 +427,31 @@ def test_builder_orientation_steers_clustering():
                             cone_angles=np.full(4, 0.1))) == {frozenset((0, 2)),
                                                               frozenset((1, 3))}
     assert pairs(build_tree(pos, rgb)) == {frozenset((0, 1)), frozenset((2, 3))}
+    # pbrt-v4's factor (merging opposite faces costs ~4× merging alike ones) on a 0.1 × 0.12
+    # rectangle: alike lamps 0.12 apart pair up, not the opposite ones 0.1 apart
+    pos = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.0, 0, 0.12], [0.1, 0, 0.12]])
+    ax = np.array([[0.0, 1, 0], [0, -1, 0], [0, 1, 0], [0, -1, 0]])
+    assert pairs(build_tree(pos, rgb, ax, cone_angles=np.full(4, 0.1),
+                            cost="pbrt")) == {frozenset((0, 2)), frozenset((1, 3))}
+    assert pairs(build_tree(pos, rgb)) == {frozenset((0, 1)), frozenset((2, 3))}
+
+
+def test_builder_pbrt_cost_of_omnidirectional_lights_is_spatial():
+    """Sphere-covering cones make pbrt's factor 1: the same topology as without any axes
+    (where the additive term would add 4c² to every merge and swamp the distances)."""
+    from lightcuts.tree.builder import build_tree
+
+    rng = np.random.default_rng(9)
+    n = 400
+    lo = rng.uniform(-20, 20, (n, 3))
+    hi = lo + rng.uniform(0, 0.2, (n, 3))
+    rgb = rng.random((n, 3))
+    a = build_tree(0.5 * (lo + hi), rgb, rng.normal(size=(n, 3)), cone_angles=np.full(n, np.pi),
+                   bounds=(lo, hi), cost="pbrt")
+    b = build_tree(0.5 * (lo + hi), rgb, bounds=(lo, hi))
+    np.testing.assert_array_equal(a.left, b.left)
+    np.testing.assert_array_equal(a.right, b.right)
+    assert (a.cone_cos == -1).all()
 
 
 def test_builder_rejects_bad_leaf_bounds():
@@ -443,3 +468,11 @@ def test_builder_rejects_bad_leaf_bounds():
         build_tree(pos, rgb, bounds=(np.ones((2, 3)), np.ones((2, 3))))
     with pytest.raises(ValueError, match="bounds must be"):
         build_tree(pos, rgb, bounds=(np.zeros((1, 3)), np.zeros((2, 3))))
+    with pytest.raises(ValueError, match="unknown cost"):
+        build_tree(pos, rgb, ax, cost="sah")
+    with pytest.raises(ValueError, match="needs axes"):
+        build_tree(pos, rgb, cost="pbrt")
+    with pytest.raises(ValueError, match="falloff_angles"):
+        build_tree(pos, rgb, ax, cost="pbrt", falloff_angles=[0.0])
+    with pytest.raises(ValueError, match="for cost 'pbrt'"):
+        build_tree(pos, rgb, ax, falloff_angles=[0.0, 0.0])

@@ -74,7 +74,8 @@ class LightTree:
 
 
 def build_tree(positions, intensity, axes=None, *, scene_diagonal=1.0, representative="random",
-               seed=0, clustering=None, cone_angles=None, bounds=None) -> LightTree:
+               seed=0, clustering=None, cone_angles=None, bounds=None, cost="lightcuts",
+               falloff_angles=None) -> LightTree:
     """Builds the light tree of one light kind.
 
     positions: (n, 3) light positions (directional lights: their directions, points on the unit
@@ -98,11 +99,36 @@ def build_tree(positions, intensity, axes=None, *, scene_diagonal=1.0, represent
     still orders the Morton curve; None: the point itself), so that the metric's L sees the
     leaves' extent. Leaf boxes and cosines are rounded outwards to float32 like merged ones.
     With both None the tree is the one of points and directions, bit for bit.
+
+    cost: "lightcuts" (the metric above) or "pbrt" (needs axes): the orientation enters as a
+    factor instead of a term, d(A, B) = I · L² · M_Ω(θ_o, θ_e) / 4π with pbrt-v4's
+    orientation measure M_Ω (its light BVH's split cost, there with the box's surface area:
+    M_Ω = 2π(1 − cos θ_o) + π/2 · (2 θ_w sin θ_o − cos(θ_o − 2 θ_w) − 2 θ_o sin θ_o + cos θ_o),
+    θ_w = min(θ_o + θ_e, π)), θ_o the union cone's half-angle, θ_e the largest of the
+    clusters' ``falloff_angles`` (per leaf, in [0, π]; None: π/2, cosine emitters). The factor
+    runs from π / 4π for one flat emitter's direction to 1 for a sphere's, so clusters of
+    omnidirectional lights merge by I · L² alone (the additive term's 4c² would swamp their
+    distances) and scene_diagonal plays no part.
     """
     pos, rgb, ax, c2 = _validate(positions, intensity, axes, scene_diagonal, representative)
     angles, box = _validate_leaf_bounds(pos, ax, cone_angles, bounds)
+    falloff = None
+    if cost not in ("lightcuts", "pbrt"):
+        raise ValueError(f"unknown cost {cost!r}: expected 'lightcuts' or 'pbrt'")
+    if cost == "pbrt":
+        if ax is None:
+            raise ValueError("cost 'pbrt' needs axes")
+        falloff = np.full(pos.shape[0], np.pi / 2) if falloff_angles is None else \
+            np.asarray(falloff_angles, np.float64)
+        if falloff.shape != (pos.shape[0],) or not np.isfinite(falloff).all() \
+                or (falloff < 0).any():
+            raise ValueError(f"falloff_angles must be finite, >= 0, shape ({pos.shape[0]},)")
+        falloff = np.minimum(falloff, np.pi)
+        c2 = 0.0
+    elif falloff_angles is not None:
+        raise ValueError("falloff_angles are for cost 'pbrt'")
     nodes = _Nodes(pos, rgb, ax, representative, seed, order=_morton_order(pos),
-                   cone_angles=angles, bounds=box)
+                   cone_angles=angles, bounds=box, falloff=falloff)
     (clustering or _ploc)(nodes, c2)
     return nodes.finish()
 
@@ -238,7 +264,7 @@ class _Nodes:
     walk memory nearly sequentially); finish() maps back to input order."""
 
     def __init__(self, pos, rgb, axes, representative, seed, order, cone_angles=None,
-                 bounds=None):
+                 bounds=None, falloff=None):
         n = pos.shape[0]
         m = 2 * n - 1
         self.n = n
@@ -277,6 +303,11 @@ class _Nodes:
                 self.angle[:n] = leaf_angle[order]
         for name, rows in self.leaf.items():
             getattr(self, name)[:n] = np.take(rows, order, axis=0)
+        #: θ_e per node (largest below) for cost "pbrt", else None
+        self.falloff = None
+        if falloff is not None:
+            self.falloff = np.zeros(m)
+            self.falloff[:n] = falloff[order]
         self.brightest = representative == "brightest"
         # One draw per inner node in creation order: the same seed gives the same tree.
         self.u = np.random.default_rng(seed).random(max(n - 1, 0))
@@ -298,6 +329,8 @@ class _Nodes:
         total = np.add(sa, sb, out=self.scalar[new])
         np.minimum(*pair(self.bmin), out=self.bmin[new])
         np.maximum(*pair(self.bmax), out=self.bmax[new])
+        if self.falloff is not None:
+            np.maximum(*pair(self.falloff), out=self.falloff[new])
         if self.axis is not None:
             t1, t2 = pair(self.angle)
             # Scattered directions soon give sphere-covering cones; their union needs no math.
@@ -420,11 +453,12 @@ def _cone_union(a1, t1, a2, t2):
 
 
 def _pair_metric(i1, lo1, hi1, i2, lo2, hi2, c2, ax1=None, t1=None, ax2=None, t2=None,
-                 spherical=False):
+                 spherical=False, te1=None, te2=None):
     """Metric of merging clusters 1 and 2, vectorised over broadcast 1-d arrays; boxes and axes
     are coordinate-first, (3, k).  The cone union here is the ideal one (no float32 rounding);
-    spherical: all cones cover the sphere.  Works in the inputs' precision, in place on
-    temporaries (the window search is hot)."""
+    spherical: all cones cover the sphere.  te1, te2 (the clusters' θ_e): cost "pbrt" (see
+    build_tree), the cone's factor instead of the c² term.  Works in the inputs' precision, in
+    place on temporaries (the window search is hot)."""
     e = np.maximum(hi1[0], hi2[0])
     e -= np.minimum(lo1[0], lo2[0])
     size = e * e
@@ -433,6 +467,11 @@ def _pair_metric(i1, lo1, hi1, i2, lo2, hi2, c2, ax1=None, t1=None, ax2=None, t2
         e -= np.minimum(lo1[a], lo2[a])
         e *= e
         size += e
+    if te1 is not None:
+        if ax1 is not None and not spherical:
+            size *= _m_omega(_union_angle(ax1, t1, ax2, t2), np.maximum(te1, te2))
+        size *= i1 + i2
+        return size
     if ax1 is not None and c2 > 0:
         u = ax1[0] * ax2[0]
         u += ax1[1] * ax2[1]
@@ -455,6 +494,23 @@ def _pair_metric(i1, lo1, hi1, i2, lo2, hi2, c2, ax1=None, t1=None, ax2=None, t2
         size += 4.0 * c2
     size *= i1 + i2
     return size
+
+
+def _union_angle(ax1, t1, ax2, t2):
+    """Half-angle of the (ideal) union of two cones, axes (3, k)."""
+    u = ax1[0] * ax2[0] + ax1[1] * ax2[1] + ax1[2] * ax2[2]
+    u = np.arccos(np.clip(u, -1.0, 1.0))
+    u = np.minimum(0.5 * (u + t1 + t2), np.pi)
+    return np.maximum(u, np.maximum(t1, t2))
+
+
+def _m_omega(theta_o, theta_e):
+    """pbrt-v4's orientation measure M_Ω(θ_o, θ_e) / 4π (see build_tree): 1 for a sphere."""
+    tw = np.minimum(theta_o + theta_e, np.pi)
+    so, co = np.sin(theta_o), np.cos(theta_o)
+    m = 2.0 * np.pi * (1.0 - co) + 0.5 * np.pi * (2.0 * tw * so - np.cos(theta_o - 2.0 * tw)
+                                                   - 2.0 * theta_o * so + co)
+    return m * (0.25 / np.pi)
 
 
 def _pair_hash(x, y):
@@ -514,7 +570,7 @@ def _offer(best_d, best_j, ids, start, offset, d, idx):
     np.copyto(best_j[s], idx[start + offset: start + offset + d.size], where=better)
 
 
-def _best_partners(inten, lo, hi, cone, c2, ids, r):
+def _best_partners(inten, lo, hi, cone, c2, ids, r, falloff=None):
     """Position of every cluster's best partner within r positions on either side.  Each pair
     (i, i + k) is evaluated once and offered to both ends, so both see the same value and the
     smallest pair of the total order is always mutual.  Blocks of rows stay in cache."""
@@ -533,8 +589,9 @@ def _best_partners(inten, lo, hi, cone, c2, ids, r):
                 break
             pair_cone = (cone[0][:, a], cone[1][a], cone[0][:, b], cone[1][b]) \
                 if cone and not spherical else ()
+            te = {} if falloff is None else {"te1": falloff[a], "te2": falloff[b]}
             d = _pair_metric(inten[a], lo[:, a], hi[:, a], inten[b], lo[:, b], hi[:, b], c2,
-                             *pair_cone, spherical=spherical)
+                             *pair_cone, spherical=spherical, **te)
             _offer(best_d, best_j, ids, a.start, k, d, idx)
             _offer(best_d, best_j, ids, b.start, -k, d, idx)
     return best_j
@@ -548,7 +605,8 @@ def _ploc(nodes: _Nodes, c2):
     data in Morton order, rescaled so the metric stays in float32 range (a global scale does
     not change which pair is smaller)."""
     n = nodes.n
-    cones = nodes.axis is not None and c2 > 0
+    pbrt = nodes.falloff is not None
+    cones = nodes.axis is not None and (c2 > 0 or pbrt)
     origin = nodes.bmin[:n].min(axis=0).astype(np.float64)
     length = max(float((nodes.bmax[:n].max(axis=0) - origin).max()), 2.0 * np.sqrt(c2))
     inv_len = 1.0 / length if length > 0 else 1.0
@@ -562,6 +620,8 @@ def _ploc(nodes: _Nodes, c2):
                 ((np.take(nodes.bmax, ids, axis=0) - origin) * inv_len).T]
         if cones:
             data += [np.take(nodes.axis, ids, axis=0).T, nodes.angle[ids][None]]
+        if pbrt:
+            data += [nodes.falloff[ids][None]]
         return np.concatenate(data).astype(np.float32)
 
     c2s = np.float32(c2 * inv_len * inv_len)
@@ -571,7 +631,7 @@ def _ploc(nodes: _Nodes, c2):
         m = ids.size
         cone = (data[7:10], data[10]) if cones else ()
         partner = _best_partners(data[0], data[1:4], data[4:7], cone, c2s, ids,
-                                 min(WINDOW, m - 1))
+                                 min(WINDOW, m - 1), data[11] if pbrt else None)
         pos = np.arange(m)
         first = np.flatnonzero((partner[partner] == pos) & (partner > pos))
         if first.size == 0:

@@ -12,11 +12,17 @@ BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`l
   emission cone (axis w, spread θ_o of the normals or
   spot axis, falloff θ_e beyond it: π/2 for area lights, the cutoff for spot lights).
 - **Inner nodes** come from :func:`lightcuts.tree.builder.build_tree` (the engine's one
-  builder, PLOC) fed with the very bounds sampling uses: each leaf's box, power, and normal
-  cone (axis, half-angle θ_o), so that its metric Φ · (L² + c² (1 − cos β)²) — extent and
-  spread of orientations, pbrt-v4's split cost has the same two ingredients in product form
-  (surface area × M_Ω) — groups lamps that are near *and* face alike. Node bounds are the
+  builder, PLOC) fed with the very bounds sampling uses: each leaf's box, power, normal cone
+  (axis, half-angle θ_o) and falloff θ_e, clustered by the builder's ``cost="pbrt"``
+  metric Φ · L² · M_Ω(θ_o, θ_e) / 4π — extent times pbrt-v4's orientation measure (its split
+  cost has the box's surface area where this has the squared diagonal) — which groups lamps
+  that are near *and* face alike. (The additive Lightcuts term c² (1 − cos β)² with c = scene
+  diagonal / 16 was measured 18% worse in relMSE on scenes/stress/many_lamps.xml, whose
+  sphere lamps all add the constant 4c² that swamps their distances.) Node bounds are the
   builder's (boxes and cones rounded outwards to float32), Φ summed, θ_e the largest.
+- **Node records**: per inner node one pair record of 32 floats (both children's bounding
+  sphere, cone, power and θ_e, their ids, the node's parent, the ``mix`` share), read with one
+  packet gather per level of the descent and of the walk up.
 - **Importance** of a node at a shading point x with normal n is pbrt-v4's
   ``LightBounds::Importance``: Φ · cos θ' · cos θ_i' / d², θ' = max(0, θ_w − θ_o − θ_b), zero
   beyond θ_e; d² is clamped below by the squared half-diagonal (so a point inside the box gets
@@ -113,17 +119,13 @@ class LightTreeSampler:
         angle = np.array([b[3] for b in leaves])
         cos_e = np.array([b[4] for b in leaves])
         power = _powers(scene, emitters, finite)
-        # One builder for the engine: the leaves enter with their own boxes and normal cones,
-        # so the metric I · (L² + c² (1 − cos β)²) clusters by extent *and* orientation
-        # (c = scene diagonal / 16; sphere-covering leaves add the constant 4c²). The node
-        # bounds are the builder's: boxes and cones rounded outwards to float32.
-        diag = float(np.linalg.norm(hi.max(0) - lo.min(0)))
-        bb = scene.bbox()
-        if bb.valid():
-            diag = max(diag, float(np.linalg.norm(np.array(bb.max) - np.array(bb.min))))
+        # One builder for the engine: the leaves enter with their own boxes, normal cones and
+        # falloff angles, with the builder's pbrt-v4 cost I · L² · M_Ω(θ_o, θ_e) / 4π, so
+        # that clusters are near *and* face alike, and omnidirectional lamps (spheres, points)
+        # merge by I · L² alone. The node bounds are the builder's (rounded outwards).
         tree = build_tree(0.5 * (lo + hi), np.repeat(power[:, None] / 3.0, 3, 1), axis,
-                          scene_diagonal=diag if np.isfinite(diag) else 0.0,
-                          cone_angles=angle, bounds=(lo, hi))
+                          cone_angles=angle, bounds=(lo, hi), cost="pbrt",
+                          falloff_angles=np.arccos(np.clip(cos_e, -1.0, 1.0)))
         self.tree = tree
         self.depth, self.root, n = tree.depth, int(tree.root), len(finite)
         self._n_leaves = n
