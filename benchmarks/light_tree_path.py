@@ -11,7 +11,7 @@ box, and relMSE at equal time on the many-lamps street (issue 18, part 4).
     full paths (``max_depth`` -1, Russian roulette from depth 5, Mitsuba's defaults).
 (b) The street of ``scenes/make_many_lamps.py`` at ``--scale`` K (K × 1,000 spherical lamps;
     K > 1 is written to ``--out``) at ``--res``², ``--max-depth`` as given to both (default
-    -1: full paths). Reference: `light_tree_path` (unbiased, the same expectation as `path`:
+    -1: full paths); light_tree_path once per ``--split`` value (adaptive splitting). Reference: `light_tree_path` (unbiased, the same expectation as `path`:
     tests/test_light_tree_path.py) at ``--ref-spp``, in passes of at most 1,024 spp with
     their own seeds, cached in ``--out``. Every spp of ``--spp`` renders once per seed of
     ``--seeds`` for each integrator (interleaved), frame time measured around ``mi.render``
@@ -80,7 +80,8 @@ def cornell(args):
         for n in (names if r % 2 == 0 else names[::-1]):
             times[n].append(timed_render(scene, integs[n], args.cb_spp, seed=2 + r)[1])
     samples = args.cb_res ** 2 * args.cb_spp
-    print(f"## (a) Cornell box, {args.cb_res}² × {args.cb_spp} spp, median of {args.repeats}")
+    print(f"## (a) Cornell box, {args.cb_res}² × {args.cb_spp} spp, median of {args.repeats}; "
+          f"`uptime`: {load()}")
     print("| integrator | frame s | ns / camera sample | × path |")
     print("|---|---|---|---|")
     base = statistics.median(times["path"])
@@ -134,33 +135,45 @@ def street_table(args):
     ref = reference(scene, file, args)
     print(f"## (b) {file.name} (scale {args.scale}), {args.res}², max_depth {args.max_depth}; "
           f"reference light_tree_path {args.ref_spp} spp ({time.perf_counter() - t0:.0f} s "
-          f"or cached); {len(args.seeds)} seed(s)")
-    names = ("path", "light_tree_path")
-    integs = {n: integrator(n, args.max_depth) for n in names}
-    for n in names:
-        timed_render(scene, integs[n], 1, seed=1)  # compile
-    res = {n: {} for n in names}
+          f"or cached); {len(args.seeds)} seed(s); `uptime`: {load()}")
+    # path, then light_tree_path with each --split value
+    configs = [("path", {})] + [("light_tree_path", {"split": v}) for v in args.split]
+    integs = [mi.load_dict({"type": t, "max_depth": args.max_depth, **p}) for t, p in configs]
+    for integ in integs:
+        timed_render(scene, integ, 1, seed=1)  # compile
+    res = [{} for _ in configs]
     for spp in args.spp:
         for si, seed in enumerate(args.seeds):
-            for n in (names if si % 2 == 0 else names[::-1]):
-                img, t = timed_render(scene, integs[n], spp, seed=seed * 7919 + spp)
-                res[n].setdefault(spp, []).append((t, rel_mse(img[..., :3], ref)))
-    rows = {n: [(statistics.median(t for t, _ in v), statistics.median(e for _, e in v))
-                for spp, v in sorted(res[n].items())] for n in names}
-    print("| spp | path s | path relMSE | ltp s | ltp relMSE | ratio @ equal spp | "
-          "path relMSE @ ltp's time | ratio @ equal time |")
-    print("|---|---|---|---|---|---|---|---|")
-    ratios = []
-    spps = sorted(res["path"])
-    for spp, p, q in zip(spps, rows["path"], rows["light_tree_path"]):
-        e, extra = path_at_time(spps, rows["path"], q[0])
-        ratios.append(None if e is None else e / q[1])
-        eq = "— (below path's per-frame cost)" if e is None else \
-            f"{e:.4g}{'*' if extra else ''} | {e / q[1]:.1f}"
-        print(f"| {spp} | {p[0]:.2f} | {p[1]:.4g} | {q[0]:.2f} | {q[1]:.4g} | "
-              f"{p[1] / q[1]:.1f} | {eq} |")
-    print()
+            order = range(len(configs)) if si % 2 == 0 else reversed(range(len(configs)))
+            for c in order:
+                img, t = timed_render(scene, integs[c], spp, seed=seed * 7919 + spp)
+                res[c].setdefault(spp, []).append((t, rel_mse(img[..., :3], ref)))
+    rows = [[(statistics.median(t for t, _ in v), statistics.median(e for _, e in v))
+             for spp, v in sorted(r.items())] for r in res]
+    spps = sorted(res[0])
+    print("| spp | integrator | frame s | relMSE | path/this @ equal spp | "
+          "path relMSE @ this time | path/this @ equal time |")
+    print("|---|---|---|---|---|---|---|")
+    ratios = {}
+    for k, spp in enumerate(spps):
+        p = rows[0][k]
+        print(f"| {spp} | path | {p[0]:.2f} | {p[1]:.4g} | | | |")
+        for c in range(1, len(configs)):
+            q = rows[c][k]
+            e, extra = path_at_time(spps, rows[0], q[0])
+            ratios.setdefault(configs[c][1]["split"], []).append(None if e is None
+                                                                 else e / q[1])
+            eq = "— (below path's per-frame cost) | —" if e is None else \
+                f"{e:.4g}{'*' if extra else ''} | {e / q[1]:.1f}"
+            print(f"| {spp} | light_tree_path split={configs[c][1]['split']} | {q[0]:.2f} | "
+                  f"{q[1]:.4g} | {p[1] / q[1]:.1f} | {eq} |")
+    print(f"\n`uptime` after: {load()}\n")
     return ratios
+
+
+def load():
+    with open("/proc/loadavg") as f:
+        return " ".join(f.read().split()[:3])
 
 
 def main(argv=None):
@@ -173,6 +186,8 @@ def main(argv=None):
     ap.add_argument("--seeds", type=lambda s: [int(v) for v in s.split(",")], default=[1, 2])
     ap.add_argument("--ref-spp", type=int, default=16384)
     ap.add_argument("--max-depth", type=int, default=-1)
+    ap.add_argument("--split", type=lambda s: [float(v) for v in s.split(",")],
+                    default=[0.0, 0.25], help="light_tree_path split values to compare")
     ap.add_argument("--cb-res", type=int, default=128)
     ap.add_argument("--cb-spp", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=5)

@@ -125,7 +125,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
             active_next = active & (depth + 1 < self.max_depth) & si.is_valid()
             # Next-event estimation with the emitter chosen through the tree.
             active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-            if dr.hint(self.split > 0, mode="scalar"):
+            if dr.hint(self.split > 0 and tree.n_finite > 1, mode="scalar"):
                 # Adaptive splitting: one or two emitters (LightTreeSampler.sample_split),
                 # each shaded in one traced loop body (the emitters' code traced once).
                 idx_a, p_a, idx_b, p_b = tree.sample_split(
