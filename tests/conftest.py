@@ -1,3 +1,4 @@
+import gc
 import pathlib
 import sys
 
@@ -13,3 +14,28 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="session")
 def repo():
     return REPO
+
+
+@pytest.fixture(scope="session")
+def linear_reference():
+    """``get(name, res, spp=1, **params)``: the ``linear`` integrator's image (numpy,
+    read-only, all channels) of ``scenes/name`` at ``res``² and ``spp``, with the integrator
+    parameters ``params``, rendered once per session: several tests, in several files, compare
+    against the same reference. Only the image is kept (a live scene would keep its shapes and
+    emitters in Mitsuba's registries, which slows every later virtual call)."""
+    import numpy as np
+
+    cache = {}
+
+    def get(name, res, spp=1, **params):
+        key = (name, res, spp, tuple(sorted(params.items())))
+        if key not in cache:
+            scene = lightcuts.load_file(str(REPO / "scenes" / name), res=res, spp=spp)
+            integrator = lightcuts.load_dict({"type": "linear", **params})
+            img = np.array(lightcuts.render(scene, integrator=integrator))
+            img.setflags(write=False)
+            cache[key] = img
+            del scene, integrator
+            gc.collect()
+        return cache[key]
+    return get

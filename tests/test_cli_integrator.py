@@ -12,6 +12,7 @@ import pytest
 
 import lightcuts.tools.cli as cli
 import lightcuts.tools.compare as compare
+from scenes import assert_nontrivial
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -61,8 +62,9 @@ def scene_file(tmp_path_factory):
 def direct_reference(scene_file):
     """Mitsuba's own `direct` integrator (the exact area light) from sensor 1."""
     scene = mi.load_file(scene_file)
-    return np.array(mi.render(scene, integrator=mi.load_dict({"type": "direct"}), sensor=1,
-                              spp=1024))[..., :3]
+    ref = np.array(mi.render(scene, integrator=mi.load_dict({"type": "direct"}), sensor=1,
+                             spp=1024))[..., :3]
+    return assert_nontrivial(ref, "Mitsuba's direct", min_lit=ref[..., 0].size // 4)
 
 
 def _lightcuts(*args):
@@ -75,17 +77,20 @@ def _rgb(path):
 
 
 def test_render_puts_lightcuts_in_place_of_the_scenes_path_tracer(scene_file, tmp_path,
-                                                                 direct_reference):
+                                                                 direct_reference, capsys):
+    """(In this process, as the other CLI tests: test_bad_option_in_a_shell_has_no_traceback
+    runs the command in a shell.)"""
     common = ["--integrator", "lightcuts", "-P", "threshold=0.05", "-P", "area_samples=256"]
-    one = _lightcuts("render", scene_file, *common, "--sensor", "1", "-o", str(tmp_path / "1.exr"))
-    zero = _lightcuts("render", scene_file, *common, "--sensor", "0", "-o", str(tmp_path / "0.exr"))
-    for run in (one, zero):
-        assert run.returncode == 0, run.stderr
+    out = {}
+    for sensor in ("1", "0"):
+        assert cli.main(["render", scene_file, *common, "--sensor", sensor, "-o",
+                         str(tmp_path / f"{sensor}.exr")]) == 0
+        out[sensor] = capsys.readouterr().out
         # lightcuts' own statistics: the scene's path tracer did not render it
-        assert "lights cosine 256" in run.stdout and "cut mean" in run.stdout
+        assert "lights cosine 256" in out[sensor] and "cut mean" in out[sensor]
     img1, img0 = _rgb(tmp_path / "1.exr"), _rgb(tmp_path / "0.exr")
     assert img1.shape == (12, 16, 3) and img0.shape == (24, 24, 3)  # each sensor's own film
-    assert "16x12" in one.stdout and "24x24" in zero.stdout
+    assert "16x12" in out["1"] and "24x24" in out["0"]
     # the image of sensor 1, not of sensor 0 cropped: against Mitsuba's direct from sensor 1
     # (measured 0.2% off in the mean; per-pixel error within the threshold's few %)
     assert abs(img1.mean() / direct_reference.mean() - 1) < 0.02

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import lightcuts
+from scenes import assert_nontrivial
 
 SCENE = str(pathlib.Path(__file__).parents[1] / "scenes" / "glossy_plates.xml")
 LUM = np.array([0.212671, 0.715160, 0.072169])
@@ -24,7 +25,7 @@ def luminance(params):
 
 @pytest.fixture(scope="module")
 def linear():
-    return luminance({"type": "linear"})
+    return assert_nontrivial(luminance({"type": "linear"}), "linear", min_lit=RES * RES // 4)
 
 
 def relative_errors(img, ref):

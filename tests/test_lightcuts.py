@@ -8,8 +8,8 @@ import pytest
 
 import lightcuts
 from greedy_tree import greedy
-from scenes import (area_rect, objects_on_floor, perspective, point_light, register_user_bsdf,
-                    render, scene)
+from scenes import (area_rect, assert_nontrivial, objects_on_floor, perspective, point_light,
+                    register_user_bsdf, render, scene)
 
 SCENES = sorted(p.name for p in (pathlib.Path(__file__).parents[1] / "scenes").glob("*.xml"))
 
@@ -22,25 +22,24 @@ def render_file(name, integrator: dict, res=48, spp=1):
     return img, integ
 
 
-def relative_errors(img, ref):
-    """|LC − linear| / linear on luminance, over pixels brighter than 1% of the image mean."""
+def relative_errors(img, ref, min_lit=0.0):
+    """|LC − linear| / linear on luminance, over pixels brighter than 1% of the image mean;
+    the reference must be lit and not constant (tests/scenes.assert_nontrivial), with at
+    least ``min_lit`` of its pixels compared."""
+    assert_nontrivial(ref)
     y = lambda a: a[..., :3] @ np.array([0.212671, 0.715160, 0.072169])
     a, b = y(img), y(ref)
     lit = b > 0.01 * b.mean()
+    assert lit.mean() >= min_lit, f"only {lit.mean():.1%} of the reference's pixels lit"
     return np.abs(a - b)[lit] / b[lit]
 
 
-@pytest.fixture(scope="module")
-def linear_refs():
-    return {}
-
-
 @pytest.mark.parametrize("name", SCENES)
-def test_error_criterion_on_shipped_scenes(name, linear_refs):
-    ref, _ = render_file(name, {"type": "linear"})
+def test_error_criterion_on_shipped_scenes(name, linear_reference):
+    ref = linear_reference(name, 48)  # shared with test_reconstruction (room.xml)
     img, integ = render_file(name, {"type": "lightcuts", "threshold": 0.02, "stats": True})
     assert np.isfinite(img).all()
-    rel = relative_errors(img, ref)
+    rel = relative_errors(img, ref, min_lit=0.2)
     assert (rel < 2 * 0.02).mean() >= 0.99, f"p99 = {np.percentile(rel, 99):.4f}"
     assert rel.mean() < 0.02
     stats = integ.stats
@@ -57,6 +56,7 @@ def test_threshold_zero_equals_linear(name):
     ref, lin = render_file(name, {"type": "linear", **common}, res=24)
     img, lc = render_file(name, {"type": "lightcuts", "threshold": 0.0, "max_cut": 4096, **common},
                           res=24)
+    assert_nontrivial(ref, min_lit=ref[..., 0].size // 4)
     np.testing.assert_allclose(img[..., :3], ref[..., :3], rtol=1e-4, atol=1e-5 * ref.max())
     assert lc.stats["shadow_rays"] == lin.stats["shadow_rays"]
 
@@ -111,11 +111,11 @@ def test_max_cut_is_respected():
     assert integ.stats["max_cut_size"] == 7
 
 
-def test_brightest_representative_meets_the_criterion():
-    ref, _ = render_file("many_lights.xml", {"type": "linear"}, res=32)
+def test_brightest_representative_meets_the_criterion(linear_reference):
+    ref = linear_reference("many_lights.xml", 48)  # the shipped-scenes test's reference
     img, _ = render_file("many_lights.xml", {"type": "lightcuts", "representative": "brightest"},
-                         res=32)
-    rel = relative_errors(img, ref)
+                         res=48)
+    rel = relative_errors(img, ref, min_lit=0.5)
     assert rel.mean() < 0.02
 
 
@@ -163,6 +163,7 @@ def test_a_null_bsdf_surface_is_passed_through():
         integ = {"type": kind, **lights, **extra}
         content = dict(light=area_rect(), **objects_on_floor())
         bare, _ = render(scene(integ, perspective(16), **content))
+        assert_nontrivial(bare, f"{kind} without the veil", min_lit=bare[..., 0].size // 2)
         veiled, s = render(scene(integ, perspective(16), veil=veil, **content))
         ray, _ = s.sensors()[0].sample_ray(0.0, 0.5, mi.Point2f(0.5, 0.5), mi.Point2f(0.5))
         hit = s.ray_intersect(ray)
@@ -190,4 +191,5 @@ def test_node_in_heap_word_or_in_slot_array_gives_the_same_image(name, extra, mo
         self.packed = False
     monkeypatch.setattr(cut._Words, "__init__", unpacked)
     ref, _ = render_file(name, params, res=24)
+    assert_nontrivial(ref, min_lit=ref[..., 0].size // 2)
     np.testing.assert_array_equal(img, ref)

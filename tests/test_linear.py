@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import lightcuts
-from scenes import (area_rect, bitmap_texture, directional_light, envmap, floor,
-                    objects_on_floor, ortho_down, perspective, point_light, rel_mse, render,
-                    scene, smooth_envmap, spot_light)
+from scenes import (area_rect, assert_nontrivial, bitmap_texture, directional_light, envmap,
+                    floor, objects_on_floor, ortho_down, perspective, point_light, rel_mse,
+                    render, scene, smooth_envmap, spot_light)
 
 
 @pytest.mark.parametrize("light", [point_light(), spot_light(), directional_light()],
@@ -23,6 +23,7 @@ def test_single_delta_light_matches_mitsuba_direct(light):
     ours, _ = render(d)
     d["integrator"] = {"type": "direct"}
     ref, _ = render(d)
+    assert_nontrivial(ref, "Mitsuba's direct")
     lit = ref.mean(2) > 0.01 * ref.mean()
     assert lit.mean() > 0.1  # the comparison covers a good part of the image
     rel = np.abs(ours - ref).max(2)[lit] / ref.mean(2)[lit]
@@ -60,6 +61,7 @@ def test_three_delta_lights_match_closed_form():
     wd = -dd / np.linalg.norm(dd)
     expected = rho / math.pi * (point_term(p, ip) + point_term(so, si_, spot_falloff)
                                 + e * max(wd[1], 0.0))
+    assert_nontrivial(expected, "the closed form", min_lit=res * res)
     rel = np.abs(img - expected).max(2) / expected.mean(2)
     # Pixel averages of a smooth field: exact at the centre up to the curvature within a pixel
     # (the spot's kinks at beam and cutoff make the largest, still small, deviations).
@@ -85,6 +87,7 @@ def test_converges_to_path_traced_direct_light(kind):
     same for every 128-spp render, so the bound is "at least as good as path at equal spp"."""
     path = {"type": "path", "max_depth": 2}
     ref, _ = render(_smooth_scene(kind, path, 8192), seed=1)
+    assert_nontrivial(ref, "path reference", min_lit=ref[..., 0].size // 2)
     noisy, _ = render(_smooth_scene(kind, path, 128), seed=2)
     key = "env_samples" if kind == "envmap" else "area_samples"
     err = {}
@@ -141,6 +144,7 @@ def test_mirror_chain_sees_lit_floor():
     ours, _ = render(d)
     d["integrator"] = {"type": "path", "max_depth": 3}
     ref, _ = render(d, spp=64)
+    assert_nontrivial(ref[2:10, 8:16], "path's mirror")
     mirror = ours[2:10, 8:16].mean()
     assert mirror > 0.01
     np.testing.assert_allclose(mirror, ref[2:10, 8:16].mean(), rtol=0.05)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import lightcuts
+from scenes import assert_nontrivial
 
 SCENES = pathlib.Path(__file__).resolve().parents[1] / "scenes"
 XML = SCENES / "stress" / "many_lamps.xml"
@@ -81,6 +82,7 @@ def test_threshold_zero_equals_linear():
     ref, lin = render({"type": "linear", "stats": True, **common}, res=10)
     img, lc = render({"type": "lightcuts", "threshold": 0.0, "max_cut": 4096, "stats": True,
                       **common}, res=10)
+    assert_nontrivial(ref, min_lit=10)
     np.testing.assert_allclose(img[..., :3], ref[..., :3], rtol=1e-4, atol=1e-5 * ref.max())
     assert lc.stats["shadow_rays"] == lin.stats["shadow_rays"]
 
@@ -95,6 +97,7 @@ def test_error_criterion_against_linear():
     near their bound and their errors add up."""
     common = {"area_samples": 4096, "seed": 5}
     ref, _ = render({"type": "linear", **common}, res=16)
+    assert_nontrivial(ref)
     for rep in ("random", "brightest"):
         img, lc = render({"type": "lightcuts", "threshold": 0.02, "stats": True,
                           "representative": rep, **common}, res=16)

@@ -53,7 +53,7 @@ import numpy as np
 import pytest
 
 import lightcuts
-from scenes import rel_mse
+from scenes import assert_nontrivial, rel_mse
 
 SCENES = pathlib.Path(__file__).resolve().parents[1] / "scenes"
 MATPREVIEW, ROOM = SCENES / "matpreview.xml", SCENES / "room.xml"
@@ -108,6 +108,7 @@ def test_every_integrator_renders_it_and_lightcuts_meets_the_criterion(scene, pa
     res, lights = 24, {"area_samples": 4096, "env_samples": 4096}
     lit_ref = blocks(render(scene, {"type": "path", "max_depth": 2}, res, 64, **params)) \
         @ LUMINANCE
+    assert_nontrivial(lit_ref, "path's direct light", min_lit=lit_ref.size // 4)
     lit = lit_ref > 0.01 * lit_ref.mean()
     images = {kind: render(scene, {"type": kind, **lights, **extra}, res, 1, **params)
               for kind, extra in (("linear", {}), ("lightcuts", {"threshold": THRESHOLD}),
@@ -116,7 +117,7 @@ def test_every_integrator_renders_it_and_lightcuts_meets_the_criterion(scene, pa
         assert np.isfinite(img).all() and (img >= 0).all(), kind
         black = (blocks(img) @ LUMINANCE)[lit] <= 0
         assert not black.any(), f"{kind} black on {black.sum()} blocks where path is lit"
-    y_lin = images["linear"] @ LUMINANCE
+    y_lin = assert_nontrivial(images["linear"] @ LUMINANCE, "linear")
     lit = y_lin > 0.01 * y_lin.mean()
     for kind, p99_bound in (("lightcuts", 2 * THRESHOLD), ("ward", 0.1)):
         rel = np.abs(images[kind] @ LUMINANCE - y_lin)[lit] / y_lin[lit]
@@ -146,7 +147,7 @@ def _linear_preview(bsdf, env_samples=1024, spp=16):
 @pytest.mark.parametrize("bsdf", SMOOTH)
 def test_linear_converges_to_path_smooth_materials(bsdf, preview_references):
     """Direct light only (path, max_depth 2): relMSE below 5e-4 at 16 spp (module doc)."""
-    ref = blocks(preview_references(bsdf))
+    ref = assert_nontrivial(blocks(preview_references(bsdf)))
     img = _linear_preview(bsdf)
     assert np.isfinite(img).all()
     err = rel_mse(blocks(img), ref)
@@ -165,7 +166,7 @@ def test_the_smooth_bound_detects_a_coarse_light_set(preview_references):
 def test_linear_converges_to_path_delta_materials(bsdf, preview_references):
     """Delta chains on a convex ball over a black ground (path, max_depth 16): relMSE at most
     2.5 × that of path at the same 16 spp (module doc)."""
-    ref = blocks(preview_references(bsdf))
+    ref = assert_nontrivial(blocks(preview_references(bsdf)))
     img = _linear_preview(bsdf)
     assert np.isfinite(img).all()
     noisy = render(MATPREVIEW, {"type": "path", "max_depth": 16}, 32, 16, seed=4,
@@ -196,6 +197,7 @@ def test_room_linear_converges_to_path():
     assert ok.mean() > 0.5  # the comparison covers most of the image
     ref = blocks(render(ROOM, {"type": "path", "max_depth": 2}, res, 1024, seed=1,
                         sampler="stratified"))
+    assert_nontrivial(ref[ok] @ LUMINANCE, min_lit=ok.sum() // 2)
     img = blocks(render(ROOM, {"type": "linear", "area_samples": 1024}, res, 16, seed=4,
                         sampler="stratified"))
     assert np.isfinite(img).all()
@@ -233,11 +235,12 @@ def test_rough_glass_transmits_the_lights_behind_it():
                                     seed=1))[..., :3]
     lin = np.array(lightcuts.render(_pane_scene({"type": "linear", **lights}), seed=4))[..., :3]
     assert (ref @ LUMINANCE).mean() > 0.05  # the pane is visibly lit from behind
+    assert_nontrivial(ref, min_lit=ref[..., 0].size // 4)
     err = rel_mse(blocks(lin), blocks(ref))
     assert err < 5e-4, f"relMSE {err:.2e}"
     lc = np.array(lightcuts.render(_pane_scene({"type": "lightcuts", "threshold": THRESHOLD,
                                                 **lights}), seed=4))[..., :3]
-    y_lin = lin @ LUMINANCE
+    y_lin = assert_nontrivial(lin @ LUMINANCE, "linear")
     lit = y_lin > 0.01 * y_lin.mean()
     rel = np.abs(lc @ LUMINANCE - y_lin)[lit] / y_lin[lit]
     assert (rel < 2 * THRESHOLD).mean() >= 0.99, f"p99 {np.percentile(rel, 99):.4f}"
@@ -253,6 +256,8 @@ def test_a_blend_of_a_mirror_and_a_diffuse_is_linear_in_its_weight():
     relMSE 7.7e-5; against the wrong weights (0.5 / 0.5) 1.2e-3."""
     mirror, diffuse, blend = (blocks(_linear_preview(b, spp=64))
                               for b in ("blend_mirror", "blend_diffuse", "blendbsdf"))
+    assert_nontrivial(mirror, "the mirror alone")
+    assert_nontrivial(diffuse, "the diffuse alone")
     err = rel_mse(blend, 0.4 * mirror + 0.6 * diffuse)
     assert err < 1e-3, f"relMSE {err:.2e}"
     assert rel_mse(blend, 0.5 * mirror + 0.5 * diffuse) > 2 * err  # the weight is resolved
@@ -267,7 +272,7 @@ def test_threshold_zero_agrees_with_linear_through_delta_paths(scene, params):
     integrators: at threshold 0 (and a cut limit above the light count) lightcuts and ward
     are linear's sum at every shading point of every path."""
     lights = {"area_samples": 1024, "env_samples": 1024}
-    lin = render(scene, {"type": "linear", **lights}, 16, 2, **params)
+    lin = assert_nontrivial(render(scene, {"type": "linear", **lights}, 16, 2, **params))
     for kind, extra in (("lightcuts", {"max_cut": 4096}), ("ward", {"sorted_lights": 4096})):
         img = render(scene, {"type": kind, "threshold": 0.0, **lights, **extra}, 16, 2,
                      **params)

@@ -129,11 +129,11 @@ def test_several_batches_and_samples_per_pixel():
     assert st["mean_shadow_rays"] < 0.75 * st0["mean_shadow_rays"]
 
 
-def test_delta_and_glossy_scene():
+def test_delta_and_glossy_scene(linear_reference):
     """The room (bump-mapped floor, plastic, glass, mirror): the shading points behind delta
     chains find grid samples behind the same chains, or trace."""
     s = lightcuts.load_file(str(SCENES / "room.xml"), res=48, spp=1)
-    ref, _ = render(s, {"type": "linear"})
+    ref = linear_reference("room.xml", 48)  # test_lightcuts' shipped-scene reference
     assert_nontrivial(ref, min_lit=ref[..., 0].size // 2)
     img, st = render(s, {"type": "lightcuts", "reconstruction": True})
     rel = relative_errors(img, ref)
