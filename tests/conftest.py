@@ -1,4 +1,3 @@
-import gc
 import pathlib
 import sys
 
@@ -21,8 +20,7 @@ def linear_reference():
     """``get(name, res, spp=1, **params)``: the ``linear`` integrator's image (numpy,
     read-only, all channels) of ``scenes/name`` at ``res``² and ``spp``, with the integrator
     parameters ``params``, rendered once per session: several tests, in several files, compare
-    against the same reference. Only the image is kept (a live scene would keep its shapes and
-    emitters in Mitsuba's registries, which slows every later virtual call)."""
+    against the same reference. Only the image is kept, not the scene."""
     import numpy as np
 
     cache = {}
@@ -35,7 +33,5 @@ def linear_reference():
             img = np.array(lightcuts.render(scene, integrator=integrator))
             img.setflags(write=False)
             cache[key] = img
-            del scene, integrator
-            gc.collect()
         return cache[key]
     return get

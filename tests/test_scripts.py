@@ -37,8 +37,8 @@ def run(script, *args, folder="benchmarks"):
     finally:
         sys.argv[:], sys.path[:] = saved_argv, saved_path
         # Sibling modules the script imported (refine_split.py imports scaling.py) go too,
-        # with whatever they cached: live scenes keep their shapes and emitters in Mitsuba's
-        # registries, which makes every later virtual call in this process slower to trace.
+        # with whatever they cached: while scaling.py's scene cache lived, extreme.py run
+        # after it took 12.5 s instead of 1.4 s (measured; freed, it is back to 1.4 s).
         for name in set(sys.modules) - saved_modules:
             if str(getattr(sys.modules[name], "__file__", "") or "").startswith(str(path.parent)):
                 del sys.modules[name]
