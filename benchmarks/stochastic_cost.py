@@ -71,7 +71,8 @@ def main(argv=None):
             for k in order:
                 integ, spp = runs[k]
                 t0 = time.perf_counter()
-                mi.render(scene, integrator=integ, spp=spp, seed=2 + r)
+                # np.array: Mitsuba's own render returns an unevaluated image
+                np.array(mi.render(scene, integrator=integ, spp=spp, seed=2 + r))
                 times[k].append(time.perf_counter() - t0)
         pixels = args.res * args.res
         per_sample = {k: statistics.median(v) / (pixels * runs[k][1]) for k, v in times.items()}
