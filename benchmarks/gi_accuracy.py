@@ -1,5 +1,5 @@
 """Accuracy and cost of lightcuts' stopping criteria on indirect light (VPLs) and on direct light
-(issue: Lightcuts error criterion with VPLs; lightcuts/cut.py's module doc).
+(issue: Lightcuts error criterion with VPLs; docs/refinement.md).
 
     .venv/bin/python benchmarks/gi_accuracy.py [--res 64] [--vpls 4000]
     .venv/bin/python benchmarks/gi_accuracy.py --res 8 --vpls 100 --thresholds 0.02 \\

@@ -1,4 +1,4 @@
-"""MLAA (lightcuts/mlaa.py) on rendered frames: error against a many-sample reference without
+"""MLAA (lightcuts/image/mlaa.py) on rendered frames: error against a many-sample reference without
 and with MLAA, and MLAA's run time.
 
     .venv/bin/python benchmarks/mlaa.py                      # Cornell box 128², 64-spp reference
@@ -17,7 +17,7 @@ Reported, for the aliased frame and for MLAA applied to it: the mean absolute er
 pixels (where some channel of the reference's ``x/(1+x)`` differs from a 4-neighbour by more
 than ``EDGE_CONTRAST``), on ``x/(1+x)``-mapped RGB (so that a visible lamp of radiance 17 does
 not outweigh every other edge) and on linear RGB; and mean FLIP (HDR, ``flip-evaluator`` as in
-``lightcuts/compare.py``) over the whole frame. Then MLAA's wall time, the median of
+``lightcuts/tools/compare.py``) over the whole frame. Then MLAA's wall time, the median of
 ``--repeats`` runs, on the first scene's aliased frame tiled to each of ``--time-sizes`` (the
 same edge density as the rendered frame).
 """

@@ -45,7 +45,7 @@ traced together.
      samples around it where they agree, tracing the ray itself where they do not. 1.9–3.7×
      fewer shadow rays at 256² on the shipped scenes, the same error criterion except where an
      occluder thinner than the spacing falls between samples (see
-     ``lightcuts/reconstruction.py``); not faster on the LLVM backend, whose lock-step loop
+     ``lightcuts/cut/reconstruction.py``); not faster on the LLVM backend, whose lock-step loop
      traces a ray for a whole SIMD packet while any lane needs it (README) (default: false).
  * - reconstruction_spacing
    - |int|

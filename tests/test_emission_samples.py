@@ -1,4 +1,4 @@
-"""Emission samples (``emission_spp``, lightcuts/render.py): the emission the camera sees
+"""Emission samples (``emission_spp``, lightcuts/integrators/base.py): the emission the camera sees
 directly, estimated from its own cheap camera rays, the shading samples leaving it out.
 
 Statistics: ``emission_spp`` = 16 and 0 rendered with the same render seed see the same

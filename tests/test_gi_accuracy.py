@@ -2,7 +2,7 @@
 lights (issue: Lightcuts error criterion with VPLs): ≥ 99% of the lit pixels within
 2 × threshold, mean relative error below the threshold, for both representatives, with and
 without attenuation, two VPL kinds and per-pixel thresholds; the stopping rule itself against
-a direct heapq implementation (lightcuts/cut.py's module doc)."""
+a direct heapq implementation (docs/refinement.md)."""
 import heapq
 import pathlib
 import subprocess

@@ -1,4 +1,4 @@
-"""Light-tree path tracer (plugins/light_tree_path.py, lightcuts/light_sampler.py).
+"""Light-tree path tracer (plugins/light_tree_path.py, lightcuts/tree/emitter_tree.py).
 
 - The tree's emitter probabilities: the descent's probability equals the walk-up pmf of the
   chosen emitter, the pmf sums to one over the emitters, the empirical choice frequencies

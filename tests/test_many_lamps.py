@@ -90,7 +90,7 @@ def test_threshold_zero_equals_linear():
 def test_error_criterion_against_linear():
     """The Lightcuts error criterion (>= 99 % of the lit pixels within 2·t of linear, mean
     below t), met since the ``rms`` rule sums every cluster of a scene with sphere emitters
-    (lights facing more than 90° apart in one cluster: lightcuts/cut.py). Measured at 2 %:
+    (lights facing more than 90° apart in one cluster: lightcuts/cut/refine.py). Measured at 2 %:
     16², 4,096 lights: 100 % within 2·t, mean 0.55 %, worst 2.4 %, 83 shadow rays per pixel
     (48², 16,384: 99.94 %, mean 1.0 %, 184 rays); both representatives alike. Under the
     per-cluster rule alone it was 97 % (48²: 88 %), worst 7.8 %: many occluded clusters sit

@@ -1,4 +1,4 @@
-"""Morphological antialiasing (lightcuts/mlaa.py) against exact pixel coverage, analytic blend
+"""Morphological antialiasing (lightcuts/image/mlaa.py) against exact pixel coverage, analytic blend
 weights, rendered many-sample references, and its rules, input errors and CLI flag."""
 import importlib.util
 import pathlib
@@ -12,6 +12,7 @@ import pytest
 
 import lightcuts.tools.cli as cli
 from lightcuts.image.mlaa import blend_weights, detect_edges, mlaa
+from scenes import assert_nontrivial
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -305,6 +306,7 @@ def test_detect_edges_validates_too():
 def test_rendered_frame_closer_to_many_sample_reference(name):
     bench = _benchmark_module()
     img, ref = bench.render_pair(ROOT / "scenes" / f"{name}.xml", 64, 64)
+    assert_nontrivial(ref, f"{name}'s 64-spp reference", min_lit=ref[..., 0].size // 2)
     out = mlaa(img)
     mask = bench.edge_pixels(ref)
     assert mask.sum() > 200
@@ -313,12 +315,13 @@ def test_rendered_frame_closer_to_many_sample_reference(name):
     assert bench.flip_error(out, ref) < 0.95 * bench.flip_error(img, ref)
 
 
-def test_benchmark_smoke(tmp_path):
-    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "mlaa.py"), "--res", "24",
-                          "--ref-spp", "4", "--time-sizes", "32", "--repeats", "1"],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, run.stderr
-    assert "cornell_box" in run.stdout and "32x32:" in run.stdout
+def test_benchmark_smoke(tmp_path, monkeypatch):
+    """In this process, as test_scripts.py runs the other benchmarks."""
+    from test_scripts import run
+
+    monkeypatch.chdir(tmp_path)
+    out = run("mlaa.py", "--res", "24", "--ref-spp", "4", "--time-sizes", "32", "--repeats", "1")
+    assert "cornell_box" in out and "32x32:" in out
 
 
 # -- command line -----------------------------------------------------------------------------
@@ -335,6 +338,7 @@ def test_cli_render_with_mlaa(tmp_path):
     assert names == [f.name for f in plain.struct_()] == ["R", "G", "B", "cut_size",
                                                           "shadow_rays"]
     a, b = np.array(with_mlaa), np.array(plain)
+    assert_nontrivial(b, "the image without MLAA")
     np.testing.assert_array_equal(a[..., 3:], b[..., 3:])  # statistics channels untouched
     np.testing.assert_allclose(a[..., :3], mlaa(b[..., :3]), rtol=1e-6, atol=1e-7)
     changed = (a[..., :3] != b[..., :3]).any(axis=-1)

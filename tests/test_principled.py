@@ -1,4 +1,4 @@
-"""Principled lobes (lightcuts/principled.py) bound Mitsuba's own principled ``bsdf.eval``.
+"""Principled lobes (lightcuts/materials/principled.py) bound Mitsuba's own principled ``bsdf.eval``.
 
 The lobes are evaluated here by an independent numpy reference of their semantics at a single
 light direction (for one direction the box bounds are exact: θh_min is the half-vector's angle,

@@ -1,4 +1,4 @@
-"""Reconstruction cuts (lightcuts ``reconstruction=true``; lightcuts/reconstruction.py) against
+"""Reconstruction cuts (lightcuts ``reconstruction=true``; lightcuts/cut/reconstruction.py) against
 the exact linear sum over the same lights and against plain lightcuts."""
 import pathlib
 

@@ -3,7 +3,7 @@
 ``lightcuts compare SCENE.xml`` renders one scene with Mitsuba's path tracer at a sweep of
 sample counts, ``linear``, ``ward`` at a few thresholds, ``lightcuts`` at thresholds 0.5 %–8 %
 (and, where the camera sees emitters, at 2 % with emission samples: the visible lamps' pixel
-coverage from cheap camera rays, see lightcuts/render.py), the unbiased
+coverage from cheap camera rays, see lightcuts/integrators/base.py), the unbiased
 ``stochastic_lightcuts`` (cut size 16) and ``light_tree_path`` (the light-tree path tracer, at
 the path tracer's depth) at sweeps of sample counts, and measures each against a high-spp
 path-traced reference: wall time (median of ``repeats`` runs after one warm-up run, whose extra
