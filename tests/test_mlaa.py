@@ -2,8 +2,6 @@
 weights, rendered many-sample references, and its rules, input errors and CLI flag."""
 import importlib.util
 import pathlib
-import subprocess
-import sys
 import time
 
 import mitsuba as mi

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import lightcuts  # noqa: F401  (variant + plugins)
+from scenes import assert_nontrivial
 
 T = mi.ScalarTransform4f
 RNG_SEED = 1234
@@ -323,8 +324,8 @@ def test_mitsuba_path_matches_direct(light):
                         ("direct", {"type": "direct"})):
         s = mi.load_dict(phong_scene(integ, light))
         img[name] = np.array(mi.render(s, spp=64, seed=1), dtype=np.float64)
-    for v in img.values():
-        assert np.all(np.isfinite(v)) and v.max() > 0
+    for name, v in img.items():
+        assert_nontrivial(v, name, min_lit=v[..., 0].size // 4)
     rel = abs(img["path"].mean() - img["direct"].mean()) / img["direct"].mean()
     assert rel < 0.02, rel
     # the glossy highlight is there: the brightest pixel is far above the median
@@ -338,7 +339,7 @@ def test_bsdf_sampling_alone_matches_emitter_sampling_alone():
     for name, integ in (("bsdf", {"type": "direct", "emitter_samples": 0, "bsdf_samples": 1}),
                         ("emitter", {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0})):
         img = np.array(mi.render(mi.load_dict(phong_scene(integ, AREA)), spp=4096, seed=3))
-        assert np.all(np.isfinite(img))
+        assert_nontrivial(img, f"{name} samples alone", min_lit=img[..., 0].size // 4)
         mean[name] = img.mean()
     # measured: std of this difference 0.3-0.5 % over seeds, no bias within 0.1 %
     assert abs(mean["bsdf"] / mean["emitter"] - 1) < 0.03, mean
