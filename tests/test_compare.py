@@ -26,10 +26,11 @@ def test_compare_writes_the_report_and_reuses_the_reference(tmp_path, capsys):
     meta_path = next(tmp_path.glob("reference_*.json"))
     meta = json.loads(meta_path.read_text())
     assert meta["spp"] == 64 and meta["max_depth"] == 2 and "mitsuba" in meta
-    # Second run: the cached reference is reused, not re-rendered.
+    # Second run: the cached reference is reused, not re-rendered (one integrator is enough
+    # to read it).
     exr = next(tmp_path.glob("reference_*.exr"))
     stamp = exr.stat().st_mtime_ns
-    assert cli.main(args) == 0
+    assert cli.main(args + ["--integrator", "linear"]) == 0
     assert exr.stat().st_mtime_ns == stamp
     assert "reference: path max_depth=2, 64 spp" in capsys.readouterr().out
 
