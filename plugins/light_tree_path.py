@@ -42,7 +42,7 @@ import mitsuba as mi
 
 from lightcuts import errors
 from lightcuts.integrators.scene_cache import SceneCache
-from lightcuts.tree.emitter_tree import LightTreeSampler
+from lightcuts.tree.emitter_tree import LightTreeSampler, facing_normal
 from lightcuts.params import Params, check_hide_emitters
 
 _UNBOUNDED = 0xFFFFFFFF
@@ -107,6 +107,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         si_prev = dr.zeros(mi.SurfaceInteraction3f, width)
         bsdf_pdf_prev = mi.Float(1.0)
         bsdf_delta_prev = mi.Bool(True)
+        one_sided_prev = dr.zeros(mi.Bool, width)
 
         si = scene.ray_intersect(ray, mi.RayFlags.All, True, active)
         if dr.hint(self.hide_emitters, mode="scalar"):
@@ -119,18 +120,22 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
             if dr.hint(self.hide_emitters, mode="scalar"):
                 shown &= ~((depth == 0) & ~si.is_valid())
             ds = mi.DirectionSample3f(scene, si=si, ref=si_prev)
-            em_pdf = tree.pdf_emitter_direction(si_prev, ds, shown & ~bsdf_delta_prev)
+            em_pdf = tree.pdf_emitter_direction(si_prev, ds, shown & ~bsdf_delta_prev,
+                                                one_sided_prev)
             L += beta * _mis(bsdf_pdf_prev, em_pdf) * ds.emitter.eval(si, shown)
 
             active_next = active & (depth + 1 < self.max_depth) & si.is_valid()
             # Next-event estimation with the emitter chosen through the tree.
             active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+            # A BSDF without transmission only gathers light from si.wi's side: the tree's
+            # importance then leaves out emitters wholly behind the surface.
+            one_sided = ~mi.has_flag(bsdf.flags(), mi.BSDFFlags.Transmission)
             if dr.hint(self.split > 0 and tree.n_finite > 1, mode="scalar"):
                 # Adaptive splitting: one or two emitters (LightTreeSampler.sample_split),
                 # each shaded in one traced loop body (the emitters' code traced once).
                 idx_a, p_a, idx_b, p_b = tree.sample_split(
-                    si.p, si.sh_frame.n, sampler.next_1d(), sampler.next_1d(),
-                    sampler.next_1d(), active_em)
+                    si.p, facing_normal(si), sampler.next_1d(), sampler.next_1d(),
+                    sampler.next_1d(), active_em, one_sided)
                 k = dr.zeros(mi.UInt32, width)
                 more = mi.Bool(active_em)
                 while more:
@@ -147,7 +152,8 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
                     more &= (k < 2) & (p_b > 0)
             else:
                 ds, em_weight = tree.sample_emitter_direction(scene, si, sampler.next_1d(),
-                                                              sampler.next_2d(), active_em)
+                                                              sampler.next_2d(), active_em,
+                                                              one_sided)
                 active_em &= ds.pdf != 0
                 bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), active_em)
                 mis_em = dr.select(ds.delta, 1.0, _mis(ds.pdf, bsdf_pdf))
@@ -163,6 +169,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
             si_prev = dr.detach(si, True)
             bsdf_pdf_prev = bs.pdf
             bsdf_delta_prev = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
+            one_sided_prev = mi.Bool(one_sided)
             depth[si.is_valid()] += 1
 
             # Russian roulette as in ``path``: keep path weights near one, cancelling η².

@@ -165,6 +165,37 @@ def test_bound_never_excludes_a_reaching_emitter(kinds_scene):
                        256)[:, side] == 0).all()
 
 
+def test_one_sided_bound_keeps_front_emitters_and_drops_those_behind(kinds_scene):
+    """one_sided (a BSDF without transmission), mix = 0: every emitter that sends light to
+    the front of the surface (dot(d, n) > 0) keeps a probability > 0; the point light, where
+    wholly behind, is chosen far less often than by the two-sided bound (not never: where
+    both children of a node have zero importance the choice follows the counts)."""
+    tree = LightTreeSampler(kinds_scene, mix=0.0)
+    n_points = 2048
+    x, n = _points(n_points, seed=4)
+    m = tree.n_emitters
+    lane = dr.arange(mi.UInt32, n_points * m)
+    point, index = lane // m, lane % m
+    table = np.array(tree.pmf(dr.gather(mi.Point3f, x, point), dr.gather(mi.Vector3f, n, point),
+                              index, one_sided=True)).reshape(n_points, m)
+    np.testing.assert_allclose(table.sum(1)[table.sum(1) > 0], 1.0, rtol=1e-5)
+    rng = np.random.default_rng(5)
+    nn = np.array(n).T.reshape(-1, 3)
+    for i, e in enumerate(kinds_scene.emitters()):
+        it = dr.zeros(mi.Interaction3f, n_points)
+        it.p = x
+        u = rng.random((n_points, 2)).astype(np.float32)
+        ds, w = e.sample_direction(it, mi.Point2f(u[:, 0], u[:, 1]))
+        d = np.array(ds.d).T.reshape(-1, 3)
+        front = np.array(dr.max(w) > 0) & ((d * nn).sum(1) > 1e-3)
+        assert (table[front, i] > 0).all(), e
+        if e.class_name() == "PointLight":
+            p = np.array(tuple(e.bbox().min))
+            behind = ((p - np.array(x).T.reshape(-1, 3)) * nn).sum(1) < -1e-3
+            two = _pmf_table(tree, x, n, n_points)
+            assert behind.any() and table[behind, i].mean() < 0.5 * two[behind, i].mean()
+
+
 def test_leaf_powers_are_the_emitted_flux(kinds_scene):
     """The powers that steer the tree against closed forms: a one-sided rectangle of area A
     and radiance L emits π A L, a sphere of radius r 4π² r² L, a point light 4π I (mean over

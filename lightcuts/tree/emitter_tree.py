@@ -25,8 +25,10 @@ BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`l
   packet gather per level of the descent and of the walk up.
 - **Importance** of a node at a shading point x with normal n is pbrt-v4's
   ``LightBounds::Importance``: Φ · cos θ' · cos θ_i' / d², θ' = max(0, θ_w − θ_o − θ_b), zero
-  beyond θ_e; d² is clamped below by the squared half-diagonal (so a point inside the box gets
-  a finite value) and |cos θ_i| is used (lights behind a transmissive surface count).
+  beyond θ_e; d² is clamped below by the squared radius of the node's bounding sphere (so a
+  point inside gets a finite value). |cos θ_i| where the BSDF transmits; for a BSDF without
+  transmission (``one_sided``) the signed cos θ_i towards the side si.wi comes from, so that
+  clusters wholly behind the surface get nothing.
 - **Sampling** descends from the root, going left with probability
   p_L = (1 − mix) · I_L / (I_L + I_R) + mix · n_L / (n_L + n_R) (n: emitters below a child),
   re-using the one uniform number by rescaling. The ``mix`` term is a floor: every emitter has
@@ -38,9 +40,16 @@ BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`l
   is chosen with probability 1 / (n_infinite + 1) and the tree with the rest (pbrt-v4's split:
   the tree counts as one light).
 - **The probability of a given emitter** (for MIS, when a BSDF sample hits an emitter) walks
-  from the emitter's leaf up to the root through the parent array, multiplying the same
-  per-node p_L / 1 − p_L that sampling used (:meth:`LightTreeSampler.pmf`); the product is
-  the same as the descent's up to float rounding (the factors come in the other order).
+  from the emitter's leaf up to the root through the pair records' parent ids, multiplying the
+  same per-node p_L / 1 − p_L that sampling used (:meth:`LightTreeSampler.pmf`); the product
+  is the same as the descent's up to float rounding (the factors come in the other order).
+- **Adaptive splitting** (``split`` > 0; after Conty Estevez & Kulla 2018, simplified to one
+  split): :meth:`LightTreeSampler.sample_split` stops the descent at the first node whose two
+  children both have probability ≥ ``split`` and samples one emitter below each child; each
+  sample's probability leaves that node's factor out (the walk up divides it out again), so
+  each emitter is reached by at most one of the two and the sum of both estimates is
+  unbiased. Off by default: on the many-lamps street it lowered relMSE by 10–25% at equal spp
+  but cost as much or more in frame time (benchmarks/light_tree_path.py).
 
 The selected emitter is sampled by Mitsuba itself (``emitter.sample_direction`` through an
 ``EmitterPtr`` gathered from ``scene.emitters_dr()``), so the estimate is unbiased for the
@@ -147,7 +156,8 @@ class LightTreeSampler:
                          shape=(PAIR, dr.width(node)))
 
     def _p_left(self, v, x, n):
-        """Probability of going to the left child of the node whose pair record is v."""
+        """Probability of going to the left child of the node whose pair record is v; n is a
+        receiver (normal, one-sided flag), see :func:`_receiver`."""
         wl = _importance(v, 0, x, n)
         wr = _importance(v, CHILD, x, n)
         share = v[SHARE]
@@ -155,9 +165,9 @@ class LightTreeSampler:
         p = dr.select(w > 0, wl / w, share)
         return (1.0 - self.mix) * p + self.mix * share
 
-    def p_left(self, node, x, n, active=True):
+    def p_left(self, node, x, n, active=True, one_sided=False):
         """Probability of going to inner ``node``'s left child at x (see module doc)."""
-        return self._p_left(self._pair(node, active), x, n)
+        return self._p_left(self._pair(node, active), x, _receiver(n, one_sided))
 
     # -- selection ---------------------------------------------------------------------------
     def _splits(self, pl):
@@ -213,9 +223,12 @@ class LightTreeSampler:
             active &= node != self.root
         return dr.select(valid, prob / top, 0.0)
 
-    def sample(self, x, n, u, active=True):
+    def sample(self, x, n, u, active=True, one_sided=False):
         """Index into ``scene.emitters_dr()`` chosen at x (normal n) with the uniform number
-        u, and the probability of that choice (0 where nothing was chosen)."""
+        u, and the probability of that choice (0 where nothing was chosen). ``one_sided``
+        (per lane): the surface at x only reflects, on the side n points to, so emitters
+        wholly behind it get no importance (else |cos| counts both sides)."""
+        n = _receiver(n, one_sided)
         active = mi.Bool(active)
         index = dr.full(mi.UInt32, _NONE, dr.width(u))
         prob = dr.zeros(mi.Float, dr.width(u))
@@ -233,7 +246,7 @@ class LightTreeSampler:
             prob[active] = (1.0 - self.p_infinite) * p
         return index, prob
 
-    def sample_split(self, x, n, u, u_a, u_b, active=True):
+    def sample_split(self, x, n, u, u_a, u_b, active=True, one_sided=False):
         """Adaptive tree splitting (after Conty Estevez & Kulla 2018), at most one split: the
         descent from the root with u stops at the first node whose two children both have
         probability ≥ ``split`` — where the choice between them is uncertain — and samples
@@ -243,9 +256,10 @@ class LightTreeSampler:
         factor out, so that each sample weighted by 1 / its probability is unbiased and the
         two add up to the estimate; :meth:`pmf` gives the same probabilities."""
         if not (self.n_finite and self.split > 0):
-            index, prob = self.sample(x, n, u, active)
+            index, prob = self.sample(x, n, u, active, one_sided)
             return index, prob, dr.full(mi.UInt32, _NONE, dr.width(u)), \
                 dr.zeros(mi.Float, dr.width(u))
+        n = _receiver(n, one_sided)
         active = mi.Bool(active)
         index = dr.full(mi.UInt32, _NONE, dr.width(u))
         prob = dr.zeros(mi.Float, dr.width(u))
@@ -273,7 +287,7 @@ class LightTreeSampler:
         prob_b[split] = scale * p_b
         return index, prob, index_b, prob_b
 
-    def pmf(self, x, n, index, active=True):
+    def pmf(self, x, n, index, active=True, one_sided=False):
         """Probability that :meth:`sample` at x picks emitter ``index`` (0 for _NONE); with
         ``split`` > 0, that one of :meth:`sample_split`'s two choices is ``index`` (each
         emitter is reachable by only one of them)."""
@@ -285,7 +299,8 @@ class LightTreeSampler:
         if self.n_finite:
             leaf = dr.gather(mi.UInt32, self._leaf_of, index, active)
             fin = active & (leaf != _NONE)
-            prob[fin] = (1.0 - self.p_infinite) * self._leaf_pmf(leaf, x, n, fin)
+            prob[fin] = (1.0 - self.p_infinite) * self._leaf_pmf(
+                leaf, x, _receiver(n, one_sided), fin)
         return prob
 
     def emitter_index(self, emitter):
@@ -295,13 +310,14 @@ class LightTreeSampler:
         return dr.select(ok, dr.gather(mi.UInt32, self._id_to_index, ids, ok), _NONE)
 
     # -- what the path tracer calls -------------------------------------------------------
-    def sample_emitter_direction(self, scene, si, u, sample, active):
+    def sample_emitter_direction(self, scene, si, u, sample, active, one_sided=False):
         """Like ``scene.sample_emitter_direction(si, sample, True, active)`` with the emitter
         chosen through the tree by ``u``: (DirectionSample3f with the pdf including the
-        choice, emitter radiance / pdf, visibility tested)."""
+        choice, emitter radiance / pdf, visibility tested). ``one_sided``: si's BSDF only
+        reflects (no transmission), so only emitters on si.wi's side matter."""
         if not self.n_emitters:
             return dr.zeros(mi.DirectionSample3f, dr.width(u)), dr.zeros(mi.Spectrum, dr.width(u))
-        index, prob = self.sample(si.p, si.sh_frame.n, u, active)
+        index, prob = self.sample(si.p, facing_normal(si), u, active, one_sided)
         return self.sample_emitter_direction_of(scene, si, index, prob, sample, active)
 
     def sample_emitter_direction_of(self, scene, si, index, prob, sample, active):
@@ -319,12 +335,19 @@ class LightTreeSampler:
         ds.pdf = dr.select(active, ds.pdf * prob, 0.0)
         return ds, weight
 
-    def pdf_emitter_direction(self, si, ds, active):
-        """Like ``scene.pdf_emitter_direction(si, ds, active)`` for the tree's choice at si."""
+    def pdf_emitter_direction(self, si, ds, active, one_sided=False):
+        """Like ``scene.pdf_emitter_direction(si, ds, active)`` for the tree's choice at si
+        (``one_sided`` as it was when sampling there)."""
         index = self.emitter_index(ds.emitter)
-        prob = self.pmf(si.p, si.sh_frame.n, index, active)
+        prob = self.pmf(si.p, facing_normal(si), index, active, one_sided)
         return dr.select(prob > 0, prob * ds.emitter.pdf_direction(si, ds, active & (prob > 0)),
                          0.0)
+
+
+def facing_normal(si):
+    """si's shading normal turned to the side si.wi (local) comes from: the side a BSDF
+    without transmission reflects on."""
+    return dr.mulsign(si.sh_frame.n, si.wi.z)
 
 
 def _in_dr_order(scene, ids):
@@ -387,12 +410,21 @@ def _importance(v, k, x, n):
     cos_x, sin_x = _sub_clamped(cos_w, dr.safe_sqrt(1.0 - cos_w * cos_w), v[k + COS_O],
                                 v[k + SIN_O])
     cos_p, _ = _sub_clamped(cos_x, sin_x, cos_b, sin_b)
-    cos_i = dr.abs(dr.dot(wi, n))
+    nrm, one_sided = n
+    # wi points from the light to x: a light in front of a one-sided surface has dot < 0
+    cos_i = dr.select(one_sided, -dr.dot(wi, nrm), dr.abs(dr.dot(wi, nrm)))
     cos_ip, _ = _sub_clamped(cos_i, dr.safe_sqrt(1.0 - cos_i * cos_i), cos_b, sin_b)
     imp = v[k + PHI] * cos_p * cos_ip / dr.maximum(dr.maximum(dist2, r2), 1e-30)
     # Finite even at a point light's own position, so that I_L / (I_L + I_R) is no NaN.
     imp = dr.clip(imp, 0.0, _MAX_IMPORTANCE)
     return dr.select(cos_p > v[k + COS_E], imp, 0.0)
+
+
+def _receiver(n, one_sided=False):
+    """The shading point's receiver for :func:`_importance`: its normal and whether only the
+    side the normal points to receives (cos θ_i = −ω·n, negative behind: a light sphere wholly
+    behind gets cos θ_i' < 0, importance 0), else both sides (|ω·n|)."""
+    return mi.Vector3f(n), mi.Bool(one_sided)
 
 
 def _sub_clamped(cos_a, sin_a, cos_b, sin_b):
