@@ -47,6 +47,7 @@ BOUND = 180  # seconds any one animation of these tests may take
 class FakeRenderer:
     """Stand-in for crowd.frame.FrameRenderer: a pattern moving 3 pixels a frame with 5% noise
     seeded by (seed, frame), every layer and statistic; sleeps spp × FAKE_SECONDS."""
+    SECONDS = FAKE_SECONDS
 
     def __init__(self, config: CrowdConfig):
         self.config = config.validate()
@@ -63,12 +64,23 @@ class FakeRenderer:
         cut = np.floor(1 + 99 * wave).astype(np.float32)
         layers = {"direct": direct, "indirect": indirect, "cut_size": cut,
                   "threshold": np.full_like(wave, c.t_min), "shadow_rays": 0.8 * cut}
-        time.sleep(c.spp * FAKE_SECONDS)
+        time.sleep(c.spp * self.SECONDS)
         stats = {"geometry": 0.0, "direct": time.perf_counter() - t, "vpls": 0.0, "map": 0.0,
                  "indirect": 0.0, "mlaa": 0.0, "vpls_static": float(c.vpls),
                  "vpls_dynamic": float(frame), "mean_cut_size": float(cut.mean()),
                  "shadow_rays_per_pixel": float(layers["shadow_rays"].mean())}
         return FrameResult(frame, direct + indirect, layers, stats)
+
+
+class InstantRenderer(FakeRenderer):
+    """FakeRenderer's frames without its sleep: the serial references that the kill, resume
+    and cluster runs are compared with need no simulated work (only their layers and counts
+    are compared, not their times)."""
+    SECONDS = 0.0
+
+
+def _reference_factory(factory):
+    return InstantRenderer if factory is FakeRenderer else factory
 
 
 class NeverRenderer:
@@ -275,7 +287,8 @@ def test_resume_after_kill(tmp_path, any_factory):
     """Runnable with the real renderer (id ``real``, through ``lightcuts animate``)."""
     config = dataclasses.replace(SMALL, frames=8)
     reference, killed = str(tmp_path / "reference"), str(tmp_path / "killed")
-    _bounded(animate, config, reference, workers=1, progress=False, renderer_factory=any_factory)
+    _bounded(animate, config, reference, workers=1, progress=False,
+             renderer_factory=_reference_factory(any_factory))
     mid_write = _kill_mid_run(_command(config, killed, any_factory), killed, config.frames)
     # with the fake, the poll always catches a write in progress: the kill lands mid-write
     assert mid_write or any_factory is not FakeRenderer
@@ -314,7 +327,8 @@ def test_local_cluster_matches_serial(tmp_path, any_factory):
     """Runnable with the real renderer (id ``real``)."""
     serial, parallel = str(tmp_path / "serial"), str(tmp_path / "parallel")
     config = dataclasses.replace(SMALL, frames=6)
-    _bounded(animate, config, serial, workers=1, progress=False, renderer_factory=any_factory)
+    _bounded(animate, config, serial, workers=1, progress=False,
+             renderer_factory=_reference_factory(any_factory))
     summary = _bounded(animate, config, parallel, workers=2, progress=False,
                        renderer_factory=any_factory)
     assert summary["rendered"] == list(range(config.frames))
@@ -354,7 +368,8 @@ def test_killed_worker_still_yields_every_frame(tmp_path, any_factory):
     assert summary["rendered"] == list(range(config.frames))
     assert _temporaries(out) == []
     assert len(_video_frames(summary["video"])[1]) == config.frames
-    _bounded(animate, config, reference, workers=1, progress=False, renderer_factory=any_factory)
+    _bounded(animate, config, reference, workers=1, progress=False,
+             renderer_factory=_reference_factory(any_factory))
     _assert_same_frames(reference, out, config.frames)
 
 

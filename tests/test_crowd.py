@@ -14,6 +14,7 @@ from crowd.threshold import feeler_directions, reduce_feelers
 from lightcuts.lights.emitters import light_set_from_scene
 from lightcuts.lights.light_set import Kind
 from lightcuts.lights.vpl import generate_vpl_groups
+from scenes import assert_nontrivial
 
 TINY = CrowdConfig(agents=12, width=32, height=32, frames=3, vpls=500, area_samples=256,
                    mlaa=False)
@@ -195,6 +196,7 @@ def test_frame_is_a_pure_function_of_config_and_frame():
     f2 = a.render(2)
     f0 = a.render(0)
     b = FrameRenderer(TINY)
+    assert_nontrivial(f0.rgb, "frame 0")
     assert np.array_equal(b.render(0).rgb, f0.rgb)
     assert np.array_equal(b.render(2).rgb, f2.rgb)
     assert not np.array_equal(f0.rgb, f2.rgb)

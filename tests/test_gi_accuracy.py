@@ -5,8 +5,6 @@ without attenuation, two VPL kinds and per-pixel thresholds; the stopping rule i
 a direct heapq implementation (docs/refinement.md)."""
 import heapq
 import pathlib
-import subprocess
-import sys
 
 import drjit as dr
 import mitsuba as mi
@@ -19,7 +17,7 @@ from lightcuts.tree.forest import LightForest
 from lightcuts.lights.light_set import Kind, LightSet, PointLights
 from lightcuts.materials.bounds import MaterialTable
 from lightcuts.lights.evaluate import Attenuation, sample_any
-from scenes import floor, ortho_down, scene
+from scenes import assert_nontrivial, floor, ortho_down, scene
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CORNELL = str(ROOT / "scenes" / "cornell_box.xml")
@@ -31,9 +29,12 @@ Y = np.array([0.212671, 0.715160, 0.072169])
 
 def lit_errors(img, ref, thresholds=None):
     """Relative luminance errors over the lit pixels (above 1% of the mean), and their
-    thresholds when a per-pixel map is given."""
+    thresholds when a per-pixel map is given; the reference must be lit and not constant,
+    and the lit pixels at least half of the image (the box's walls fill it)."""
+    assert_nontrivial(ref, "linear reference")
     a, b = img[..., :3] @ Y, ref[..., :3] @ Y
     lit = b > 0.01 * b.mean()
+    assert lit.mean() >= 0.5, f"only {lit.mean():.1%} of the reference's pixels lit"
     rel = np.abs(a - b)[lit] / b[lit]
     return rel if thresholds is None else (rel, thresholds[lit])
 
@@ -153,7 +154,7 @@ def test_direct_light_is_unchanged_and_threshold_zero_is_exact_with_vpls():
     # No clamping: linear's clamping pass traces rays of its own.
     common = {"area_samples": 1024, "vpls": 300, "clamp": 0.0, "stats": True}
     lin = lightcuts.load_dict({"type": "linear", **common})
-    ref = np.array(lightcuts.render(s, integrator=lin))
+    ref = assert_nontrivial(np.array(lightcuts.render(s, integrator=lin)))
     lc = lightcuts.load_dict({"type": "lightcuts", "threshold": 0.0, "max_cut": 4096, **common})
     img = np.array(lightcuts.render(s, integrator=lc))
     np.testing.assert_allclose(img[..., :3], ref[..., :3], rtol=1e-4, atol=1e-5 * ref.max())
@@ -269,13 +270,12 @@ def test_unknown_criterion_is_refused_by_name():
 
 
 def test_benchmark_smoke_run():
-    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "gi_accuracy.py"),
-                        "--res", "8", "--vpls", "100", "--thresholds", "0.02,map",
-                        "--representatives", "random", "--atten", "none",
-                        "--direct", "cornell_box", "--direct-res", "8",
-                        "--cluster-points", "4"],
-                       capture_output=True, text=True, timeout=120, cwd=ROOT)
-    assert p.returncode == 0, p.stderr[-3000:]
+    """In this process, as test_scripts.py runs the other benchmarks."""
+    from test_scripts import run
+
+    out = run("gi_accuracy.py", "--res", "8", "--vpls", "100", "--thresholds", "0.02,map",
+              "--representatives", "random", "--atten", "none", "--direct", "cornell_box",
+              "--direct-res", "8", "--cluster-points", "4")
     for label in ("max", "rms", "map", "Direct light", "Clusters"):
-        assert label in p.stdout
-    assert "nan" not in p.stdout.lower()
+        assert label in out
+    assert "nan" not in out.lower()
