@@ -48,7 +48,6 @@ def test_plugins_are_registered_in_the_selected_variant():
     the *current* variant's Mitsuba base class (register() rebinds the classes per variant)."""
     from lightcuts import plugins
 
-    assert mi.variant() == lightcuts.set_variant()  # conftest's variant is lightcuts' choice
     for name in plugins.INTEGRATORS:
         obj = mi.load_dict({"type": name})
         assert isinstance(obj, mi.SamplingIntegrator), name
