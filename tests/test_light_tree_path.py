@@ -507,3 +507,20 @@ def test_builder_rejects_bad_leaf_bounds():
         build_tree(pos, rgb, ax, cost="pbrt", falloff_angles=[0.0])
     with pytest.raises(ValueError, match="for cost 'pbrt'"):
         build_tree(pos, rgb, ax, falloff_angles=[0.0, 0.0])
+
+
+def test_tree_cache_survives_a_recycled_address(monkeypatch):
+    """Every object at the same (simulated) address, as after a freed scene's memory is
+    reused: a second scene with as many emitters still gets its own tree."""
+    import sys
+
+    from lightcuts.integrators import scene_cache
+
+    integ = mi.load_dict({"type": "light_tree_path"})
+    for module in (scene_cache, sys.modules[type(integ).__module__]):
+        monkeypatch.setattr(module, "id", lambda obj: 42, raising=False)
+    for x in (0.5, -0.7):
+        scene = mi.load_dict({"type": "scene",
+                              "lamp": {"type": "point", "position": [x, 1.0, 0.0]}})
+        tree = integ.light_tree(scene)
+        assert float(tree.node_bounds["lo"][tree.root, 0]) == pytest.approx(x, abs=1e-6)
