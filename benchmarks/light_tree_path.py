@@ -20,7 +20,9 @@ box, and relMSE at equal time on the many-lamps street (issue 18, part 4).
     median over seeds. "path @ equal time": path's frame time fitted as a + b · spp, so a
     light_tree_path row's time t buys path (t − a) / b samples, at which path's relMSE is
     interpolated log-log between its measured spp (as c / spp beyond them, marked '*'); the
-    ratio is that over light_tree_path's relMSE.
+    ratio is that over light_tree_path's relMSE. "relMSE·s": the ratio of relMSE × frame time
+    at the same spp (inverse efficiencies; equal time if relMSE ∝ 1 / time, i.e. without the
+    per-frame cost of tracing the emitters' code, which favours neither).
 """
 from __future__ import annotations
 
@@ -152,12 +154,12 @@ def street_table(args):
              for spp, v in sorted(r.items())] for r in res]
     spps = sorted(res[0])
     print("| spp | integrator | frame s | relMSE | path/this @ equal spp | "
-          "path relMSE @ this time | path/this @ equal time |")
-    print("|---|---|---|---|---|---|---|")
+          "path relMSE @ this time | path/this @ equal time | path/this relMSE·s |")
+    print("|---|---|---|---|---|---|---|---|")
     ratios = {}
     for k, spp in enumerate(spps):
         p = rows[0][k]
-        print(f"| {spp} | path | {p[0]:.2f} | {p[1]:.4g} | | | |")
+        print(f"| {spp} | path | {p[0]:.2f} | {p[1]:.4g} | | | | |")
         for c in range(1, len(configs)):
             q = rows[c][k]
             e, extra = path_at_time(spps, rows[0], q[0])
@@ -166,7 +168,7 @@ def street_table(args):
             eq = "— (below path's per-frame cost) | —" if e is None else \
                 f"{e:.4g}{'*' if extra else ''} | {e / q[1]:.1f}"
             print(f"| {spp} | light_tree_path split={configs[c][1]['split']} | {q[0]:.2f} | "
-                  f"{q[1]:.4g} | {p[1] / q[1]:.1f} | {eq} |")
+                  f"{q[1]:.4g} | {p[1] / q[1]:.1f} | {eq} | {p[0] * p[1] / (q[0] * q[1]):.1f} |")
     print(f"\n`uptime` after: {load()}\n")
     return ratios
 

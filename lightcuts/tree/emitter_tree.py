@@ -183,6 +183,8 @@ class LightTreeSampler:
         node = dr.full(mi.UInt32, self.root, dr.width(u)) if start is None else mi.UInt32(start)
         prob = dr.full(mi.Float, 1.0, dr.width(u))
         split = dr.zeros(mi.Bool, dr.width(u))
+        if dr.hint(self._n_leaves == 1, mode="scalar"):  # the root is the only leaf: no loop
+            return node, prob, split
         active = mi.Bool(active)
         while active & (node >= self._n_leaves):
             v = self._pair(node, True)
@@ -204,6 +206,8 @@ class LightTreeSampler:
         pair record per level (it holds the parent's own parent too)."""
         node = mi.UInt32(leaf)
         valid = mi.Bool(active)
+        if dr.hint(self._n_leaves == 1, mode="scalar"):  # the root is the only leaf: no loop
+            return dr.select(valid, 1.0, 0.0)
         parent = dr.gather(mi.UInt32, self._leaf_parent, leaf, valid)
         prob = dr.full(mi.Float, 1.0, dr.width(node))
         # with splitting: the factor of the topmost ancestor that splits, which sampling
