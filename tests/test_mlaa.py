@@ -2,6 +2,8 @@
 weights, rendered many-sample references, and its rules, input errors and CLI flag."""
 import importlib.util
 import pathlib
+import subprocess
+import sys
 import time
 
 import mitsuba as mi
@@ -313,13 +315,12 @@ def test_rendered_frame_closer_to_many_sample_reference(name):
     assert bench.flip_error(out, ref) < 0.95 * bench.flip_error(img, ref)
 
 
-def test_benchmark_smoke(tmp_path, monkeypatch):
-    """In this process, as test_scripts.py runs the other benchmarks."""
-    from test_scripts import run
-
-    monkeypatch.chdir(tmp_path)
-    out = run("mlaa.py", "--res", "24", "--ref-spp", "4", "--time-sizes", "32", "--repeats", "1")
-    assert "cornell_box" in out and "32x32:" in out
+def test_benchmark_smoke(tmp_path):
+    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "mlaa.py"), "--res", "24",
+                          "--ref-spp", "4", "--time-sizes", "32", "--repeats", "1"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert "cornell_box" in run.stdout and "32x32:" in run.stdout
 
 
 # -- command line -----------------------------------------------------------------------------

@@ -3,20 +3,107 @@ numbers are in the README, not asserted here. gi_accuracy.py and mlaa.py have th
 tests beside their other tests (test_gi_accuracy.py, test_mlaa.py); the scene generators in
 scenes/ reproduce the shipped files (make_many_lamps.py in test_many_lamps.py).
 
-The scripts run in this process, as ``python SCRIPT ARGS`` would run them (``runpy`` with
-``__name__ == "__main__"``, their argv, their folder first on sys.path, their stdout
-captured), not as subprocesses: a subprocess paid 3–5 s of imports and Dr.Jit start-up per
-script before measuring anything. What the scripts print is the same; only their process-wide
-readings (batch_size.py's peak RSS) then describe the test process, and they are not asserted.
+All the scripts run in one subprocess (``batch``), one after the other, each as
+``python SCRIPT ARGS`` would run it (``runpy`` with ``__name__ == "__main__"``, its argv, its
+folder first on sys.path, its stdout captured, the modules it imported and what they cached
+dropped after it); the tests then read each script's output. One subprocess instead of one per
+script saves 3–5 s of imports and Dr.Jit start-up per script; a fresh process, not the test
+process, because the test process slows down as the suite goes on (measured in a full run:
+crowd_pipeline.py 93 s in the test process, 10 s in a fresh one, the other scripts 2–10×).
+What the scripts print is the same; only their process-wide readings (batch_size.py's peak
+RSS) describe the batch process, and they are not asserted.
 """
 import contextlib
 import gc
 import io
+import json
 import pathlib
 import runpy
+import subprocess
 import sys
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+TINY_CROWD = ("--res", "16", "--agents", "12", "--vpls", "100", "--scale-agents", "12",
+              "--scale-res", "16", "--geometry-agents", "12")
+#: name: (folder, script, command line); "{out}" is the job's own empty folder
+JOBS = {
+    # Flicker compares consecutive frames (two needed); the other sections run one frame (the
+    # map section renders its 16-spp reference per frame and config: 60% of the time).
+    "crowd_flicker": ("benchmarks", "crowd_pipeline.py",
+                      ("--sections", "flicker", "--frames", "2", *TINY_CROWD)),
+    "crowd_sections": ("benchmarks", "crowd_pipeline.py",
+                       ("--sections", "map,accuracy,geometry,scale", "--frames", "1",
+                        *TINY_CROWD)),
+    "crowd_figure": ("benchmarks", "crowd_figure.py",
+                     ("--res", "24", "--agents", "12", "--frame", "1", "--out", "{out}")),
+    "scaling": ("benchmarks", "scaling.py",
+                ("--counts", "1k,2k", "--linear-max", "1k", "--res", "16", "--repeats", "1",
+                 "--out", "{out}")),
+    "refine_split": ("benchmarks", "refine_split.py",
+                     ("--lights", "1k", "--res", "16", "--repeats", "1", "--out", "{out}")),
+    "reconstruction": ("benchmarks", "reconstruction.py",
+                       ("--scenes", "AL,GI", "--res", "12", "--repeats", "1", "--spacings",
+                        "2,4", "--out", "{out}")),
+    "time_to_error": ("benchmarks", "time_to_error.py",
+                      ("--scale", "1", "--res", "8", "--ref-spp", "64", "--seeds", "1",
+                       "--path-spp", "4,16", "--lc", "1:4", "--area-samples", "1024",
+                       "--out", "{out}")),
+    "tree_build": ("benchmarks", "tree_build.py",
+                   ("--sizes", "1000", "--repeats", "1", "--greedy-sizes", "300", "--windows",
+                    "1", "8", "--window-lights", "1000")),
+    "extreme": ("benchmarks", "extreme.py",
+                ("--res", "16", "--repeats", "1", "--lights", "1000", "--area-lights", "1000",
+                 "--many-lights", "4000")),
+    "batch_size": ("benchmarks", "batch_size.py",
+                   ("--res", "16", "--spp", "1", "--sizes", "6,8", "--repeats", "1")),
+    "readme_figures": ("benchmarks", "readme_figures.py",
+                       ("--res", "16", "--spp", "1", "--out", "{out}")),
+    "make_assets": ("scenes", "make_assets.py", ("--out", "{out}")),
+    "make_glossy_plates": ("scenes", "make_glossy_plates.py", ("--out", "{out}/plates.xml")),
+}
+_DRIVER = """
+import json, sys, traceback
+sys.path.insert(0, sys.argv[1])
+import test_scripts
+jobs = json.load(open(sys.argv[2]))
+for name, (folder, script, args) in jobs.items():
+    print("running", name, file=sys.stderr, flush=True)
+    try:
+        result = {"ok": True, "out": test_scripts.run(script, *args, folder=folder)}
+    except BaseException:
+        result = {"ok": False, "out": traceback.format_exc()}
+    with open(sys.argv[3] + "/" + name + ".json", "w") as f:
+        json.dump(result, f)
+"""
+
+
+@pytest.fixture(scope="module")
+def batch(tmp_path_factory):
+    """Runs every job of JOBS in one subprocess; ``batch(name)`` → (what the script printed,
+    its folder). A script that failed fails its test with its traceback."""
+    base = tmp_path_factory.mktemp("scripts")
+    folders = {name: base / name for name in JOBS}
+    jobs = {}
+    for name, (folder, script, args) in JOBS.items():
+        folders[name].mkdir()
+        jobs[name] = (folder, script, [a.replace("{out}", str(folders[name])) for a in args])
+    (base / "jobs.json").write_text(json.dumps(jobs))
+    proc = subprocess.run([sys.executable, "-c", _DRIVER, str(ROOT / "tests"),
+                           str(base / "jobs.json"), str(base)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=900)
+
+    def get(name):
+        result = base / f"{name}.json"
+        if not result.exists():
+            pytest.fail(f"the batch stopped before {name} finished (exit {proc.returncode}): "
+                        f"{proc.stderr[-3000:]}")
+        r = json.loads(result.read_text())
+        if not r["ok"]:
+            pytest.fail(f"{JOBS[name][1]} failed:\n{r['out']}")
+        return r["out"], folders[name]
+    return get
 
 
 def run(script, *args, folder="benchmarks"):
@@ -46,81 +133,67 @@ def run(script, *args, folder="benchmarks"):
     return out.getvalue()
 
 
-def test_crowd_pipeline_benchmark_runs():
-    """Flicker compares consecutive frames (two needed); the other sections run one frame
-    (the map section renders its 16-spp reference per frame and config: 60% of the time)."""
-    tiny = ("--res", "16", "--agents", "12", "--vpls", "100", "--scale-agents", "12",
-            "--scale-res", "16", "--geometry-agents", "12")
-    out = run("crowd_pipeline.py", "--sections", "flicker", "--frames", "2", *tiny) \
-        + run("crowd_pipeline.py", "--sections", "map,accuracy,geometry,scale", "--frames", "1",
-              *tiny)
+def test_crowd_pipeline_benchmark_runs(batch):
+    out = batch("crowd_flicker")[0] + batch("crowd_sections")[0]
     for title in ("## flicker", "## threshold map", "## accuracy", "## moving the agents",
                   "## scale"):
         assert title in out
     assert "nan" not in out.lower()
 
 
-def test_crowd_figure_runs(tmp_path):
-    out = run("crowd_figure.py", "--res", "24", "--agents", "12", "--frame", "1",
-              "--out", tmp_path)
-    assert (tmp_path / "crowd_frame.png").stat().st_size > 0
+def test_crowd_figure_runs(batch):
+    out, folder = batch("crowd_figure")
+    assert (folder / "crowd_frame.png").stat().st_size > 0
     assert "VPLs" in out
 
 
-def test_scaling_benchmark_runs(tmp_path):
-    out = run("scaling.py", "--counts", "1k,2k", "--linear-max", "1k", "--res", "16",
-              "--repeats", "1", "--out", tmp_path)
+def test_scaling_benchmark_runs(batch):
+    out, folder = batch("scaling")
     assert "LC rays/px" in out and "rays lin/LC" in out
     lines = out.splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("config "))
     table = lines[start + 2:lines.index("", start)]  # below the header and its dashes
     assert [row.split()[0] for row in table] == ["AL", "AL", "ALT", "ALT", "EM", "EM", "GI", "GI"]
     assert "skipped" in out  # the 2k rows, above --linear-max
-    assert (tmp_path / "scaling.csv").stat().st_size > 0
+    assert (folder / "scaling.csv").stat().st_size > 0
     assert "nan" not in out.lower()
 
 
-def test_refine_split_benchmark_runs(tmp_path):
-    out = run("refine_split.py", "--lights", "1k", "--res", "16", "--repeats", "1",
-              "--out", tmp_path)
+def test_refine_split_benchmark_runs(batch):
+    out, folder = batch("refine_split")
     for config in ("AL (many_lights.xml)", "ALT (textured_light.xml)", "EM (envmap.xml)"):
         assert config in out
     assert "lightcuts render, every ray traced 2x" in out and "'tracing dominates'" in out
-    assert (tmp_path / "refine_split.json").stat().st_size > 0
+    assert (folder / "refine_split.json").stat().st_size > 0
     assert "nan" not in out.lower()
 
 
-def test_reconstruction_benchmark_runs(tmp_path):
-    out = run("reconstruction.py", "--scenes", "AL,GI", "--res", "12", "--repeats", "1",
-              "--spacings", "2,4", "--out", tmp_path)
+def test_reconstruction_benchmark_runs(batch):
+    out, folder = batch("reconstruction")
     assert "reconstruction spacing=4" in out and "within 2t" in out
     assert [line.split()[0] for line in out.splitlines()[-8:-1] if line[:2] in ("AL", "GI")] \
         == ["AL"] * 3 + ["GI"] * 3
-    assert (tmp_path / "reconstruction.csv").stat().st_size > 0
+    assert (folder / "reconstruction.csv").stat().st_size > 0
     assert "nan" not in out.lower()
 
 
-def test_time_to_error_benchmark_runs(tmp_path):
-    out = run("time_to_error.py", "--scale", "1", "--res", "8", "--ref-spp", "64", "--seeds",
-              "1", "--path-spp", "4,16", "--lc", "1:4", "--area-samples", "1024",
-              "--out", tmp_path)
+def test_time_to_error_benchmark_runs(batch):
+    out, folder = batch("time_to_error")
     assert "lightcuts spp=1 emission_spp=4" in out and "path s / s" in out
     for ext in ("txt", "csv", "json", "png"):
-        assert (tmp_path / f"time_to_error.{ext}").stat().st_size > 0
+        assert (folder / f"time_to_error.{ext}").stat().st_size > 0
     assert "nan" not in out.lower()
 
 
-def test_tree_build_benchmark_runs():
-    out = run("tree_build.py", "--sizes", "1000", "--repeats", "1", "--greedy-sizes", "300",
-              "--windows", "1", "8", "--window-lights", "1000")
+def test_tree_build_benchmark_runs(batch):
+    out, _ = batch("tree_build")
     for header in ("us/light/log2n", "greedy s", "mean cut"):
         assert header in out
     assert "nan" not in out.lower()
 
 
-def test_extreme_benchmark_runs():
-    out = run("extreme.py", "--res", "16", "--repeats", "1", "--lights", "1000",
-              "--area-lights", "1000", "--many-lights", "4000")
+def test_extreme_benchmark_runs(batch):
+    out, _ = batch("extreme")
     lines = out.splitlines()
     assert "err vs linear" in lines[0]
     assert len(lines) == 13  # the header and the twelve cases
@@ -128,31 +201,31 @@ def test_extreme_benchmark_runs():
     assert "nan" not in out.lower()
 
 
-def test_batch_size_benchmark_runs():
-    out = run("batch_size.py", "--res", "16", "--spp", "1", "--sizes", "6,8", "--repeats", "1")
+def test_batch_size_benchmark_runs(batch):
+    out, _ = batch("batch_size")
     assert "Msamples/s" in out and "peak RSS MB" in out
     assert "nan" not in out.lower()
 
 
-def test_readme_figures_runs(tmp_path):
-    out = run("readme_figures.py", "--res", "16", "--spp", "1", "--out", tmp_path)
-    assert (tmp_path / "cornell_box_lightcuts.png").stat().st_size > 0
+def test_readme_figures_runs(batch):
+    out, folder = batch("readme_figures")
+    assert (folder / "cornell_box_lightcuts.png").stat().st_size > 0
     assert "mean cut" in out
     assert "nan" not in out.lower()
 
 
-def test_scene_asset_generator_reproduces_the_shipped_assets(tmp_path):
+def test_scene_asset_generator_reproduces_the_shipped_assets(batch):
     """scenes/make_assets.py writes every texture and mesh the scenes use, bit for bit."""
-    run("make_assets.py", "--out", tmp_path, folder="scenes")
-    written = sorted(f.relative_to(tmp_path) for f in tmp_path.rglob("*") if f.is_file())
+    _, folder = batch("make_assets")
+    written = sorted(f.relative_to(folder) for f in folder.rglob("*") if f.is_file())
     assert written, "nothing written"
     for rel in written:
-        assert (tmp_path / rel).read_bytes() == (ROOT / "scenes" / rel).read_bytes(), \
+        assert (folder / rel).read_bytes() == (ROOT / "scenes" / rel).read_bytes(), \
             f"{rel} differs: rerun python scenes/make_assets.py"
 
 
-def test_glossy_plates_generator_writes_the_shipped_scene(tmp_path):
-    out = tmp_path / "plates.xml"
-    run("make_glossy_plates.py", "--out", out, folder="scenes")
-    assert out.read_text() == (ROOT / "scenes" / "glossy_plates.xml").read_text(), \
+def test_glossy_plates_generator_writes_the_shipped_scene(batch):
+    _, folder = batch("make_glossy_plates")
+    shipped = (ROOT / "scenes" / "glossy_plates.xml").read_text()
+    assert (folder / "plates.xml").read_text() == shipped, \
         "rerun python scenes/make_glossy_plates.py"
