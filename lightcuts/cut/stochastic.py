@@ -8,8 +8,9 @@ Per shading point (a lane):
    leaves are left (at most ``SPLIT_STEPS_PER_NODE × cut_size`` splits). The cut lives in a
    per-lane max-heap in local memory (:class:`lightcuts.cut.heap.Heap`), all lanes of a batch in
    one symbolic loop, on the same storage as Lightcuts' refinement: one packed word a node
-   (importance above node id, :func:`lightcuts.cut.refine._pack`), nodes read from the
-   forest's records, leafness from the node id. With fewer ``cut_size`` slots than trees the
+   (importance above node id, :func:`lightcuts.cut.refine._pack`), leafness from the node id;
+   a split reads both children's bounds with one gather of the node's child-pair record
+   (:func:`lightcuts.tree.forest.children`), as every level of the descent does. With fewer ``cut_size`` slots than trees the
    cut is one virtual node above the roots.
 2. **Sampling.** In every cut node one light is drawn by descending its subtree: at each inner
    node the child is chosen with probability :func:`choice_probabilities` of the children's
@@ -47,7 +48,7 @@ from lightcuts.cut.refine import HEAP_ARITY, _pack, _unpack
 from lightcuts.lights.evaluate import Attenuation, sample_any
 from lightcuts.materials.bounds import MaterialTable
 from lightcuts.tree.cluster import ClusterGeometry
-from lightcuts.tree.forest import LightForest, NodeRecord
+from lightcuts.tree.forest import LightForest, NodeRecord, children
 
 #: Share of every split handed out uniformly among the children of non-zero importance (the
 #: rest ∝ importance). It keeps every probability of a child that can contribute ≥ FLOOR/2,
@@ -91,7 +92,7 @@ class Importance:
         self.forest, self.si, self.atten = forest, si, atten
         self.mat, self.known = table.at(si, bsdf, active)
 
-    def __call__(self, node, active, record: NodeRecord | None = None):
+    def __call__(self, node, active, record=None):
         c = ClusterGeometry(self.forest, self.si.p, node, active, self.atten, record=record)
         y = mi.luminance(c.intensity)
         if self.mat is not None:
@@ -163,10 +164,10 @@ class StochasticCut:
         def body(key, count, steps, go):
             h = heap.with_locals(key)
             _, node = _unpack(key.read(0, go))
-            parent = NodeRecord(f, node, go)
-            a, b = parent.shared, parent.other
-            ka, push_a = self._entry(a, go, NodeRecord(f, a, go))
-            kb, push_b = self._entry(b, go, NodeRecord(f, b, go))
+            ca, cb = children(f, node, go)
+            a, b = ca.id, cb.id
+            ka, push_a = self._entry(a, go, ca)
+            kb, push_b = self._entry(b, go, cb)
             # As in lightcuts.cut.refine: the first child takes the root's place (sift-down),
             # a second one is pushed; with none, the last entry takes the root's place.
             none = go & ~push_a & ~push_b
@@ -186,7 +187,7 @@ class StochasticCut:
             lambda *state: state[-1], body, label="stochastic_cut")
         return key, count
 
-    def _entry(self, node, m, record: NodeRecord):
+    def _entry(self, node, m, record):
         """(heap key, whether the node enters the cut): a node of zero importance holds no
         light that can contribute and is left out."""
         w = self.importance(node, m, record)
@@ -249,10 +250,9 @@ class StochasticCut:
 
         def body(sampler, node, p, depth):
             g = go(node, depth)
-            parent = NodeRecord(f, node, g)
-            a, b = parent.shared, parent.other
-            pa, _ = choice_probabilities([self.importance(a, g, NodeRecord(f, a, g)),
-                                          self.importance(b, g, NodeRecord(f, b, g))])
+            ca, cb = children(f, node, g)
+            a, b = ca.id, cb.id
+            pa, _ = choice_probabilities([self.importance(a, g, ca), self.importance(b, g, cb)])
             take_a = sampler.next_1d(g) < pa
             node[g] = dr.select(take_a, a, b)
             p[g] = p * dr.select(take_a, pa, 1.0 - pa)

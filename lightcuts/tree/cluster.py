@@ -16,11 +16,12 @@ from lightcuts.tree.geometric_bound import geometric_bound
 class ClusterGeometry:
     """A node's cluster seen from each lane's point ``x``: its box, kind, cone and intensity,
     G^bound (per kind, selected per lane) and the box of light directions ``[dmin, dmax]`` the
-    material bound takes. Read from the node's record (``record``, or one gather of it where
-    ``m``)."""
+    material bound takes. Read from ``record`` (the node's :class:`NodeRecord`, or its
+    :class:`lightcuts.tree.forest.ChildRecord` in its parent's pair record), or one gather of
+    the node's record where ``m``."""
 
     def __init__(self, f: LightForest, x, node, m, atten: Attenuation, intensity=None,
-                 record: NodeRecord | None = None):
+                 record=None):
         r = NodeRecord(f, node, m) if record is None else record
         self.bmin, self.bmax = r.bmin, r.bmax
         self.kind = f.kind_of(node) if len(f.kinds) > 1 else None
@@ -29,7 +30,10 @@ class ClusterGeometry:
             axis, self.cone = r.axis, r.cone_cos
         beam = cutoff = None
         if f.has_spot:
-            beam, cutoff = dr.gather(mi.Array2f, f.spot_angles, node, m)
+            # A child's record (forest.ChildRecord) carries its spot angles; a node's does not.
+            spot = getattr(r, "spot", None)
+            beam, cutoff = spot if spot is not None else \
+                dr.gather(mi.Array2f, f.spot_angles, node, m)
         self.g = self.dmin = self.dmax = None
         for k in f.kinds:
             gk, (lo, hi) = geometric_bound(k, x, self.bmin, self.bmax, axis, self.cone, beam,

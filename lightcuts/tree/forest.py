@@ -52,6 +52,37 @@ class NodeRecord:
         self.other = dr.reinterpret_array(mi.UInt32, v[OTHER])
 
 
+#: floats per child-pair record (two 64-byte lines) and the offsets of a child's fields in its
+#: half: box, intensity, cone, its node id (float bits) and its spot angles
+PAIR = 32
+P_ID, P_BEAM, P_CUTOFF = 13, 14, 15
+
+
+class ChildRecord:
+    """One child of an inner node, read from the node's child-pair record: the fields a cluster
+    bound needs (as in :class:`NodeRecord`), its node id and its spot angles."""
+
+    def __init__(self, v, base: int):
+        self.bmin = mi.Point3f(v[base + BMIN], v[base + BMIN + 1], v[base + BMIN + 2])
+        self.bmax = mi.Point3f(v[base + BMAX], v[base + BMAX + 1], v[base + BMAX + 2])
+        self.intensity = mi.Color3f(v[base + INTENSITY], v[base + INTENSITY + 1],
+                                    v[base + INTENSITY + 2])
+        self.axis = mi.Vector3f(v[base + AXIS], v[base + AXIS + 1], v[base + AXIS + 2])
+        self.cone_cos = v[base + COS]
+        self.id = dr.reinterpret_array(mi.UInt32, v[base + P_ID])
+        self.spot = (v[base + P_BEAM], v[base + P_CUTOFF])
+
+
+def children(forest: "LightForest", node, m):
+    """(shared child, other child) of each lane's inner node ``node`` where ``m``, as
+    :class:`ChildRecord` s read with one packet gather of its child-pair record: a top-down
+    walk (the stochastic cut's splits and descents) needs both children's bounds at every
+    level, and one 128-byte read replaces three 64-byte ones (parent, then each child)."""
+    v = dr.gather(mi.ArrayXf, forest.pairs(), forest.inner_index(node), m,
+                  shape=(PAIR, dr.width(node)))
+    return ChildRecord(v, 0), ChildRecord(v, PAIR // 2)
+
+
 class LightForest:
     def __init__(self, lights: LightSet, representative: str = "random", seed: int = 0,
                  clustering=None):
@@ -126,7 +157,45 @@ class LightForest:
         self.spot_angles = floats(np.stack([cat["beam"], cat["cutoff"]], 1)) \
             if self.has_spot else None
         dr.eval(self.record, self.spot_angles)
+        self._pairs = None
         self.build_seconds = time.perf_counter() - t0
+
+    # -- child-pair records, built on first use (lightcuts' refinement does not read them) -----
+    def pairs(self):
+        """Every inner node's two children in one record of PAIR floats (:func:`children`),
+        indexed by :meth:`inner_index`; built once, on first use."""
+        if self._pairs is None:
+            c = self.columns
+            rec = np.zeros((c["rep"].size, PAIR // 2), np.float32)
+            rec[:, BMIN:BMIN + 3] = c["bmin"]
+            rec[:, BMAX:BMAX + 3] = c["bmax"]
+            rec[:, INTENSITY:INTENSITY + 3] = c["intensity"]
+            rec[:, AXIS:AXIS + 3] = c["axis"]
+            rec[:, COS] = c["cos"]
+            rec[:, P_ID] = np.arange(c["rep"].size, dtype=np.uint32).view(np.float32)
+            rec[:, P_BEAM] = c["beam"]
+            rec[:, P_CUTOFF] = c["cutoff"]
+            inner = np.concatenate([np.arange(lo + self.trees[k].n_lights, hi)
+                                    for k, lo, hi in self.kind_ranges])
+            shared, other = c["shared"][inner], c["other"][inner]
+            pairs = np.concatenate([rec[shared], rec[other]], 1)
+            # Trees of one light have no inner node; a kernel still traces the gather.
+            self._pairs = floats(pairs if len(pairs) else np.zeros((1, PAIR), np.float32))
+            dr.eval(self._pairs)
+        return self._pairs
+
+    def inner_index(self, node):
+        """Each lane's inner node's row in :meth:`pairs`: the inner nodes of each tree follow
+        its leaves, so the row is the id less a per-tree offset (selected by the id)."""
+        offsets, inner_before = [], 0
+        for k, lo, hi in self.kind_ranges:
+            first_inner = lo + self.trees[k].n_lights
+            offsets.append((lo, first_inner - inner_before))
+            inner_before += hi - first_inner
+        shift = mi.UInt32(offsets[0][1])
+        for lo, off in offsets[1:]:
+            shift = dr.select(node >= lo, off, shift)
+        return node - shift
 
     # -- what a node id tells without a read (see the module doc) -----------------------------
     def kind_of(self, node):
