@@ -27,10 +27,10 @@ box, and relMSE at equal time on the many-lamps street (issue 18, part 4).
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import pathlib
 import statistics
+import sys
 import time
 
 import drjit as dr
@@ -40,6 +40,9 @@ import numpy as np
 
 from lightcuts.tools.compare import rel_mse
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import time_to_error  # noqa: E402  (the scaled street and its generator)
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PASS_SPP = 1024
 
@@ -47,15 +50,7 @@ PASS_SPP = 1024
 def street(scale: int, out: pathlib.Path) -> pathlib.Path:
     if scale == 1:
         return ROOT / "scenes" / "stress" / "many_lamps.xml"
-    spec = importlib.util.spec_from_file_location("make_many_lamps",
-                                                  ROOT / "scenes" / "make_many_lamps.py")
-    gen = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(gen)
-    path = out / f"many_lamps_x{scale}.xml"
-    text = gen.scene_xml(scale)
-    if not path.exists() or path.read_text() != text:
-        path.write_text(text)
-    return path
+    return time_to_error.street(scale, out)
 
 
 def integrator(name: str, max_depth: int):

@@ -227,6 +227,17 @@ class LightTreeSampler:
             active &= node != self.root
         return dr.select(valid, prob / top, 0.0)
 
+    def _pick_infinite(self, u, active, index, prob):
+        """Where u falls in the infinite emitters' share, writes the one chosen (uniformly)
+        into ``index`` and its probability into ``prob``; returns the lanes left to the tree."""
+        if not self.n_infinite:
+            return active
+        pick = active & (u < self.p_infinite)
+        k = dr.minimum(mi.UInt32(u / self.p_infinite * self.n_infinite), self.n_infinite - 1)
+        index[pick] = dr.gather(mi.UInt32, self._infinite, k, pick)
+        prob[pick] = self.p_infinite / self.n_infinite
+        return active & ~pick
+
     def sample(self, x, n, u, active=True, one_sided=False):
         """Index into ``scene.emitters_dr()`` chosen at x (normal n) with the uniform number
         u, and the probability of that choice (0 where nothing was chosen). ``one_sided``
@@ -236,12 +247,7 @@ class LightTreeSampler:
         active = mi.Bool(active)
         index = dr.full(mi.UInt32, _NONE, dr.width(u))
         prob = dr.zeros(mi.Float, dr.width(u))
-        if self.n_infinite:
-            pick = active & (u < self.p_infinite)
-            k = dr.minimum(mi.UInt32(u / self.p_infinite * self.n_infinite), self.n_infinite - 1)
-            index[pick] = dr.gather(mi.UInt32, self._infinite, k, pick)
-            prob[pick] = self.p_infinite / self.n_infinite
-            active &= ~pick
+        active = self._pick_infinite(u, active, index, prob)
         if self.n_finite:
             u = dr.clip((u - self.p_infinite) / (1.0 - self.p_infinite), 0.0,
                         dr.one_minus_epsilon(mi.Float))
@@ -269,12 +275,7 @@ class LightTreeSampler:
         prob = dr.zeros(mi.Float, dr.width(u))
         index_b = dr.full(mi.UInt32, _NONE, dr.width(u))
         prob_b = dr.zeros(mi.Float, dr.width(u))
-        if self.n_infinite:
-            pick = active & (u < self.p_infinite)
-            k = dr.minimum(mi.UInt32(u / self.p_infinite * self.n_infinite), self.n_infinite - 1)
-            index[pick] = dr.gather(mi.UInt32, self._infinite, k, pick)
-            prob[pick] = self.p_infinite / self.n_infinite
-            active &= ~pick
+        active = self._pick_infinite(u, active, index, prob)
         u = dr.clip((u - self.p_infinite) / (1.0 - self.p_infinite), 0.0,
                     dr.one_minus_epsilon(mi.Float))
         node, p, split = self._descend(x, n, u, active, to_split=True)
