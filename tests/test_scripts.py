@@ -60,6 +60,9 @@ JOBS = {
                    ("--res", "16", "--spp", "1", "--sizes", "6,8", "--repeats", "1")),
     "readme_figures": ("benchmarks", "readme_figures.py",
                        ("--res", "16", "--spp", "1", "--out", "{out}")),
+    "stochastic_cost": ("benchmarks", "stochastic_cost.py",
+                        ("--res", "8", "--spp", "1", "--path-spp", "4", "--ref-spp", "16",
+                         "--repeats", "1", "--cut-size", "4")),
     "make_assets": ("scenes", "make_assets.py", ("--out", "{out}")),
     "make_glossy_plates": ("scenes", "make_glossy_plates.py", ("--out", "{out}/plates.xml")),
 }
@@ -211,6 +214,17 @@ def test_readme_figures_runs(batch):
     out, folder = batch("readme_figures")
     assert (folder / "cornell_box_lightcuts.png").stat().st_size > 0
     assert "mean cut" in out
+    assert "nan" not in out.lower()
+
+
+def test_stochastic_cost_benchmark_runs(batch):
+    out, _ = batch("stochastic_cost")
+    lines = out.splitlines()
+    assert "us/sample" in lines[0] and "relMSE" in lines[0]
+    rows = [line.split()[:2] for line in lines[1:]]
+    assert rows == [["matpreview", "slc"], ["matpreview", "path"], ["matpreview", "slc"],
+                    ["cornell_box", "slc"], ["cornell_box", "path"]]
+    assert "light_set" in lines[3]
     assert "nan" not in out.lower()
 
 
