@@ -83,7 +83,7 @@ class StochasticLightcutsIntegrator(ManyLightIntegrator):
         # An environment-lit scene without other lights leaves the trees empty.
         self.forest = LightForest(lights, seed=self.seed) if len(lights) else None
         self.environment = None if self.environment_in_light_set() else \
-            EnvironmentSampler(scene, self.env_rays)
+            EnvironmentSampler(self.env_rays)
 
     def radiance(self, scene, sampler, si, pixel):
         # shade() has no sampler argument; its light choices come from the render's sampler.
@@ -97,8 +97,8 @@ class StochasticLightcutsIntegrator(ManyLightIntegrator):
             cut = StochasticCut(scene, self.forest, self.table, si, bsdf, active,
                                 self._sampler, self.atten)
             L, size, rays = cut.estimate(self.cut_size)
-        if self.environment is not None and self.environment.emitter is not None:
-            env, env_rays = self.environment.estimate(si, bsdf, self._sampler, active)
+        if self.environment is not None:
+            env, env_rays = self.environment.estimate(scene, si, bsdf, self._sampler, active)
             L, rays = L + env, rays + env_rays
         return L, [mi.Float(size), mi.Float(rays)]
 

@@ -29,27 +29,30 @@ def environment_emitter(scene: mi.Scene):
 
 
 class EnvironmentSampler:
-    """``rays`` importance-sampled directions of the environment per shading point."""
+    """``rays`` importance-sampled directions of the environment per shading point. It keeps
+    no reference to the scene or its emitter: an integrator is owned by its scene, and a
+    reference back would keep the scene (and its shapes, which every later kernel traces
+    through) alive after its last use."""
 
-    def __init__(self, scene: mi.Scene, rays: int = 1):
-        self.scene, self.rays = scene, int(rays)
-        self.emitter = environment_emitter(scene)
+    def __init__(self, rays: int = 1):
+        self.rays = int(rays)
         self.ctx = mi.BSDFContext()
 
-    def estimate(self, si, bsdf, sampler, active):
+    def estimate(self, scene, si, bsdf, sampler, active):
         """(the mean of ``rays`` estimates f·L/pdf·V per lane, shadow rays traced per lane)."""
         n = dr.width(active)
-        if self.emitter is None:
+        emitter = environment_emitter(scene)
+        if emitter is None:
             return dr.zeros(mi.Color3f, n), dr.zeros(mi.UInt32, n)
         L, rays = dr.zeros(mi.Color3f, n), dr.zeros(mi.UInt32, n)
         # A Python loop: ``rays`` is small and fixed, each iteration one shadow-ray batch.
         for _ in range(self.rays):
-            ds, weight = self.emitter.sample_direction(si, sampler.next_2d(active), active)
+            ds, weight = emitter.sample_direction(si, sampler.next_2d(active), active)
             wo = si.to_local(ds.d)
             f = bsdf.eval(self.ctx, si, wo, active)
             c = dr.select(active & (ds.pdf > 0), f * weight, 0.0)
             trace = active & dr.any(c > 0)
-            visible = trace & ~self.scene.ray_test(si.spawn_ray(ds.d), trace)
+            visible = trace & ~scene.ray_test(si.spawn_ray(ds.d), trace)
             L += dr.select(visible, c, 0.0)
             rays += dr.select(trace, 1, 0)
         return L / self.rays, rays
