@@ -1,4 +1,4 @@
-"""Linear integrator (``type="linear"``): the exact many-light baseline (thesis A.4–A.5).
+"""Linear integrator (``type="linear"``): the exact many-light baseline (thesis A.5).
 
 At the first non-delta hit of every camera ray it sums M·G·V·I over *every* point light of
 the scene's light set, tracing one shadow ray for each light with M·G·I > 0. Exact for the

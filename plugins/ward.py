@@ -1,4 +1,4 @@
-"""Ward integrator (``type="ward"``): adaptive shadow testing (Ward 1994; thesis A.4–A.5).
+"""Ward integrator (``type="ward"``): adaptive shadow testing (Ward 1994; thesis A.4).
 
 Tests lights for visibility in decreasing order of their potential contribution M·G·I until
 the untested potential is below ``threshold`` × the current estimate, then adds the untested

@@ -1,4 +1,4 @@
-"""Exhaustive sums over light groups: the linear baseline (thesis A.4–A.5, thesis A.4), and the
+"""Exhaustive sums over light groups: the linear baseline (thesis A.5), and the
 VPL clamping pass that every integrator with VPLs shares (thesis §4.1.4).
 
 One symbolic loop per light group: each lane (shading point) visits every light of the group,

@@ -1,4 +1,4 @@
-"""Ward's adaptive shadow testing (Ward 1994; thesis A.4–A.5, thesis A.5), the second baseline.
+"""Ward's adaptive shadow testing (Ward 1994; thesis A.4), the second baseline.
 
 Every light's potential contribution ``L*_i = M·G·I`` is computed; lights are tested for
 visibility in decreasing order of potential until the untested potential is below
