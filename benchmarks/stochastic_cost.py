@@ -25,6 +25,8 @@ import lightcuts
 import mitsuba as mi
 import numpy as np
 
+from lightcuts.tools.compare import rel_mse
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCENES = {
     # a plastic ball under an HDR sky: 16,384 environment directions
@@ -32,10 +34,6 @@ SCENES = {
     # one area light, 16,384 points
     "cornell_box": (ROOT / "scenes" / "cornell_box.xml", {"area_samples": 16384}),
 }
-
-
-def rel_mse(img, ref):
-    return float(np.mean((img - ref) ** 2 / (ref ** 2 + 1e-2)))
 
 
 def main(argv=None):

@@ -7,6 +7,7 @@ its standard error from the per-pixel sample variances of both (independent rend
 (Bonferroni over 16 blocks: family-wise false alarm ~1e-3). Mitsuba's ``path`` at
 ``max_depth`` 2 is direct light only, as the light-set integrators without VPLs.
 """
+import mitsuba as mi
 import numpy as np
 import pytest
 
@@ -28,7 +29,6 @@ def sun_sky(h=32, w=64, sun=(10, 20)):
 
 def rotated(emitter, angle=37.0, offset=(0.4, -0.2, 0.3)):
     """The emitter turned about a tilted axis and moved (a translation must not matter)."""
-    import mitsuba as mi
     emitter["to_world"] = mi.ScalarTransform4f().translate(offset) @ \
         mi.ScalarTransform4f().rotate([0.3, 1.0, 0.2], angle)
     return emitter
@@ -84,9 +84,7 @@ def test_environment_sampled_by_mitsuba_is_unbiased_for_the_scene():
 def test_the_floor_of_the_light_set_is_gone():
     """The light-set estimate's error against the scene stops falling with samples (its
     expectation is the 1,024 directions' sum); sampling the map keeps falling."""
-    ref = renders(lightcuts.load_dict(scene({"type": "path"}, perspective(16, spp=1024),
-                                            sky=rotated(envmap(sun_sky())),
-                                            **objects_on_floor())), PATH, 1, offset=7)[0]
+    ref = renders(env_scene(spp=1024), PATH, 1, offset=7)[0]
     assert_nontrivial(ref)
 
     def rel_mse(spp, **params):

@@ -223,8 +223,9 @@ class CutStore:
         s.count[both] = s.count + 1
 
     def entries(self, s: _State, label: str, visit, carry, m):
-        """Runs ``carry = visit(key, slot, node_of_slot_reader, carry, m_i)`` over each lane's
-        heap entries in array order (a bounded loop: at most ``count`` iterations)."""
+        """Runs ``carry = visit(key, low word, node_of, mgv_of, carry, mask)`` over each lane's
+        heap entries in array order, where ``m`` (a bounded loop: at most ``count``
+        iterations)."""
         n = dr.width(m)
 
         def body(heap, node_of, mgv_of, i, carry):

@@ -10,8 +10,8 @@ Per shading point (a lane):
    one symbolic loop, on the same storage as Lightcuts' refinement: one packed word a node
    (importance above node id, :func:`lightcuts.cut.refine._pack`), leafness from the node id;
    a split reads both children's bounds with one gather of the node's child-pair record
-   (:func:`lightcuts.tree.forest.children`), as every level of the descent does. With fewer ``cut_size`` slots than trees the
-   cut is one virtual node above the roots.
+   (:func:`lightcuts.tree.forest.children`), as every level of the descent does. With fewer
+   ``cut_size`` slots than trees the cut is one virtual node above the roots.
 2. **Sampling.** In every cut node one light is drawn by descending its subtree: at each inner
    node the child is chosen with probability :func:`choice_probabilities` of the children's
    importances, with a random number from the render's sampler per level (no re-used bits).
@@ -20,8 +20,8 @@ Per shading point (a lane):
    ``cut_size`` rays per sample, lit or shadowed.
 
 Importance (:class:`Importance`) is the cluster's conservative bound M^bound·G^bound·I of
-Lightcuts (:mod:`lightcuts.tree.geometric_bound`, :mod:`lightcuts.materials.bounds`), luminance, *without*
-Lightcuts' zeros for leaves and single-position clusters: there it is an error bound, here an
+Lightcuts (:mod:`lightcuts.tree.geometric_bound`, :mod:`lightcuts.materials.bounds`),
+luminance, *without* Lightcuts' zeros for leaves and single-position clusters: there it is an error bound, here an
 estimate of the contribution. Where the material bounds do not cover a BSDF (``hair``,
 ``measured``, a user's Python plugin; :func:`lightcuts.materials.bounds.describe` refuses it), the
 importance is G^bound·I alone (M taken as a constant, 1): any Mitsuba BSDF renders, the

@@ -83,6 +83,18 @@ def children(forest: "LightForest", node, m):
     return ChildRecord(v, 0), ChildRecord(v, PAIR // 2)
 
 
+def _bounds_rows(columns, width: int) -> np.ndarray:
+    """float32 rows of ``width`` floats holding each node's box, intensity and cone at the
+    record offsets (BMIN … COS), the rest 0: the part node and child records share."""
+    rec = np.zeros((columns["rep"].size, width), np.float32)
+    rec[:, BMIN:BMIN + 3] = columns["bmin"]
+    rec[:, BMAX:BMAX + 3] = columns["bmax"]
+    rec[:, INTENSITY:INTENSITY + 3] = columns["intensity"]
+    rec[:, AXIS:AXIS + 3] = columns["axis"]
+    rec[:, COS] = columns["cos"]
+    return rec
+
+
 class LightForest:
     def __init__(self, lights: LightSet, representative: str = "random", seed: int = 0,
                  clustering=None):
@@ -144,12 +156,7 @@ class LightForest:
         self.wide_cones = any(t.cone_cos is not None and bool((t.cone_cos < 0).any())
                               for k, t in self.trees.items() if not k.is_vpl)
         #: every node's bound data in one record of RECORD floats (see the module doc)
-        rec = np.zeros((offset, RECORD), np.float32)
-        rec[:, BMIN:BMIN + 3] = cat["bmin"]
-        rec[:, BMAX:BMAX + 3] = cat["bmax"]
-        rec[:, INTENSITY:INTENSITY + 3] = cat["intensity"]
-        rec[:, AXIS:AXIS + 3] = cat["axis"]
-        rec[:, COS] = cat["cos"]
+        rec = _bounds_rows(cat, RECORD)
         for col, name in ((REP, "rep"), (SHARED, "shared"), (OTHER, "other")):
             rec[:, col] = cat[name].astype(np.uint32).view(np.float32)
         self.record = floats(rec)
@@ -157,6 +164,12 @@ class LightForest:
         self.spot_angles = floats(np.stack([cat["beam"], cat["cutoff"]], 1)) \
             if self.has_spot else None
         dr.eval(self.record, self.spot_angles)
+        #: per tree (first node, first inner node, end, first inner node − its row in pairs)
+        self._inner, rows = [], 0
+        for k, lo, hi in self.kind_ranges:
+            first = lo + self.trees[k].n_lights
+            self._inner.append((lo, first, hi, first - rows))
+            rows += hi - first
         self._pairs = None
         self.build_seconds = time.perf_counter() - t0
 
@@ -166,17 +179,11 @@ class LightForest:
         indexed by :meth:`inner_index`; built once, on first use."""
         if self._pairs is None:
             c = self.columns
-            rec = np.zeros((c["rep"].size, PAIR // 2), np.float32)
-            rec[:, BMIN:BMIN + 3] = c["bmin"]
-            rec[:, BMAX:BMAX + 3] = c["bmax"]
-            rec[:, INTENSITY:INTENSITY + 3] = c["intensity"]
-            rec[:, AXIS:AXIS + 3] = c["axis"]
-            rec[:, COS] = c["cos"]
-            rec[:, P_ID] = np.arange(c["rep"].size, dtype=np.uint32).view(np.float32)
+            rec = _bounds_rows(c, PAIR // 2)
+            rec[:, P_ID] = np.arange(self.n_nodes, dtype=np.uint32).view(np.float32)
             rec[:, P_BEAM] = c["beam"]
             rec[:, P_CUTOFF] = c["cutoff"]
-            inner = np.concatenate([np.arange(lo + self.trees[k].n_lights, hi)
-                                    for k, lo, hi in self.kind_ranges])
+            inner = np.concatenate([np.arange(first, hi) for _, first, hi, _ in self._inner])
             shared, other = c["shared"][inner], c["other"][inner]
             pairs = np.concatenate([rec[shared], rec[other]], 1)
             # Trees of one light have no inner node; a kernel still traces the gather.
@@ -187,13 +194,8 @@ class LightForest:
     def inner_index(self, node):
         """Each lane's inner node's row in :meth:`pairs`: the inner nodes of each tree follow
         its leaves, so the row is the id less a per-tree offset (selected by the id)."""
-        offsets, inner_before = [], 0
-        for k, lo, hi in self.kind_ranges:
-            first_inner = lo + self.trees[k].n_lights
-            offsets.append((lo, first_inner - inner_before))
-            inner_before += hi - first_inner
-        shift = mi.UInt32(offsets[0][1])
-        for lo, off in offsets[1:]:
+        shift = mi.UInt32(self._inner[0][3])
+        for lo, _, _, off in self._inner[1:]:
             shift = dr.select(node >= lo, off, shift)
         return node - shift
 
