@@ -217,3 +217,13 @@ def test_compare_refuses_a_black_reference(tmp_path):
     with pytest.raises(ValueError, match="reference .* is black"):
         compare.compare(str(scene), str(tmp_path / "out"), ref_spp=4, repeats=1, lights=16,
                         integrators=("linear",), path_spp=(1,), log=lambda s: None)
+
+
+def test_summary_of_an_environment_sampled_without_point_lights(tmp_path, capsys, monkeypatch):
+    """Stochastic lightcuts on a scene lit by its sky alone has an empty light set: the
+    summary says so instead of listing no kinds."""
+    monkeypatch.chdir(REPO / "scenes")
+    assert cli.main(["render", "matpreview.xml", "-D", "res=8", "-D", "spp=1", "--integrator",
+                     "stochastic_lightcuts", "-o", str(tmp_path / "m.exr")]) == 0
+    out = capsys.readouterr().out
+    assert "lights none (environment sampled)" in out and "shadow rays" in out

@@ -105,7 +105,9 @@ def summary(sensor, integrator, seconds: float) -> str:
     parts = [f"{size[0]}x{size[1]}"]
     stats = getattr(integrator, "stats", None) or {}
     if "lights" in stats:
-        parts.append("lights " + ", ".join(f"{k} {v}" for k, v in stats["lights"].items()))
+        # An empty light set: stochastic lightcuts lit by an environment it samples itself.
+        parts.append("lights " + (", ".join(f"{k} {v}" for k, v in stats["lights"].items())
+                                  or "none (environment sampled)"))
         parts.append(f"shadow rays {stats['shadow_rays']:,} ({stats['mean_shadow_rays']:.1f}/sample)")
     if "mean_cut_size" in stats:
         parts.append(f"cut mean {stats['mean_cut_size']:.1f} max {stats['max_cut_size']}")
