@@ -35,8 +35,8 @@ def load_file(path: str, *, optimize: bool = True, **params):
     if not os.path.isfile(path):
         raise FileNotFoundError(f"scene file not found: {path}")
     try:
-        return mi.load_file(path, parallel=False, optimize=optimize,
-                            **{k: str(v) for k, v in params.items()})
+        return _checked(mi.load_file(path, parallel=False, optimize=optimize,
+                                     **{k: str(v) for k, v in params.items()}))
     except RuntimeError as e:
         raise _unwrap(e) from None
 
@@ -44,9 +44,19 @@ def load_file(path: str, *, optimize: bool = True, **params):
 def load_dict(d: dict):
     """``mi.load_dict`` with the plugins' own ValueErrors."""
     try:
-        return mi.load_dict(d, parallel=False)
+        return _checked(mi.load_dict(d, parallel=False))
     except RuntimeError as e:
         raise _unwrap(e) from None
+
+
+def _checked(obj):
+    """``obj``; a scene whose integrator would refuse it at render (``check_scene``: a
+    medium) is refused here already."""
+    check = getattr(obj.integrator(), "check_scene", None) if isinstance(obj, mi.Scene) \
+        else None
+    if check is not None:
+        check(obj)
+    return obj
 
 
 def render(scene, **kwargs):

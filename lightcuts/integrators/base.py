@@ -165,6 +165,12 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         self.prepare_lights(scene, lights)
         return lights
 
+    def check_scene(self, scene) -> None:
+        """Refuses what the scene holds that this integrator would silently get wrong (a
+        ValueError); run before each render and, by ``lightcuts.load_file``/``load_dict``, at
+        load."""
+        refuse_media(scene, self.PLUGIN)
+
     def prepare_lights(self, scene, lights) -> None:
         """Hook for per-scene set-up after the light set is built (light trees, ...)."""
 
@@ -195,6 +201,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
+        self.check_scene(scene)
         t0 = time.perf_counter()
         lights = self.light_set(scene)
         build_seconds = time.perf_counter() - t0
@@ -649,3 +656,29 @@ def null_bsdfs(scene) -> bool:
     ``mask``): only then does :meth:`ManyLightIntegrator.coverage` follow crossings."""
     return any(mi.has_flag(b.flags(), mi.BSDFFlags.Null)
                for b in (shape.bsdf() for shape in scene.shapes()) if b is not None)
+
+
+def refuse_media(scene, plugin: str) -> None:
+    """Raises a one-line ValueError naming the first participating medium of ``scene`` and the
+    shape side, sensor or emitter it is attached to: point lights carry no light through media
+    (no VPLs in volumes) and shadow rays do not attenuate, so a scene with one would render as
+    if it were vacuum."""
+    sites = []
+    for shape in scene.shapes():
+        for side in ("interior", "exterior"):
+            sites.append((getattr(shape, f"{side}_medium")(),
+                          f"the {side} of shape {_name(shape)}"))
+    sites += [(sensor.get_medium(), f"sensor {_name(sensor)}") for sensor in scene.sensors()]
+    sites += [(e.get_medium(), f"emitter {_name(e)}") for e in scene.emitters()]
+    for medium, where in sites:
+        if medium is not None:
+            kind = medium.class_name().removesuffix("Medium").lower() or "medium"
+            raise ValueError(f"{plugin}: participating medium {_name(medium)} ({kind}) on "
+                             f"{where} is not supported: the light-set integrators render "
+                             "media as vacuum (use Mitsuba's volpath)")
+
+
+def _name(obj) -> str:
+    """An object's id in quotes, or its class where the scene gave it none."""
+    ident = obj.id()
+    return f"'{ident}'" if ident and not ident.startswith("_unnamed_") else obj.class_name()
