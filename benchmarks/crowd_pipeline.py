@@ -8,7 +8,9 @@
   and seconds per frame, error (FLIP, mean relative) against a reference frame (many VPLs,
   threshold 0.5%, many spp);
 - ``accuracy``: each frame's direct + indirect against ``linear`` with the same lights and VPLs:
-  share of lit pixels within 2·threshold, mean and 99th-percentile relative error;
+  share of lit pixels within 2·threshold, mean and 99th-percentile relative error; and the
+  mean bias of the frame and of its indirect layer against Mitsuba's ``path`` (max_depth =
+  the VPL bounces + 2), a reference that shares neither the light set nor the attenuation;
 - ``geometry``: seconds per frame to move N agents: one mesh's vertex positions against one
   instance per agent (``to_world`` of each), both through ``mi.traverse``;
 - ``scale``: seconds per stage and peak memory per frame for several crowd sizes.
@@ -150,7 +152,18 @@ def within(img, truth, thresholds):
     return np.abs(y[lit] - yt[lit]) / yt[lit], thresholds[lit]
 
 
-def section_accuracy(base: CrowdConfig, frames: int):
+def path_image(scene, max_depth: int, spp: int) -> np.ndarray:
+    """Mitsuba's path tracer on the posed scene (one seed for every depth: the difference of
+    two depths, the indirect light, has less noise than either)."""
+    integrator = load_dict({"type": "path", "max_depth": max_depth})
+    return np.array(mi.render(scene, integrator=integrator, spp=spp, seed=1))[..., :3]
+
+
+def bias(img, ref) -> float:
+    return float(mi_lum(img).mean() / mi_lum(ref).mean() - 1)
+
+
+def section_accuracy(base: CrowdConfig, frames: int, path_spp: int):
     print(f"\n## accuracy against linear, same lights and VPLs ({base.agents} agents, "
           f"{base.width}², indirect criterion {base.criterion!r})")
     cfg = dataclasses.replace(base, mlaa=False)
@@ -159,14 +172,16 @@ def section_accuracy(base: CrowdConfig, frames: int):
     direct_linear = load_dict({"type": "linear", "stats": True, "progress": False})
     direct_linear.use_lights(r.scene, r.direct_lights)
     print("| frame | lit px within 2·t | mean rel. err. | p99 | indirect alone: within 2·t, "
-          "mean | LC rays/px | linear rays/px |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+          "mean | LC rays/px | linear rays/px | bias vs path: frame, indirect |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for f in range(frames):
         res = r.render(f)
         seed = pixel_seed(cfg.seed)
         vpls = r.vpls(f)
         ind, ind_stats = r.render_indirect(vpls, None, seed, integrator=linear)
         dl, dl_stats = r._render(direct_linear, seed)
+        full, direct = (path_image(r.scene, depth, path_spp) for depth in
+                        (cfg.vpl_max_depth + 2, 2))
         # The direct pass refines to `threshold`, the indirect one to the map: a pixel's
         # allowance is the larger of the two (each part within its own).
         err, t = within(res.layers["direct"] + res.layers["indirect"], dl + ind,
@@ -175,7 +190,8 @@ def section_accuracy(base: CrowdConfig, frames: int):
         print(f"| {f} | {np.mean(err <= 2 * t):.2%} | {err.mean():.4f} | "
               f"{np.percentile(err, 99):.4f} | {np.mean(err_i <= 2 * t_i):.1%}, "
               f"{err_i.mean():.4f} | {res.layers['shadow_rays'].mean():.1f} | "
-              f"{(ind_stats['shadow_rays'] + dl_stats['shadow_rays']).mean():.0f} |")
+              f"{(ind_stats['shadow_rays'] + dl_stats['shadow_rays']).mean():.0f} | "
+              f"{bias(res.rgb, full):+.1%}, {bias(res.layers['indirect'], full - direct):+.1%} |")
 
 
 def section_geometry(agents_list, repeats: int):
@@ -251,6 +267,7 @@ def main(argv=None):
     ap.add_argument("--scale-agents", default="12,36,100,1000")
     ap.add_argument("--scale-res", type=int, default=256)
     ap.add_argument("--geometry-agents", default="100,1000")
+    ap.add_argument("--path-spp", type=int, default=4096, help="the accuracy section's path")
     a = ap.parse_args(argv)
     base = CrowdConfig(agents=a.agents, width=a.res, height=a.res, frames=a.frames + 1,
                        vpls=a.vpls, area_samples=4096)
@@ -260,7 +277,7 @@ def main(argv=None):
     if "map" in sections:
         section_map(base, a.frames)
     if "accuracy" in sections:
-        section_accuracy(base, a.frames)
+        section_accuracy(base, a.frames, a.path_spp)
     if "geometry" in sections:
         section_geometry([int(v) for v in a.geometry_agents.split(",")], max(a.frames, 3))
     if "scale" in sections:

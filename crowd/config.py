@@ -63,8 +63,13 @@ class CrowdConfig:
     #: temporally stable VPLs (candidates on agents) and brightest representatives
     stable: bool = True
     candidates: int = 4  # candidate VPL positions per face group of an agent
-    atten_static: tuple[float, float, float] = (0.0, 0.0, 1.0)
-    atten_dynamic: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    #: VPL distance attenuation of static VPLs / of VPLs on agents. None: the physical 1/d²
+    #: with the ``clamp`` (the engine's default, as still frames use: matches a path-traced
+    #: reference); (a, b, c): the thesis' 1/(1 + a + b·d + c·d²) (its §4.2.1, fig. 25), whose
+    #: deviation from 1/d² depends on the scene's scale ((0, 0, 1) halves the default box's
+    #: indirect light)
+    atten_static: tuple[float, float, float] | None = None
+    atten_dynamic: tuple[float, float, float] | None = None
     clamp: float = 0.01
     # threshold map (feeler rays)
     threshold_map: bool = True
@@ -113,8 +118,10 @@ class CrowdConfig:
                              "allowed: t_min <= t_max")
         for name in ("atten_static", "atten_dynamic"):
             v = getattr(self, name)
-            if len(v) != 3 or not all(math.isfinite(c) and c >= 0 for c in v):
-                fail(name, "three finite numbers >= 0 (a, b, c of 1/(1 + a + b·d + c·d²))")
+            if v is not None and (len(v) != 3 or
+                                  not all(math.isfinite(c) and c >= 0 for c in v)):
+                fail(name, "none (1/d²) or three finite numbers >= 0 (a, b, c of "
+                           "1/(1 + a + b·d + c·d²))")
         try:
             self.motion()
         except ValueError as e:

@@ -75,10 +75,12 @@ def indirect_integrator(config: CrowdConfig, type: str = "lightcuts", **extra):
     """An integrator for the indirect pass: hidden emitters, no emission through specular
     chains (that is the direct layer's), the config's clamping and the two VPL trees'
     attenuations. ``type="linear"`` gives the exact sum over the same VPLs (benchmarks)."""
-    a, d = config.atten_static, config.atten_dynamic
-    props = {"clamp": config.clamp, "hide_emitters": True, "stats": True, "progress": False,
-             **{f"atten_{k}": v for k, v in zip("abc", a)},
-             **{f"atten_dynamic_{k}": v for k, v in zip("abc", d)}, **extra}
+    props = {"clamp": config.clamp, "hide_emitters": True, "stats": True, "progress": False}
+    # an attenuation left unset is the engine's 1/d² (its clamp bounds the spike at d → 0)
+    for prefix, law in (("atten", config.atten_static), ("atten_dynamic", config.atten_dynamic)):
+        if law is not None:
+            props.update({f"{prefix}_{k}": v for k, v in zip("abc", law)})
+    props.update(extra)
     integrator = _integrator(config, **props) if type == "lightcuts" else \
         load_dict({"type": type, **props})
     # Set after load: the light set comes from use_lights, so `vpls` is 0 at load.

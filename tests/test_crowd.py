@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from crowd.config import CrowdConfig
-from crowd.frame import FrameRenderer
+from crowd.frame import FrameRenderer, indirect_integrator, pixel_seed
 from crowd.scene import AgentMesh, CrowdScene
 from crowd.stable_vpl import Candidates, candidate_vpls
 from crowd.threshold import feeler_directions, reduce_feelers
@@ -247,3 +247,32 @@ def test_scene_without_a_perspective_camera_is_refused(tmp_path):
                     .replace('<float name="fov" value="50"/>', ""))
     with pytest.raises(ValueError, match="perspective"):
         FrameRenderer(dataclasses.replace(TINY, scene=str(path), region="ground"))
+
+
+def _path(scene, max_depth, spp):
+    integrator = mi.load_dict({"type": "path", "max_depth": max_depth})
+    return np.array(mi.render(scene, integrator=integrator, spp=spp, seed=1))[..., :3]
+
+
+def test_default_frame_matches_path():
+    """The default frame's light against Mitsuba's ``path`` (max_depth = the VPL bounces + 2,
+    so the same light paths; indirect = depth 6 − depth 2 with one seed, which cancels most of
+    the noise), a reference that shares neither the light set nor the attenuation.
+
+    Tolerances, from 4 seeds at this size (32², 12 agents, 4,000 light paths, path 512 spp):
+    the exact unclamped sum over the frame's VPLs was within ±2.0% of path (the VPLs and 1/d²
+    are right; the thesis' 1/(1 + d²), the old default, gives −53%), so 4% here; the clamp (1%
+    of a pixel per VPL) then removes 7–9% of the indirect light and the whole frame came within
+    −2.1…−3.8%, hence 12% and 5%. The direct layer came within ±1.3%: 3%."""
+    c = CrowdConfig(agents=12, width=32, height=32, frames=1, mlaa=False)  # default lighting
+    r = FrameRenderer(c)
+    f = r.render(0)
+    full, direct = _path(r.scene, c.vpl_max_depth + 2, 512), _path(r.scene, 2, 512)
+    indirect = assert_nontrivial(full - direct, "path's indirect light")
+    lum = lambda img: float((img @ [0.2126, 0.7152, 0.0722]).mean())
+    unclamped = indirect_integrator(dataclasses.replace(c, clamp=0.0), "linear")
+    exact, _ = r.render_indirect(r.vpls(0), None, pixel_seed(c.seed), unclamped)
+    assert lum(exact) == pytest.approx(lum(indirect), rel=0.04)
+    assert lum(f.layers["indirect"]) == pytest.approx(lum(indirect), rel=0.12)
+    assert lum(f.layers["direct"]) == pytest.approx(lum(direct), rel=0.03)
+    assert lum(f.rgb) == pytest.approx(lum(full), rel=0.05)
