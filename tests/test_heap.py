@@ -1,6 +1,6 @@
 """lightcuts.cut.heap against Python's heapq: random push/pop sequences per lane inside one
 symbolic loop, binary, 4- and 8-ary, Float keys with slot values and packed UInt64 keys
-(lightcuts.cut.refine._pack) alone, with free slots reused (FreeSlots)."""
+(lightcuts.cut.heap.pack_entry) alone, with free slots reused (FreeSlots)."""
 import heapq
 
 import drjit as dr
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import lightcuts  # noqa: F401
-from lightcuts.cut.refine import CLAMP_KEY, _pack, _unpack
-from lightcuts.cut.heap import FreeSlots, Heap
+from lightcuts.cut.refine import CLAMP_KEY
+from lightcuts.cut.heap import FreeSlots, Heap, pack_entry, unpack_entry
 
 LANES, STEPS, CAP = 64, 60, 64
 
@@ -51,7 +51,7 @@ def test_heap_pops_in_key_order(arity, packed):
         k = dr.gather(mi.Float, kf, t * LANES + lane)
         pop = dr.gather(mi.Bool, pf, t * LANES + lane) & (count > 0)
         top = h.read(zero, pop)
-        key, slot = _unpack(top[0]) if packed else top
+        key, slot = unpack_entry(top[0]) if packed else top
         dr.scatter(got, key, lane * STEPS + n_out, pop)
         n_out = dr.select(pop, n_out + 1, n_out)
         fs.give(slot, pop)
@@ -60,7 +60,7 @@ def test_heap_pops_in_key_order(arity, packed):
         h = h.sift_down(last, count, pop & (count > 0))
         push = ~pop
         s = fs.take(count, push)
-        h = h.sift_up((_pack(k, s),) if packed else (k, s), count, push)
+        h = h.sift_up((pack_entry(k, s),) if packed else (k, s), count, push)
         count = dr.select(push, count + 1, count)
         return *h.locals(), *fs.locals(), count, n_out, t + 1
 
@@ -75,9 +75,9 @@ def test_heap_pops_in_key_order(arity, packed):
 def test_pack_orders_like_keys_then_slots():
     keys = mi.Float([CLAMP_KEY, 0.0, 3e-30, 1.0, 1.0, np.inf])
     slots = mi.UInt32([9, 3, 2, 1, 7, 0])
-    e = np.array(_pack(keys, slots))
+    e = np.array(pack_entry(keys, slots))
     assert (e[1:] > e[:-1]).all()
-    k, s = _unpack(mi.UInt64(e))
+    k, s = unpack_entry(mi.UInt64(e))
     np.testing.assert_array_equal(np.array(k), np.array(keys))
     np.testing.assert_array_equal(np.array(s), np.array(slots))
 

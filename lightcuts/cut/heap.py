@@ -5,8 +5,9 @@ A heap is ``dr.Local`` arrays of one capacity: a key (Float by default), optiona
 (UInt32) and optionally a payload (Color3f by default). ``before(k1, v1, k2, v2)`` says whether
 entry 1 belongs nearer the root (``k1 > k2`` makes a max-heap); without it the heap is a
 max-heap on the key alone and reads a value only where an entry moves. A sift level costs
-less the fewer arrays an entry has, so refinement packs its whole entry into one UInt64 key
-and keeps its data in side arrays indexed by a slot number (:class:`FreeSlots`). In the LLVM
+less the fewer arrays an entry has, so refinement and the stochastic cut pack their whole
+entry into one UInt64 key (:func:`pack_entry`: a Float key above a 32-bit word) and keep
+their data in side arrays indexed by a slot number (:class:`FreeSlots`). In the LLVM
 backend a Local access at an index *variable* first tests whether the packet's indices are
 equal, so sift-down's first level — the root and its children, at fixed positions — is read
 at literal (int) indices, and a hole without children ends the sift at once (measured:
@@ -182,3 +183,20 @@ class FreeSlots:
     def give(self, slot, m):
         self.stack.write(slot, self.size, m)
         self.size = dr.select(m, self.size + 1, self.size)
+
+
+def pack_entry(key, low):
+    """A heap entry as one UInt64, ordered like (key, low): the Float key's bits mapped to a
+    monotonic UInt32 (sign bit set for keys >= 0, all bits flipped below) above a 32-bit word
+    (a slot, a node id, or both). Sifts then move one word and compare it once; equal keys go
+    by the low word."""
+    bits = dr.reinterpret_array(mi.UInt32, key)
+    ordered = dr.select(key >= 0, bits | 0x80000000, ~bits)
+    return (mi.UInt64(ordered) << 32) | mi.UInt64(low)
+
+
+def unpack_entry(e):
+    """(key, low word) of a :func:`pack_entry` word."""
+    hi = mi.UInt32(e >> 32)
+    bits = dr.select(hi >= 0x80000000, hi & 0x7FFFFFFF, ~hi)
+    return dr.reinterpret_array(mi.Float, bits), mi.UInt32(e & 0xFFFFFFFF)

@@ -22,7 +22,7 @@ import mitsuba as mi
 
 from lightcuts.tree.cluster import ClusterGeometry
 from lightcuts.tree.forest import LightForest, NodeRecord
-from lightcuts.cut.heap import FreeSlots, Heap
+from lightcuts.cut.heap import FreeSlots, Heap, pack_entry, unpack_entry
 from lightcuts.lights.light_set import Kind
 from lightcuts.materials.bounds import MaterialBound
 from lightcuts.lights.evaluate import Attenuation, clamp_excess, sample_any
@@ -168,7 +168,7 @@ class _State:
 
 class CutStore:
     """How a lane's cut is stored: a max-heap of single UInt64 words (a cluster's error bound
-    above a slot number, :func:`_pack`), the representative's M·G·V in a side array by slot,
+    above a slot number, :func:`pack_entry`), the representative's M·G·V in a side array by slot,
     the node in the word's low bits where it fits (:class:`_Words`) or in a second side array,
     and a stack of free slots. The heap is :data:`HEAP_ARITY`-ary; entries are unique, so the
     pops come in one order whatever the layout (docs/refinement.md)."""
@@ -184,12 +184,12 @@ class CutStore:
         """Adds the cluster ``node`` with heap key ``key`` and M·G·V ``mgv`` where ``m``."""
         self.words.set_node(s.node_of, node, s.count, m)
         s.mgv_of.write(mgv, s.count, m)
-        s.heap = s.heap.sift_up((_pack(key, self.words.low(s.count, node)),), s.count, m)
+        s.heap = s.heap.sift_up((pack_entry(key, self.words.low(s.count, node)),), s.count, m)
         s.count = dr.select(m, s.count + 1, s.count)
 
     def top(self, s: _State, m):
         """(key, slot, node) of each lane's worst cluster where ``m``."""
-        key, low = _unpack(s.heap.key.read(0, m))
+        key, low = unpack_entry(s.heap.key.read(0, m))
         return key, self.words.slot(low), self.words.node(low, s.node_of, m)
 
     def replace_top(self, s: _State, slot, first, second, reorder: bool, m):
@@ -213,8 +213,8 @@ class CutStore:
         # The second child's M·G·V goes to its slot: the root's if it is the only child
         # pushed, else its own (one write for both cases).
         s.mgv_of.write(mgv2, dr.select(in1, slot2, slot), m & in2)
-        e1 = dr.select(none, last, _pack(dr.select(in1, k1, k2), w.low(slot, first_node)))
-        e2 = _pack(k2, w.low(slot2, n2))
+        e1 = dr.select(none, last, pack_entry(dr.select(in1, k1, k2), w.low(slot, first_node)))
+        e2 = pack_entry(k2, w.low(slot2, n2))
         if reorder:
             swap = both & (e2 > e1)
             e1, e2 = dr.select(swap, e2, e1), dr.select(swap, e1, e2)
@@ -230,7 +230,7 @@ class CutStore:
 
         def body(heap, node_of, mgv_of, i, carry):
             mi_ = m & (i < s.count)
-            key, low = _unpack(heap.key.read(i, mi_))
+            key, low = unpack_entry(heap.key.read(i, mi_))
             carry = visit(key, low, node_of, mgv_of, carry, mi_)
             return heap, node_of, mgv_of, i + 1, carry
 
@@ -334,7 +334,7 @@ class StoppingRule:
             s.squares = _Squares.resum(s.squares, store, s, self.counts, m)
 
     def should_refine(self, s: _State, active):
-        top, _ = _unpack(s.heap.key.read(0, s.count > 0))
+        top, _ = unpack_entry(s.heap.key.read(0, s.count > 0))
         top = dr.select(s.count > 0, top, 0.0)
         limit = self.threshold * self.clamping.total(s, mi.luminance(s.L) + self.base_y)
         go = top > limit
@@ -413,24 +413,6 @@ def _step(refiner: Refiner, store: CutStore, rule: StoppingRule, clamping: VplCl
 
 # ----------------------------------------------------------------------------------------------
 # Heap words
-
-
-def _pack(key, slot):
-    """A heap entry as one UInt64, ordered like (key, slot): the key's float bits mapped to a
-    monotonic UInt32 (sign bit set for keys >= 0, all bits flipped below) above the slot (a
-    32-bit word: the slot, or :meth:`_Words.low`'s slot and node). Sifts then move one word and
-    compare it once; equal keys go by slot."""
-    bits = dr.reinterpret_array(mi.UInt32, key)
-    ordered = dr.select(key >= 0, bits | 0x80000000, ~bits)
-    return (mi.UInt64(ordered) << 32) | mi.UInt64(slot)
-
-
-def _unpack(e):
-    """(key, low word) of a :func:`_pack`ed entry: the low word is the slot (:class:`_Words`
-    may hold the node there too)."""
-    hi = mi.UInt32(e >> 32)
-    bits = dr.select(hi >= 0x80000000, hi & 0x7FFFFFFF, ~hi)
-    return dr.reinterpret_array(mi.Float, bits), mi.UInt32(e & 0xFFFFFFFF)
 
 
 class _Words:

@@ -8,13 +8,15 @@ Per shading point (a lane):
    leaves are left (at most ``SPLIT_STEPS_PER_NODE × cut_size`` splits). The cut lives in a
    per-lane max-heap in local memory (:class:`lightcuts.cut.heap.Heap`), all lanes of a batch in
    one symbolic loop, on the same storage as Lightcuts' refinement: one packed word a node
-   (importance above node id, :func:`lightcuts.cut.refine._pack`), leafness from the node id;
+   (importance above node id, :func:`lightcuts.cut.heap.pack_entry`), leafness from the node id;
    a split reads both children's bounds with one gather of the node's child-pair record
    (:func:`lightcuts.tree.forest.children`), as every level of the descent does. With fewer
    ``cut_size`` slots than trees the cut is one virtual node above the roots.
-2. **Sampling.** In every cut node one light is drawn by descending its subtree: at each inner
-   node the child is chosen with probability :func:`choice_probabilities` of the children's
-   importances, with a random number from the render's sampler per level (no re-used bits).
+2. **Sampling.** In every cut node one light is drawn by the descent shared with
+   ``light_tree_path`` (:func:`lightcuts.tree.descent.descend`): at each inner node the child
+   is chosen with probability :func:`lightcuts.tree.descent.choice_probabilities` of the
+   children's importances, with one number of the render's sampler per cut node, rescaled at
+   every level.
 3. **Estimate.** ``Σ_cut M·G·V·I(light) / p(light)``, ``p`` the product of the branch
    probabilities: one shadow ray per cut node, so a pixel never traces more than
    ``cut_size`` rays per sample, lit or shadowed.
@@ -30,7 +32,9 @@ sampling is just less well steered there.
 Unbiasedness: the estimate's expectation is Σ M·G·V·I over every light whose probability is
 positive. Both bounds are conservative, so a child of zero importance holds no light with a
 non-zero M·G·I and may get probability 0; every other child gets at least ``FLOOR / k`` of a
-split among k, whatever the floating-point ratio of the importances (an infinite importance —
+split among k (the floor goes to the children of positive importance alone:
+:func:`lightcuts.tree.descent.positive_shares`), whatever the floating-point ratio of the
+importances (an infinite importance —
 the shading point inside a cluster's box — or a ratio that underflows), so the estimator is
 unbiased for the light set: its mean is ``linear``'s sum (tests/test_stochastic_lightcuts.py).
 VPL clamping is not: a cap relative to the pixel's total cannot be applied to a sample
@@ -38,16 +42,15 @@ without knowing that total, so the integrator refuses ``clamp`` > 0.
 """
 from __future__ import annotations
 
-import functools
-
 import drjit as dr
 import mitsuba as mi
 
-from lightcuts.cut.heap import Heap
-from lightcuts.cut.refine import HEAP_ARITY, _pack, _unpack
+from lightcuts.cut.heap import Heap, pack_entry, unpack_entry
+from lightcuts.cut.refine import HEAP_ARITY
 from lightcuts.lights.evaluate import Attenuation, sample_any
 from lightcuts.materials.bounds import MaterialTable
 from lightcuts.tree.cluster import ClusterGeometry
+from lightcuts.tree.descent import choice_probabilities, descend
 from lightcuts.tree.forest import LightForest, NodeRecord, children
 
 #: Share of every split handed out uniformly among the children of non-zero importance (the
@@ -103,28 +106,6 @@ class Importance:
         return dr.select(active & (y > 0) & (g > 0), y * g, 0.0)
 
 
-def choice_probabilities(weights: list) -> list:
-    """Probabilities of choosing among k options of importances ``weights`` (per-lane Floats,
-    ≥ 0, +inf allowed): ``(1 − FLOOR)·w_i/Σw + FLOOR·[w_i > 0]/#{w > 0}``; infinite weights
-    share the proportional part equally; all zero: uniform. They sum to 1."""
-    k = len(weights)
-    infinite = [w == dr.inf for w in weights]
-    any_inf = functools.reduce(lambda a, b: a | b, infinite)
-    finite = [dr.select(any_inf, dr.select(i, 1.0, 0.0), w) for w, i in zip(weights, infinite)]
-    # Scaled by the largest first, so that the sum of two huge bounds cannot overflow.
-    top = functools.reduce(dr.maximum, finite)
-    scaled = [w / dr.select(top > 0, top, 1.0) for w in finite]
-    total = sum(scaled[1:], scaled[0])
-    positive = [dr.select(w > 0, 1.0, 0.0) for w in weights]
-    n_positive = sum(positive[1:], positive[0])
-    out = []
-    for s, nz in zip(scaled, positive):
-        ratio = dr.select(total > 0, s / total, 1.0 / k)
-        share = dr.select(n_positive > 0, nz / dr.maximum(n_positive, 1.0), 1.0 / k)
-        out.append((1.0 - FLOOR) * ratio + FLOOR * share)
-    return out
-
-
 class StochasticCut:
     """One estimate of the reflected radiance per lane (module doc)."""
 
@@ -134,7 +115,6 @@ class StochasticCut:
         self.active, self.sampler, self.atten = active, sampler, atten
         self.importance = Importance(forest, table, si, bsdf, active, atten)
         self.ctx = mi.BSDFContext()
-        self.max_depth = max(t.depth for t in forest.trees.values())
 
     def estimate(self, cut_size: int):
         """(L, cut nodes, shadow rays) per lane."""
@@ -153,17 +133,17 @@ class StochasticCut:
         for root in f.roots:
             node = dr.full(mi.UInt32, root, n)
             k, keep = self._entry(node, active, NodeRecord(f, node, active))
-            heap = heap.sift_up((_pack(k, node),), count, keep)
+            heap = heap.sift_up((pack_entry(k, node),), count, keep)
             count = dr.select(keep, count + 1, count)
         max_steps = SPLIT_STEPS_PER_NODE * cut_size
 
         def should_split(key, count, steps):
-            top, _ = _unpack(key.read(0, count > 0))
+            top, _ = unpack_entry(key.read(0, count > 0))
             return active & (count > 0) & (count < cut_size) & (steps < max_steps) & (top > 0)
 
         def body(key, count, steps, go):
             h = heap.with_locals(key)
-            _, node = _unpack(key.read(0, go))
+            _, node = unpack_entry(key.read(0, go))
             ca, cb = children(f, node, go)
             a, b = ca.id, cb.id
             ka, push_a = self._entry(a, go, ca)
@@ -173,10 +153,10 @@ class StochasticCut:
             none = go & ~push_a & ~push_b
             last, = h.read(count - 1, none)
             count[none] = count - 1
-            first = dr.select(none, last, dr.select(push_a, _pack(ka, a), _pack(kb, b)))
+            first = dr.select(none, last, dr.select(push_a, pack_entry(ka, a), pack_entry(kb, b)))
             h = h.sift_down((first,), count, go & (count > 0))
             both = push_a & push_b
-            h = h.sift_up((_pack(kb, b),), count, both)
+            h = h.sift_up((pack_entry(kb, b),), count, both)
             count[both] = count + 1
             steps = steps + 1
             return (*h.locals(), count, steps, should_split(h.key, count, steps))
@@ -202,8 +182,8 @@ class StochasticCut:
 
         def body(sampler, key, i, L, rays):
             m = self.active & (i < count)
-            _, node = _unpack(key.read(i, m))
-            c, traced = self._sample_node(node, dr.full(mi.Float, 1.0, n), m)
+            _, node = unpack_entry(key.read(i, m))
+            c, traced = self._sample_node(node, dr.full(mi.Float, 1.0, n), sampler.next_1d(m), m)
             L[m] = L + c
             rays[traced] = rays + 1
             return sampler, key, i + 1, L, rays
@@ -214,52 +194,45 @@ class StochasticCut:
         return L, dr.select(self.active, count, 0), rays
 
     def _estimate_over_roots(self):
-        """The cut is one virtual node above the roots: a tree is drawn first."""
+        """The cut is one virtual node above the roots: a tree is drawn first, with the number
+        that then descends it (rescaled within the tree's share)."""
         f, n = self.forest, dr.width(self.active)
         roots = [dr.full(mi.UInt32, r, n) for r in f.roots]
-        probs = choice_probabilities([self.importance(r, self.active) for r in roots])
+        probs = choice_probabilities([self.importance(r, self.active) for r in roots], FLOOR)
         u = self.sampler.next_1d(self.active)
         node, p, below = roots[-1], probs[-1], mi.Float(0.0)
-        # The last tree takes what rounding leaves above the cumulative sum.
+        start, width = mi.Float(0.0), mi.Float(0.0)
         for r, q in zip(roots[:-1], probs[:-1]):
             pick = (u >= below) & (u < below + q)
             node, p = dr.select(pick, r, node), dr.select(pick, q, p)
+            start, width = dr.select(pick, below, start), dr.select(pick, q, width)
             below += q
-        c, traced = self._sample_node(node, p, self.active & (p > 0))
+        # The last tree takes what rounding leaves above the cumulative sum.
+        last = u >= below
+        start, width = dr.select(last, below, start), dr.select(last, 1.0 - below, width)
+        u = dr.clip((u - start) / width, 0.0, dr.one_minus_epsilon(mi.Float))
+        c, traced = self._sample_node(node, p, u, self.active & (p > 0))
         return c, dr.select(self.active, 1, 0) + dr.zeros(mi.UInt32, n), \
             dr.select(traced, 1, 0) + dr.zeros(mi.UInt32, n)
 
-    def _sample_node(self, node, p, m):
-        """(M·G·V·I / p of one light drawn below ``node``, whether a shadow ray was traced);
-        ``p`` is the probability of having reached ``node``."""
-        leaf, p = self._descend(node, p, m)
-        light = NodeRecord(self.forest, leaf, m).rep
-        s = sample_any(self.forest.lights, light, self.si, m, self.atten)
+    def _sample_node(self, node, p, u, m):
+        """(M·G·V·I / p of one light drawn below ``node`` with the uniform number ``u``,
+        whether a shadow ray was traced); ``p`` is the probability of having reached
+        ``node``."""
+        f = self.forest
+
+        def step(node, g):
+            ca, cb = children(f, node, g)
+            pa, _ = choice_probabilities([self.importance(ca.id, g, ca),
+                                          self.importance(cb.id, g, cb)], FLOOR)
+            return ca.id, cb.id, pa
+
+        leaf, q, _, _ = descend(node, u, m, step, lambda node: ~f.is_leaf(node))
+        p = p * q
+        light = NodeRecord(f, leaf, m).rep
+        s = sample_any(f.lights, light, self.si, m, self.atten)
         fval = self.bsdf.eval(self.ctx, self.si, self.si.to_local(s.wo), m)
         c = dr.select(m & (p > 0), fval * s.g * s.intensity / p, 0.0)
         trace = m & dr.any(c > 0)
         visible = trace & ~self.scene.ray_test(s.ray, trace)
         return dr.select(visible, c, 0.0), trace
-
-    def _descend(self, node, p, m):
-        """(leaf, probability of the path to it) below ``node`` (bounded by the deepest tree)."""
-        f = self.forest
-
-        def go(node, depth):
-            return m & (depth < self.max_depth) & ~f.is_leaf(node)
-
-        def body(sampler, node, p, depth):
-            g = go(node, depth)
-            ca, cb = children(f, node, g)
-            a, b = ca.id, cb.id
-            pa, _ = choice_probabilities([self.importance(a, g, ca), self.importance(b, g, cb)])
-            take_a = sampler.next_1d(g) < pa
-            node[g] = dr.select(take_a, a, b)
-            p[g] = p * dr.select(take_a, pa, 1.0 - pa)
-            return sampler, node, p, depth + 1
-
-        depth = dr.zeros(mi.UInt32, dr.width(m))
-        _, node, p, _ = dr.while_loop((self.sampler, node, p, depth),
-                                      lambda s, node, p, depth: go(node, depth), body,
-                                      label="stochastic_descend")
-        return node, p

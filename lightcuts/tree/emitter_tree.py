@@ -29,7 +29,8 @@ BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`l
   point inside gets a finite value). |cos θ_i| where the BSDF transmits; for a BSDF without
   transmission (``one_sided``) the signed cos θ_i towards the side si.wi comes from, so that
   clusters wholly behind the surface get nothing.
-- **Sampling** descends from the root, going left with probability
+- **Sampling** descends from the root by the descent stochastic lightcuts uses too
+  (:mod:`lightcuts.tree.descent`), going left with probability
   p_L = (1 − mix) · I_L / (I_L + I_R) + mix · n_L / (n_L + n_R) (n: emitters below a child),
   re-using the one uniform number by rescaling. The ``mix`` term is a floor: every emitter has
   a nonzero probability wherever it could contribute, even where the importance (a bound built
@@ -41,7 +42,8 @@ BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`l
   the tree counts as one light).
 - **The probability of a given emitter** (for MIS, when a BSDF sample hits an emitter) walks
   from the emitter's leaf up to the root through the pair records' parent ids, multiplying the
-  same per-node p_L / 1 − p_L that sampling used (:meth:`LightTreeSampler.pmf`); the product
+  same per-node p_L / 1 − p_L that sampling used (:meth:`LightTreeSampler.pmf`,
+  :func:`lightcuts.tree.descent.path_probability`); the product
   is the same as the descent's up to float rounding (the factors come in the other order).
 - **Adaptive splitting** (``split`` > 0; after Conty Estevez & Kulla 2018, simplified to one
   split): :meth:`LightTreeSampler.sample_split` stops the descent at the first node whose two
@@ -65,6 +67,7 @@ import numpy as np
 
 from lightcuts.arrays import floats, uints
 from lightcuts.tree.builder import build_tree, reduce_up
+from lightcuts.tree.descent import choice_probabilities, descend, path_probability
 
 #: Samples of ``emitter.sample_ray`` per non-area emitter for its power (only steers sampling).
 RAY_SAMPLES = 1024
@@ -157,13 +160,12 @@ class LightTreeSampler:
 
     def _p_left(self, v, x, n):
         """Probability of going to the left child of the node whose pair record is v; n is a
-        receiver (normal, one-sided flag), see :func:`_receiver`."""
-        wl = _importance(v, 0, x, n)
-        wr = _importance(v, CHILD, x, n)
+        receiver (normal, one-sided flag), see :func:`_receiver`. The floor ``mix`` goes to
+        every emitter below the node (:mod:`lightcuts.tree.descent`)."""
         share = v[SHARE]
-        w = wl + wr
-        p = dr.select(w > 0, wl / w, share)
-        return (1.0 - self.mix) * p + self.mix * share
+        pl, _ = choice_probabilities([_importance(v, 0, x, n), _importance(v, CHILD, x, n)],
+                                     self.mix, [share, 1.0 - share])
+        return pl
 
     def p_left(self, node, x, n, active=True, one_sided=False):
         """Probability of going to inner ``node``'s left child at x (see module doc)."""
@@ -174,58 +176,42 @@ class LightTreeSampler:
         """Whether a node whose left-child probability is pl splits (see :meth:`sample_split`)."""
         return dr.minimum(pl, 1.0 - pl) >= self.split
 
-    @dr.syntax
     def _descend(self, x, n, u, active, start=None, to_split=False):
-        """Leaf chosen by the descent from ``start`` (default: the root) with the uniform
-        number u, and its probability: per level one packet gather of the node's pair record,
-        the two children's importance. ``to_split``: stop instead at the first node that
-        splits (returned with the probability of reaching it, and a flag)."""
+        """(leaf, its probability, u rescaled within the leaf's share) chosen by the shared
+        descent (:func:`lightcuts.tree.descent.descend`) from ``start`` (default: the root)
+        with the uniform number u: per level one packet gather of the node's pair record, the
+        two children's importance. ``to_split``: stop instead at the first node that splits
+        (returned with the probability of reaching it, and a flag)."""
         node = dr.full(mi.UInt32, self.root, dr.width(u)) if start is None else mi.UInt32(start)
-        prob = dr.full(mi.Float, 1.0, dr.width(u))
-        split = dr.zeros(mi.Bool, dr.width(u))
-        if dr.hint(self._n_leaves == 1, mode="scalar"):  # the root is the only leaf: no loop
-            return node, prob, split
-        active = mi.Bool(active)
-        while active & (node >= self._n_leaves):
-            v = self._pair(node, True)
-            pl = self._p_left(v, x, n)
-            if dr.hint(to_split, mode="scalar"):
-                split = self._splits(pl)
-            go_left = u < pl
-            u = dr.select(go_left, u / pl, (u - pl) / (1.0 - pl))
-            u = dr.clip(u, 0.0, dr.one_minus_epsilon(mi.Float))
-            prob = dr.select(split, prob, prob * dr.select(go_left, pl, 1.0 - pl))
-            node = dr.select(split, node, dr.reinterpret_array(
-                mi.UInt32, dr.select(go_left, v[LEFT], v[RIGHT])))
-            active &= ~split
-        return node, prob, split
+        if self._n_leaves == 1:  # the root is the only leaf: no loop
+            return node, dr.full(mi.Float, 1.0, dr.width(u)), u, dr.zeros(mi.Bool, dr.width(u))
 
-    @dr.syntax
+        def step(node, m):
+            v = self._pair(node, m)
+            return (dr.reinterpret_array(mi.UInt32, v[LEFT]),
+                    dr.reinterpret_array(mi.UInt32, v[RIGHT]), self._p_left(v, x, n))
+
+        return descend(node, u, active, step, lambda node: node >= self._n_leaves,
+                       self._splits if to_split else None)
+
     def _leaf_pmf(self, leaf, x, n, active):
-        """Probability that the descent at x ends in ``leaf``: the walk up to the root, one
-        pair record per level (it holds the parent's own parent too)."""
-        node = mi.UInt32(leaf)
+        """Probability that the descent at x ends in ``leaf``: the shared walk up to the root
+        (:func:`lightcuts.tree.descent.path_probability`), one pair record per level (it holds
+        the parent's own parent too); with splitting, the factor of the topmost ancestor that
+        splits is left out, as sampling leaves it out (:meth:`sample_split`)."""
         valid = mi.Bool(active)
-        if dr.hint(self._n_leaves == 1, mode="scalar"):  # the root is the only leaf: no loop
+        if self._n_leaves == 1:  # the root is the only leaf: no loop
             return dr.select(valid, 1.0, 0.0)
         parent = dr.gather(mi.UInt32, self._leaf_parent, leaf, valid)
-        prob = dr.full(mi.Float, 1.0, dr.width(node))
-        # with splitting: the factor of the topmost ancestor that splits, which sampling
-        # leaves out (sample_split)
-        top = dr.full(mi.Float, 1.0, dr.width(node))
-        active = valid & (node != self.root)
-        while active:
-            v = self._pair(parent, True)
-            pl = self._p_left(v, x, n)
-            is_left = dr.reinterpret_array(mi.UInt32, v[LEFT]) == node
-            factor = dr.select(is_left, pl, 1.0 - pl)
-            prob *= factor
-            if dr.hint(self.split > 0, mode="scalar"):
-                top = dr.select(self._splits(pl), factor, top)
-            node = mi.UInt32(parent)
-            parent = dr.reinterpret_array(mi.UInt32, v[PARENT])
-            active &= node != self.root
-        return dr.select(valid, prob / top, 0.0)
+
+        def step_up(parent, m):
+            v = self._pair(parent, m)
+            return (dr.reinterpret_array(mi.UInt32, v[LEFT]), self._p_left(v, x, n),
+                    dr.reinterpret_array(mi.UInt32, v[PARENT]))
+
+        prob = path_probability(leaf, parent, self.root, valid, step_up,
+                                self._splits if self.split > 0 else None)
+        return dr.select(valid, prob, 0.0)
 
     def _pick_infinite(self, u, active, index, prob):
         """Where u falls in the infinite emitters' share, writes the one chosen (uniformly)
@@ -251,7 +237,7 @@ class LightTreeSampler:
         if self.n_finite:
             u = dr.clip((u - self.p_infinite) / (1.0 - self.p_infinite), 0.0,
                         dr.one_minus_epsilon(mi.Float))
-            leaf, p, _ = self._descend(x, n, u, active)
+            leaf, p, _, _ = self._descend(x, n, u, active)
             index[active] = dr.gather(mi.UInt32, self._finite, leaf, active)
             prob[active] = (1.0 - self.p_infinite) * p
         return index, prob
@@ -278,13 +264,13 @@ class LightTreeSampler:
         active = self._pick_infinite(u, active, index, prob)
         u = dr.clip((u - self.p_infinite) / (1.0 - self.p_infinite), 0.0,
                     dr.one_minus_epsilon(mi.Float))
-        node, p, split = self._descend(x, n, u, active, to_split=True)
+        node, p, _, split = self._descend(x, n, u, active, to_split=True)
         split &= active
         v = self._pair(node, split)
         start_a = dr.select(split, dr.reinterpret_array(mi.UInt32, v[LEFT]), node)
         start_b = dr.reinterpret_array(mi.UInt32, v[RIGHT])
-        leaf_a, p_a, _ = self._descend(x, n, u_a, active, start_a)
-        leaf_b, p_b, _ = self._descend(x, n, u_b, split, start_b)
+        leaf_a, p_a, _, _ = self._descend(x, n, u_a, active, start_a)
+        leaf_b, p_b, _, _ = self._descend(x, n, u_b, split, start_b)
         scale = (1.0 - self.p_infinite) * p
         index[active] = dr.gather(mi.UInt32, self._finite, leaf_a, active)
         prob[active] = scale * p_a

@@ -1,0 +1,108 @@
+"""The one top-down descent of a binary light tree, and the probability of where it ends, shared
+by stochastic lightcuts (a light drawn below each cut node, Yuksel 2019 §3) and
+``light_tree_path``'s emitter tree (pbrt-v4's BVHLightSampler): at each inner node the left
+child is taken with probability :func:`choice_probabilities` of the two children's importances,
+with *one* uniform number rescaled at every level (as pbrt-v4's light samplers do), so that a
+stratified or low-discrepancy sample stays stratified across the choice and, rescaled once more,
+can serve the chosen light's own position sample. Float32 carries 24 bits and each level spends
+log2(1/p) of them: the trees here stay far shallower than that would matter for (a balanced tree
+of 10,000 lamps is 14 levels). The two users differ only by parameters: the importance (read
+by their ``step`` from their child-pair records) and the floor policy — the share of every
+choice that does not follow the importance (``floor``, given as ``shares``):
+
+- stochastic lightcuts' importance is Lightcuts' conservative bound, exactly 0 only for a
+  cluster that cannot contribute, so its floor (:data:`lightcuts.cut.stochastic.FLOOR`) goes
+  to the children of positive importance alone (:func:`positive_shares`): unbiased, and no
+  sample wasted on a light that cannot contribute;
+- the emitter tree's importance (pbrt-v4's) comes from approximate normal cones and may be 0
+  for an emitter that does contribute, so its floor (``mix``) is spread over every emitter
+  below the node (by count): every emitter keeps a positive probability, ``mix = 1`` being
+  Mitsuba's uniform choice.
+"""
+from __future__ import annotations
+
+import functools
+
+import drjit as dr
+import mitsuba as mi
+
+
+def choice_probabilities(weights: list, floor: float, shares: list | None = None) -> list:
+    """Probabilities of choosing among k options of importances ``weights`` (per-lane Floats,
+    ≥ 0, +inf allowed): ``(1 − floor)·w_i/Σw + floor·share_i``, where all weights are 0
+    ``share_i`` alone; infinite weights share the proportional part equally. ``shares`` (summing
+    to 1) default to :func:`positive_shares`. They sum to 1."""
+    if shares is None:
+        shares = positive_shares(weights)
+    infinite = [w == dr.inf for w in weights]
+    any_inf = functools.reduce(lambda a, b: a | b, infinite)
+    finite = [dr.select(any_inf, dr.select(i, 1.0, 0.0), w) for w, i in zip(weights, infinite)]
+    # Scaled by the largest first, so that the sum of two huge importances cannot overflow.
+    top = functools.reduce(dr.maximum, finite)
+    scaled = [w / dr.select(top > 0, top, 1.0) for w in finite]
+    total = sum(scaled[1:], scaled[0])
+    return [(1.0 - floor) * dr.select(total > 0, s / total, share) + floor * share
+            for s, share in zip(scaled, shares)]
+
+
+def positive_shares(weights: list) -> list:
+    """Equal shares among the options of positive weight (all equal where none is)."""
+    k = len(weights)
+    positive = [dr.select(w > 0, 1.0, 0.0) for w in weights]
+    n_positive = sum(positive[1:], positive[0])
+    return [dr.select(n_positive > 0, nz / dr.maximum(n_positive, 1.0), 1.0 / k)
+            for nz in positive]
+
+
+def rescale(u, p, first):
+    """u, uniform in [0, 1), rescaled to [0, 1) within the part it fell in: [0, p) where
+    ``first``, else [p, 1)."""
+    u = dr.select(first, u / p, (u - p) / (1.0 - p))
+    return dr.clip(u, 0.0, dr.one_minus_epsilon(mi.Float))
+
+
+@dr.syntax
+def descend(node, u, active, step, inner, stop=None):
+    """(node reached, probability of the path to it, u rescaled within the last choice, whether
+    the descent stopped early) from ``node`` with the uniform number ``u``, through the inner
+    nodes (``inner(node)``); ``step(node, m)`` gives each lane's (left child, right child,
+    probability of the left) with one read of the node's child-pair record. ``stop(p_left)``:
+    end at the first node where it holds (returned with the probability of reaching it)."""
+    node = mi.UInt32(node)
+    prob = dr.full(mi.Float, 1.0, dr.width(u))
+    stopped = dr.zeros(mi.Bool, dr.width(u))
+    active = mi.Bool(active) & inner(node)
+    while active:
+        left, right, pl = step(node, active)
+        if dr.hint(stop is not None, mode="scalar"):
+            stopped = stop(pl)
+        go_left = u < pl
+        u = dr.select(stopped, u, rescale(u, pl, go_left))
+        prob = dr.select(stopped, prob, prob * dr.select(go_left, pl, 1.0 - pl))
+        node = dr.select(stopped, node, dr.select(go_left, left, right))
+        active &= ~stopped & inner(node)
+    return node, prob, u, stopped
+
+
+@dr.syntax
+def path_probability(node, parent, root, active, step_up, stop=None):
+    """Probability that :func:`descend` from ``root`` ends in ``node`` (whose parent is
+    ``parent``): the walk up, ``step_up(parent, m)`` giving each lane's (left child of parent,
+    probability of the left, parent's own parent) from the same record and with the same
+    probability as :func:`descend`'s step. ``stop`` as in :func:`descend`: the factor of the
+    topmost ancestor where it holds is left out (the descent stopped there)."""
+    node = mi.UInt32(node)
+    parent = mi.UInt32(parent)
+    prob = dr.full(mi.Float, 1.0, dr.width(node))
+    top = dr.full(mi.Float, 1.0, dr.width(node))
+    active = mi.Bool(active) & (node != root)
+    while active:
+        left, pl, grandparent = step_up(parent, active)
+        factor = dr.select(left == node, pl, 1.0 - pl)
+        prob *= factor
+        if dr.hint(stop is not None, mode="scalar"):
+            top = dr.select(stop(pl), factor, top)
+        node = mi.UInt32(parent)
+        parent = mi.UInt32(grandparent)
+        active &= node != root
+    return prob / top
