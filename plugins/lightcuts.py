@@ -132,6 +132,13 @@ class LightcutsIntegrator(ManyLightIntegrator):
         self._threshold_map_name = name
         self._threshold_map = (data.shape, floats(data))
 
+    def check_scene(self, scene):
+        super().check_scene(scene)
+        if self.reconstruction and self.shadow_rays(scene).fractional:
+            raise ValueError("lightcuts: reconstruction=true is not supported in a scene with "
+                             "null/mask BSDFs (its shadow rays pass partly: no yes/no "
+                             "visibility to borrow); render it with reconstruction=false")
+
     def prepare_lights(self, scene, lights):
         self.materials = MaterialTable(scene)
         self.forest = LightForest(lights, self.representative, self.seed)
@@ -178,12 +185,13 @@ class LightcutsIntegrator(ManyLightIntegrator):
 
     def refine_at(self, scene, si, bsdf, active, pixel, make_refiner):
         """Lightcuts at the shading points ``si`` (film pixels ``pixel``), with the Refiner
-        ``make_refiner(threshold, scene, forest, si, bsdf, material, atten)`` (plain,
+        ``make_refiner(threshold, scene, forest, si, bsdf, material, atten, shadow)`` (plain,
         recording grid samples, or reconstructing): the CutResult and the emission there,
         which counts in the stopping criterion."""
         mat = self.materials.at(si, bsdf, active)
         threshold = self.thresholds(pixel)
-        refiner = make_refiner(threshold, scene, self.forest, si, bsdf, mat, self.atten)
+        refiner = make_refiner(threshold, scene, self.forest, si, bsdf, mat, self.atten,
+                               self.shadow_rays(scene))
         base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
         return refine(refiner, active, threshold, self.max_cut, base, self.clamp,
                       self.criterion), base

@@ -92,7 +92,8 @@ class LinearIntegrator(ManyLightIntegrator):
     PLUGIN = "linear"
 
     def shade(self, scene, si, bsdf, active, pixel):
-        L, rays = linear(scene, si, bsdf, self.light_set(scene), active, self.atten, self.clamp)
+        L, rays = linear(self.shadow_rays(scene), si, bsdf, self.light_set(scene), active,
+                         self.atten, self.clamp)
         return L, [rays]
 
 

@@ -39,8 +39,9 @@ class WardIntegrator(ManyLightIntegrator):
         self.sorted_lights = p.int("sorted_lights", 512, 1, 8192)
 
     def shade(self, scene, si, bsdf, active, pixel):
-        L, rays = ward(scene, si, bsdf, self.light_set(scene), active, self.threshold,
-                       self.visibility_estimate, self.sorted_lights, self.atten, self.clamp)
+        L, rays = ward(self.shadow_rays(scene), si, bsdf, self.light_set(scene), active,
+                       self.threshold, self.visibility_estimate, self.sorted_lights, self.atten,
+                       self.clamp)
         return L, [rays]
 
 

@@ -26,6 +26,7 @@ from lightcuts.cut.heap import FreeSlots, Heap, pack_entry, unpack_entry
 from lightcuts.lights.light_set import Kind
 from lightcuts.materials.bounds import MaterialBound
 from lightcuts.lights.evaluate import Attenuation, clamp_excess, sample_any
+from lightcuts.lights.visibility import MAX_CROSSINGS, ShadowRays
 
 #: heap key of a leaf VPL kept in the cut only so that it can be clamped at the end
 CLAMP_KEY = -1.0
@@ -52,9 +53,10 @@ class Refiner:
     """Evaluation and bounds of the forest's nodes at a batch of shading points."""
 
     def __init__(self, scene, forest: LightForest, si, bsdf, mat: MaterialBound,
-                 atten: Attenuation = Attenuation()):
+                 atten: Attenuation = Attenuation(), shadow: ShadowRays | None = None):
         self.scene, self.forest, self.si, self.bsdf, self.mat = scene, forest, si, bsdf, mat
         self.atten = atten
+        self.shadow = shadow or ShadowRays(scene, MAX_CROSSINGS)
         self.ctx = mi.BSDFContext()
 
     def evaluate(self, node, active, rep=None):
@@ -89,12 +91,16 @@ class Refiner:
         return dr.select(inner & ~exact & (y > 0) & (c.g > 0), y * c.g, 0.0)
 
     def visible(self, ray, active):
-        return active & ~self.scene.ray_test(ray, active)
+        """V of the rays (:class:`ShadowRays`: a Bool, or a transmittance where the scene has
+        pass-through surfaces)."""
+        return self.shadow(ray, active)
 
     def visibility(self, node, est, ray, active):
-        """(whether the node's representative is visible, whether a shadow ray was traced)
-        where ``active``; ``est`` is its unoccluded estimate I·M·G. Reconstruction cuts
-        (:mod:`lightcuts.cut.reconstruction`) answer some queries without a ray."""
+        """(V of the node's representative, whether a shadow ray was traced) where
+        ``active``; ``est`` is its unoccluded estimate I·M·G. Reconstruction cuts
+        (:mod:`lightcuts.cut.reconstruction`) answer some queries without a ray. A fractional V
+        (a mask) keeps the estimator's expectation (Σ I_j M_j G_j V_j over the cluster) and the
+        error bound (V ≤ 1)."""
         return self.visible(ray, active), active
 
 
@@ -359,7 +365,7 @@ def _start(refiner: Refiner, store: CutStore, rule: StoppingRule, clamping: VplC
         inten = NodeRecord(f, node, active).intensity
         trace = active & dr.any(mg * inten > 0)
         vis, traced = refiner.visibility(node, inten * mg, ray, trace)
-        c = dr.select(vis, mg, 0.0)
+        c = ShadowRays.apply(mg, vis)
         s.L += inten * c
         s.rays += dr.select(traced, 1, 0)
         leaf = f.is_leaf(node)
@@ -386,7 +392,7 @@ def _step(refiner: Refiner, store: CutStore, rule: StoppingRule, clamping: VplCl
     mg, ray = refiner.evaluate(other, go, rec_o.rep)
     trace = go & dr.any(mg * i_other > 0)
     vis, traced = refiner.visibility(other, i_other * mg, ray, trace)
-    other_mgv = dr.select(vis, mg, 0.0)
+    other_mgv = ShadowRays.apply(mg, vis)
     s.rays[traced] = s.rays + 1
     s.L[go] = s.L + i_shared * parent_mgv + i_other * other_mgv - parent.intensity * parent_mgv
 

@@ -48,8 +48,10 @@ from lightcuts.lights.emitters import light_set_from_scene
 from lightcuts.lights.light_set import Kind, LightSet
 from lightcuts.params import Params, check_hide_emitters
 from lightcuts.lights.evaluate import Attenuation
+from lightcuts.lights.visibility import ShadowRays
 from lightcuts.lights.vpl import generate_vpls
 from lightcuts.integrators.scene_cache import SceneCache
+from lightcuts.scene import bsdfs
 
 #: largest emission_spp (a bound on the time: the rays are batched, memory does not grow)
 MAX_EMISSION_SPP = 1 << 16
@@ -170,6 +172,11 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         ValueError); run before each render and, by ``lightcuts.load_file``/``load_dict``, at
         load."""
         refuse_media(scene, self.PLUGIN)
+
+    def shadow_rays(self, scene) -> ShadowRays:
+        """Shadow-ray visibility in ``scene``: through at most ``max_depth`` pass-through
+        (``null``, ``mask``) surfaces, as Mitsuba's ``path`` reaches that light."""
+        return ShadowRays(scene, self.max_depth)
 
     def prepare_lights(self, scene, lights) -> None:
         """Hook for per-scene set-up after the light set is built (light trees, ...)."""
@@ -645,7 +652,7 @@ def delta_bsdfs(scene) -> tuple[bool, bool]:
     """Whether some BSDF of the scene has a delta component, and whether one has both delta
     and smooth ones. A scene without delta BSDFs skips the delta chain: its loop traces a
     call to every BSDF's ``flags()`` (0.4 s of a render with 1,300 shapes)."""
-    flags = [b.flags() for b in (shape.bsdf() for shape in scene.shapes()) if b is not None]
+    flags = [b.flags() for b in bsdfs(scene)]
     has = lambda f, flag: mi.has_flag(f, flag)
     delta = [f for f in flags if has(f, mi.BSDFFlags.Delta)]
     return bool(delta), any(has(f, mi.BSDFFlags.Smooth) for f in delta)
@@ -655,7 +662,7 @@ def null_bsdfs(scene) -> bool:
     """Whether some BSDF of the scene has a null (pass-through) component (``null``,
     ``mask``): only then does :meth:`ManyLightIntegrator.coverage` follow crossings."""
     return any(mi.has_flag(b.flags(), mi.BSDFFlags.Null)
-               for b in (shape.bsdf() for shape in scene.shapes()) if b is not None)
+               for b in bsdfs(scene))
 
 
 def refuse_media(scene, plugin: str) -> None:

@@ -20,6 +20,7 @@ from lightcuts.integrators.linear import clamp_vpls
 from lightcuts.cut.heap import Heap
 from lightcuts.lights.light_set import LightSet
 from lightcuts.lights.evaluate import Attenuation, sample_any, sample_light, unshadowed
+from lightcuts.lights.visibility import ShadowRays
 
 
 def _greater(p1, i1, p2, i2):
@@ -27,8 +28,10 @@ def _greater(p1, i1, p2, i2):
     return (p1 > p2) | ((p1 == p2) & (i1 < i2))
 
 
-def ward(scene, si, bsdf, lights: LightSet, active, threshold: float, v_est: float, k: int,
-         atten: Attenuation, clamp: float):
+def ward(shadow: ShadowRays, si, bsdf, lights: LightSet, active, threshold: float,
+         v_est: float, k: int, atten: Attenuation, clamp: float):
+    """Ward's estimate at ``si`` with V by ``shadow`` (module doc); tested counts a light's
+    whole potential, so a partly visible one (a mask) adds its fraction to ``L`` only."""
     ctx = mi.BSDFContext()
     n = dr.width(active)
     zero = dr.zeros(mi.UInt32, n)
@@ -101,8 +104,7 @@ def ward(scene, si, bsdf, lights: LightSet, active, threshold: float, v_est: flo
         m = active & (j < size) & unmet(L, tested)
         c = pay.read(j, m)
         s = sample_any(lights, val.read(j, m), si, m, atten)
-        visible = m & ~scene.ray_test(s.ray, m)
-        L[visible] = L + c
+        L[m] = L + shadow.apply(c, shadow(s.ray, m))
         tested[m] = tested + c
         rays[m] = rays + 1
         return key, val, pay, L, tested, rays, j + 1
@@ -124,8 +126,7 @@ def ward(scene, si, bsdf, lights: LightSet, active, threshold: float, v_est: flo
             c = unshadowed(bsdf, ctx, si, s, m)
             p = mi.luminance(c)
             rest = m & (p > 0) & _greater(smallest_p, smallest_i, p, i + off)
-            visible = rest & ~scene.ray_test(s.ray, rest)
-            L[visible] = L + c
+            L[rest] = L + shadow.apply(c, shadow(s.ray, rest))
             tested[rest] = tested + c
             rays[rest] = rays + 1
             return L, tested, rays, i + 1
@@ -134,4 +135,4 @@ def ward(scene, si, bsdf, lights: LightSet, active, threshold: float, v_est: flo
                                            r_body, label=f"ward_test_rest_{kind.label}")
 
     L += v_est * dr.maximum(total - tested, 0.0)
-    return clamp_vpls(scene, si, bsdf, lights, active, L, rays, atten, clamp)
+    return clamp_vpls(shadow, si, bsdf, lights, active, L, rays, atten, clamp)
