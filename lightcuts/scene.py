@@ -1,8 +1,10 @@
-"""Loading and rendering scenes with the errors a user can act on.
+"""Loading and rendering scenes with the errors a user can act on, and what a scene's rays
+can hit.
 
 Mitsuba wraps an exception raised inside a Python plugin into a ``RuntimeError`` that carries
 the original traceback as text; these helpers re-raise the original ``ValueError`` /
-``FileNotFoundError`` instead, so bad input reads as what it is.
+``FileNotFoundError`` instead, so bad input reads as what it is. :func:`bsdfs` lists the
+BSDFs of the shapes inside shapegroups too, which ``scene.shapes()`` does not reach.
 """
 from __future__ import annotations
 
@@ -67,3 +69,48 @@ def render(scene, **kwargs):
             return mi.render(scene, **kwargs)
     except RuntimeError as e:
         raise _unwrap(e) from None
+
+
+def _children(obj) -> list:
+    """The objects ``obj`` hands to ``traverse`` (its children). The callback class is made
+    per call: it derives from the current variant's ``TraversalCallback``."""
+    class Children(mi.TraversalCallback):
+        def __init__(self):
+            mi.TraversalCallback.__init__(self)
+            self.objects = []
+
+        def put(self, name, value, flags, cpptype=None):
+            if isinstance(value, mi.Object):
+                self.put_object(name, value, flags)
+
+        def put_value(self, name, value, flags, cpptype=None):
+            pass
+
+        def put_object(self, name, child, flags):
+            if child is not None:
+                self.objects.append(child)
+
+    cb = Children()
+    obj.traverse(cb)
+    return cb.objects
+
+
+def bsdfs(scene) -> list:
+    """Every BSDF a ray can hit in ``scene``, each once, in the scene's order. A hit on an
+    ``instance`` carries the BSDF of the instanced shape, which lives in a ``shapegroup``:
+    ``scene.shapes()`` lists the instances (whose own BSDF no hit carries) but not the
+    groups' shapes, so those are found through the scene's children. Scenes without
+    instances skip that traversal (a Python call per child)."""
+    shapes = list(scene.shapes())
+    if any(s.class_name() == "Instance" for s in shapes):
+        listed = shapes
+        shapes = [s for s in shapes if s.class_name() != "Instance"]
+        for group in _children(scene):
+            if isinstance(group, mi.Shape) and not any(group is s for s in listed):
+                shapes += [s for s in _children(group) if isinstance(s, mi.Shape)]
+    out, seen = [], set()
+    for b in (s.bsdf() for s in shapes):
+        if b is not None and id(b) not in seen:
+            seen.add(id(b))
+            out.append(b)
+    return out

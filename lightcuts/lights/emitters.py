@@ -1,11 +1,13 @@
 """Turning a Mitsuba scene's emitters into a point-light set (thesis A.1–A.3, thesis A.1–A.2).
 
 - ``point`` → OMNI, ``spot`` → SPOT (Mitsuba's falloff), ``directional`` → DIRECTIONAL.
-- Every area emitter, whatever its shape → COSINE point lights, sampled uniformly by area over
-  all area emitters together. Emitters receive a stratified share of the ``area_samples``
-  (proportional to area); inside one emitter the samples follow a randomly shifted rank-1
-  lattice through ``shape.sample_position`` (uniform by area, triangles ∝ area for meshes).
-  Each light carries radiance(sample) × total area / N, so textures are kept.
+- Every area emitter, whatever its shape → COSINE point lights. Emitters receive a
+  stratified share of the ``area_samples`` (proportional to area); inside one emitter the
+  samples follow a randomly shifted rank-1 lattice through the emitter's
+  ``sample_position`` (uniform by area for a uniform radiance, triangles ∝ area for meshes;
+  a textured radiance's own distribution otherwise). Each light carries
+  radiance(sample) / pdf(sample) / (the emitter's expected sample count), so textures are
+  kept.
 - ``envmap`` / ``constant`` → DIRECTIONAL lights on a stratified (jittered Fibonacci) sphere:
   every light covers 4π/N sr and carries radiance(direction) × 4π/N.
 
@@ -173,9 +175,12 @@ def _lattice(n: int, rng: np.random.Generator) -> np.ndarray:
 
 def _sample_area_lights(areas, n: int, rng, labels) -> PointLights:
     """All area emitters' samples in one pass: ``sample_position`` and ``eval`` as calls
-    through ``ShapePtr`` / ``EmitterPtr`` arrays, evaluated once. One kernel pair and host
-    copy per emitter cost 0.42 s for 1,000 sphere lamps (stress/many_lamps.xml); the
-    lattices are drawn in emitter order as before, so the set is the same bit for bit."""
+    through an ``EmitterPtr`` array, evaluated once. One kernel pair and host copy per
+    emitter cost 0.42 s for 1,000 sphere lamps (stress/many_lamps.xml). The call goes
+    through the emitters, not their shapes: a symbolic call through ``ShapePtr`` traces every
+    registered shape, and an ``instance`` has no ``sample_position`` (the load failed). The
+    emitter's ``sample_position`` is its shape's (uniform by area) for a uniform radiance
+    and follows a textured radiance's own distribution; its weight is 1/pdf."""
     total_area = sum(a for _, _, a in areas)
     if not total_area > 0:
         raise ValueError("area emitters have zero total surface area")
@@ -187,20 +192,22 @@ def _sample_area_lights(areas, n: int, rng, labels) -> PointLights:
     sizes = np.array([c for _, _, c in used])
     u = np.concatenate([_lattice(c, rng) for _, _, c in used])
     owner = mi.UInt32(np.repeat(np.arange(len(used), dtype=np.uint32), sizes))
-    shapes = dr.gather(mi.ShapePtr, mi.ShapePtr([e.get_shape() for _, e, _ in used]), owner)
     emitters = dr.gather(mi.EmitterPtr, mi.EmitterPtr([e for _, e, _ in used]), owner)
-    ps = shapes.sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
+    ps, weight = emitters.sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
     si = dr.zeros(mi.SurfaceInteraction3f, len(u))
     si.p, si.n, si.uv = ps.p, ps.n, ps.uv
     si.sh_frame = mi.Frame3f(ps.n)
     si.wi = mi.Vector3f(0, 0, 1)
     value = emitters.eval(si)
-    dr.eval(ps.p, ps.n, value)
+    dr.eval(ps.p, ps.n, value, weight)
     radiance = _host_colors(value, len(u))
     src = np.repeat(np.array([index for index, _, _ in used], np.uint32), sizes)
     _check_area_radiance(radiance, src, labels)
+    # radiance / pdf / (expected samples of the emitter: n · area / total area)
+    scale = np.array(weight, np.float64) * np.repeat(
+        total_area / (n * np.array([a for (_, _, a), c in zip(areas, counts) if c > 0])), sizes)
     return PointLights.from_numpy(Kind.COSINE, np.array(ps.p, np.float32).reshape(3, -1).T,
-                                  radiance * (total_area / n),
+                                  radiance * scale[:, None],
                                   _host_colors(ps.n, len(u)).astype(np.float32), src)
 
 

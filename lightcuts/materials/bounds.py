@@ -46,6 +46,7 @@ import mitsuba as mi
 import numpy as np
 
 from lightcuts.arrays import floats, uints, vec3
+from lightcuts.scene import bsdfs as scene_bsdfs
 from lightcuts.tree.geometric_bound import box_cos_bound, dist2_to_box
 
 DIFFUSE, UNIFORM, PHONG, GGX, BECKMANN, GTR1 = range(6)
@@ -304,9 +305,8 @@ class MaterialTable:
 
     def __init__(self, scene, skip_unbounded: bool = False):
         infos, ids = {}, set()
-        for shape in scene.shapes():
-            bsdf = shape.bsdf()
-            if bsdf is None or registry_id(bsdf) in ids:
+        for bsdf in scene_bsdfs(scene):  # with those inside shapegroups (instances' hits)
+            if registry_id(bsdf) in ids:
                 continue
             ids.add(registry_id(bsdf))
             try:
