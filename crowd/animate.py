@@ -67,6 +67,8 @@ def animate(config: CrowdConfig, out_dir: str, workers: int | None = None,
     if todo and cluster is None and workers == 1:
         rows.update(_render_serial(config, out_dir, todo, renderer_factory, bar))
     elif todo:
+        # in this process, before any worker starts: one line per bad input, no tracebacks
+        getattr(renderer_factory, "check", lambda c: None)(config)
         new, summary["cluster_seconds"] = _render_dask(config, out_dir, todo, renderer_factory,
                                                        bar, workers, cluster)
         rows.update(new)

@@ -12,8 +12,8 @@ import typing
 from .config import CrowdConfig
 
 #: CrowdConfig fields that have an option of their own (``--res`` sets width and height)
-_OPTION_FIELDS = ("scene", "agents", "agent_mesh", "region", "frames", "spp", "seed", "mlaa",
-                  "threshold_map", "stable")
+_OPTION_FIELDS = ("scene", "agents", "agent_mesh", "region", "up", "frames", "spp", "seed",
+                  "mlaa", "threshold_map", "stable")
 _BOOLS = {"true": True, "1": True, "yes": True, "on": True,
           "false": False, "0": False, "no": False, "off": False}
 
@@ -25,7 +25,10 @@ def register(sub) -> None:
     p.add_argument("scene", nargs="?", help="Mitsuba XML environment (default: a Cornell box)")
     p.add_argument("--agents", type=int, help="number of agents")
     p.add_argument("--agent-mesh", metavar="FILE", help="OBJ/PLY mesh of one agent (a cube)")
-    p.add_argument("--region", metavar="SHAPE_ID", help="shape whose floor area holds the agents")
+    p.add_argument("--region", metavar="SHAPE",
+                   help="ground shape: id, index or mesh file name (default: id 'floor', else "
+                        "the largest upward-facing surface)")
+    p.add_argument("--up", choices=("y", "z"), help="the scene's up axis (default: the camera's)")
     p.add_argument("--frames", type=int, help="number of frames")
     p.add_argument("--res", metavar="WxH", help="image size, e.g. 256x256")
     p.add_argument("--spp", type=int, help="samples per pixel")

@@ -13,7 +13,7 @@ import os
 from lightcuts.cut.refine import CRITERIA
 from lightcuts.params import Params
 
-from .motion import MotionParams
+from .motion import BASES, MotionParams
 
 #: fraction of the region covered by the agents' discs when ``agent_radius`` is automatic
 AUTO_COVERAGE = 0.12
@@ -25,9 +25,14 @@ FEELER_RADII = 8.0
 class CrowdConfig:
     #: environment: a Mitsuba XML scene, or None for the built-in Cornell box
     scene: str | None = None
-    #: shape id whose bounding box (projected on the floor) is the agents' region; None: the
-    #: built-in box's floor, or the whole scene's floor for an XML scene
+    #: the ground shape whose bounding box (in the ground plane) is the agents' region: its
+    #: id, its index in the scene's shapes or its mesh file name; None: the shape with id
+    #: ``floor``, else the largest upward-facing surface (crowd/ground.py)
     region: str | None = None
+    #: the scene's up axis, "y" or "z"; None: the axis of the camera's up vector
+    up: str | None = None
+    #: agents avoid what stands on the ground within their height (crowd/walkable.py)
+    obstacles: bool = True
     agents: int = 36
     #: OBJ/PLY mesh of one agent (None: a cube); scaled so that its footprint radius is
     #: ``agent_radius``, standing on the floor
@@ -113,6 +118,8 @@ class CrowdConfig:
         for name in ("t_min", "t_max", "w_depth", "w_motion"):
             p.float(name, None, 0.0)
         p.choice("criterion", None, CRITERIA)
+        if self.up is not None:
+            p.choice("up", None, tuple(BASES))
         if self.t_min > self.t_max:
             raise ValueError(f"crowd: t_min = {self.t_min} is larger than t_max = {self.t_max}; "
                              "allowed: t_min <= t_max")

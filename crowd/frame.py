@@ -33,7 +33,7 @@ from lightcuts.scene import load_dict
 
 from .config import CrowdConfig
 from .motion import simulate
-from .scene import CrowdScene
+from .scene import CrowdScene, Environment
 from .stable_vpl import Candidates, frame_vpls
 from .threshold import ThresholdMap, threshold_map
 
@@ -98,7 +98,7 @@ class FrameRenderer:
         self.scene = self.crowd.scene
         self.motion = c.motion()
         self.trajectory = simulate(c.agents, self.crowd.region, self.crowd.radius, self.motion,
-                                   c.seed, c.frames)
+                                   c.seed, c.frames, self.crowd.walkable)
         self.direct = _integrator(c, threshold=c.threshold)
         self.direct_lights = light_set_from_scene(self.scene, c.area_samples, c.env_samples,
                                                   c.seed)
@@ -108,6 +108,13 @@ class FrameRenderer:
             representative="brightest" if c.stable else "random", criterion=c.criterion)
         self.candidates = Candidates.on(self.crowd.agent, c.candidates, c.seed) \
             if c.stable else None
+
+    @staticmethod
+    def check(config: CrowdConfig) -> None:
+        """Loads and checks the inputs (scene, camera, region, agent mesh) without building the
+        crowd: the parent of parallel workers calls it, so that a bad input is one line before
+        any worker starts."""
+        Environment.load(config.validate())
 
     def pose(self, frame: int):
         t = self.trajectory
@@ -165,7 +172,7 @@ class FrameRenderer:
         seed = c.seed if c.stable else frame_seed(c.seed, frame) ^ 0x9E3779B9
         return frame_vpls(self.scene, self.crowd.agents_shape, self.direct_lights,
                           self.candidates, self.pose(frame), self.crowd.radius,
-                          self.crowd.region.y, c.vpls, c.vpl_max_depth, seed)
+                          self.crowd.region, c.vpls, c.vpl_max_depth, seed)
 
     def threshold_map(self, frame: int) -> ThresholdMap:
         """Stage 4: the per-pixel thresholds of the indirect pass (agents posed for ``frame``)."""

@@ -68,6 +68,8 @@ _CELL_REFINEMENTS = 4                   # density estimates for the first k-NN c
 # A frame is cut into substeps of at most half a radius of motion (no agent tunnels through
 # another); more than _MAX_SUBSTEPS is refused as a max_speed out of range.
 _SUBSTEP_RADII, _MAX_SUBSTEPS = 0.5, 16
+# Obstacle projection and contact resolution alternate this many times, projection last.
+_OBSTACLE_PASSES = 3
 
 
 def _check_real(name: str, value, lo: float, hi: float = math.inf, *, lo_open: bool = False,
@@ -93,15 +95,22 @@ def _check_int(name: str, value, lo: int) -> int:
     return int(value)
 
 
+#: the world directions of the ground frame's axes (x, y = up, z) per up axis: right-handed,
+#: so that headings turn the same way seen from above whatever the scene's up axis
+BASES = {"y": np.eye(3), "z": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])}
+
+
 @dataclass(frozen=True)
 class Region:
-    """Axis-aligned floor rectangle [x0, x1] × [z0, z1] at height ``y``."""
+    """Axis-aligned floor rectangle [x0, x1] × [z0, z1] at height ``y`` of the ground frame,
+    whose up axis is the world's ``up`` (``BASES``: world = basis @ (x, y, z))."""
 
     x0: float
     x1: float
     z0: float
     z1: float
     y: float = 0.0
+    up: str = "y"
 
     def __post_init__(self):
         for name in ("x0", "x1", "z0", "z1", "y"):
@@ -110,6 +119,12 @@ class Region:
             raise ValueError(f"Region.x0 = {self.x0!r}, x1 = {self.x1!r}: need x0 < x1")
         if not self.z0 < self.z1:
             raise ValueError(f"Region.z0 = {self.z0!r}, z1 = {self.z1!r}: need z0 < z1")
+        if self.up not in BASES:
+            raise ValueError(f"Region.up = {self.up!r}: allowed: {', '.join(BASES)}")
+
+    @property
+    def basis(self) -> np.ndarray:
+        return BASES[self.up]
 
     @property
     def size(self) -> tuple[float, float]:
@@ -225,7 +240,8 @@ def _placement_grid(n: int, region: Region, radius: float) -> tuple[int, int]:
     return int(cols[best]), int(rows[best])
 
 
-def place_agents(n: int, region: Region, radius: float, seed: int) -> np.ndarray:
+def place_agents(n: int, region: Region, radius: float, seed: int,
+                 walkable=None) -> np.ndarray:
     """(n, 2) non-overlapping disc centres inside ``region``: a jittered grid.
 
     The region is cut into the columns × rows grid with the largest cells that holds n cells;
@@ -234,12 +250,32 @@ def place_agents(n: int, region: Region, radius: float, seed: int) -> np.ndarray
     ``n · (2·radius)² > MAX_PACKING · area`` or when no such grid has cells ≥ 2·radius.
     """
     n, radius, seed = _check_common(n, region, radius, seed)
+    if walkable is None:
+        return _jittered_grid(n, n, region, radius, _rng(seed, _STREAM_PLACE))
+    # With obstacles: a finer jittered grid over the whole region, of which n of the points in
+    # allowed cells are kept (refined while too few fall there, up to the packing rule).
+    cells = math.ceil(n / max(walkable.free_fraction, 1e-3))
+    while True:
+        try:
+            points = _jittered_grid(cells, cells, region, radius, _rng(seed, _STREAM_PLACE))
+        except ValueError:
+            raise ValueError(
+                f"no room for n = {n} agents of radius = {radius:g} on the free part of the "
+                f"region ({walkable.free_fraction:.0%} of it is not blocked by obstacles)"
+            ) from None
+        ok = np.flatnonzero(walkable.is_allowed(points))
+        if len(ok) >= n:
+            return points[np.sort(_rng(seed, _STREAM_PLACE, 1).choice(ok, n, replace=False))]
+        cells = math.ceil(cells * 1.25)
+
+
+def _jittered_grid(n: int, m: int, region: Region, radius: float, rng) -> np.ndarray:
+    """m points, one in each of m cells drawn from the grid that holds n cells."""
     cols, rows = _placement_grid(n, region, radius)
     cell = np.array(region.size) / (cols, rows)
-    rng = _rng(seed, _STREAM_PLACE)
-    chosen = rng.choice(cols * rows, size=n, replace=False)
+    chosen = rng.choice(cols * rows, size=m, replace=False)
     corner = np.stack([chosen % cols, chosen // cols], axis=1) * cell
-    jitter = radius + rng.random((n, 2)) * (cell - 2 * radius)
+    jitter = radius + rng.random((m, 2)) * (cell - 2 * radius)
     return np.array([region.x0, region.z0]) + corner + jitter
 
 
@@ -470,11 +506,15 @@ def _resolve_contacts(pos, lo, hi, radius) -> np.ndarray:
     return pos
 
 
-def _step(pos, vel, rng, radius, lo, hi, params, v_min, v_max, dt):
-    """One (sub)step of ``dt``: steer, limit the speed, move, keep inside, resolve contacts."""
+def _step(pos, vel, rng, radius, lo, hi, params, v_min, v_max, dt, walkable=None):
+    """One (sub)step of ``dt``: steer, limit the speed, move, keep inside, resolve contacts,
+    keep off obstacles (the hard constraint last: agents never enter an obstacle, and may
+    overlap each other slightly where a jam presses them against one)."""
     tau, w = params.response_time, params.random_weight
     margin = min(v_max * tau + radius, 0.25 * float(np.min(hi - lo + 2 * radius)))
     steer = _walls(pos, lo, hi, margin)
+    if walkable is not None:
+        steer = steer + walkable.steer(pos, margin)
     k = min(params.neighbours, len(pos) - 1)
     if k >= 1 and w < 1:
         nbr = k_nearest(pos, k)
@@ -483,6 +523,11 @@ def _step(pos, vel, rng, radius, lo, hi, params, v_min, v_max, dt):
     wanted = _limit_speed(vel + dt * (v_max / tau) * steer + kick, vel, v_min, v_max)
     moved, wanted = _keep_inside(pos + dt * wanted, wanted, lo, hi)
     new_pos = _resolve_contacts(moved, lo, hi, radius)
+    if walkable is not None:
+        for k in range(_OBSTACLE_PASSES):
+            if k:
+                new_pos = _resolve_contacts(new_pos, lo, hi, radius)
+            new_pos = walkable.project(new_pos)
     return new_pos, _limit_speed((new_pos - pos) / dt, wanted, v_min, v_max)
 
 
@@ -492,9 +537,10 @@ def heading(velocity: np.ndarray) -> np.ndarray:
 
 
 def simulate(n: int, region: Region, radius: float, params: MotionParams, seed: int,
-             frames: int) -> Trajectory:
+             frames: int, walkable=None) -> Trajectory:
     """Simulates ``frames`` frames of n agents (frame 0: :func:`place_agents`, random headings
-    at the mean of the speed limits). Frame f depends only on the arguments and f."""
+    at the mean of the speed limits). Frame f depends only on the arguments and f.
+    ``walkable``: a crowd.walkable.Walkable prepared for ``radius`` (obstacles avoided)."""
     n, radius, seed = _check_common(n, region, radius, seed)
     if not isinstance(params, MotionParams):
         raise ValueError(f"params = {params!r}: expected a crowd.motion.MotionParams")
@@ -502,7 +548,7 @@ def simulate(n: int, region: Region, radius: float, params: MotionParams, seed: 
     v_min, v_max = params.speed_limits(region, radius)
     substeps = params.substeps(region, radius)
     lo, hi = region._centre_bounds(radius)
-    pos = place_agents(n, region, radius, seed)
+    pos = place_agents(n, region, radius, seed, walkable)
     angle = _rng(seed, _STREAM_VELOCITY).uniform(-math.pi, math.pi, n)
     vel = 0.5 * (v_min + v_max) * np.stack([np.sin(angle), np.cos(angle)], axis=1)
     position = np.empty((frames, n, 2))
@@ -512,6 +558,6 @@ def simulate(n: int, region: Region, radius: float, params: MotionParams, seed: 
         rng = _rng(seed, _STREAM_STEP, f)
         for _ in range(substeps):
             pos, vel = _step(pos, vel, rng, radius, lo, hi, params, v_min, v_max,
-                             params.dt / substeps)
+                             params.dt / substeps, walkable)
         position[f], velocity[f] = pos, vel
     return Trajectory(position, velocity, heading(velocity))

@@ -19,6 +19,7 @@ import numpy as np
 import lightcuts
 from lightcuts.scene import load_dict
 
+from . import ground
 from .config import CrowdConfig
 from .motion import Region
 
@@ -94,8 +95,9 @@ class AgentMesh:
         return AgentMesh(v / radius, f)
 
 
-def agent_transforms(position, heading, radius, floor_y):
-    """(N, 3, 3) rotations (about +y by the heading) times ``radius``, and (N, 3) offsets."""
+def agent_transforms(position, heading, radius, region: Region):
+    """(N, 3, 3) world rotations (about the ground frame's up axis by the heading) times
+    ``radius``, and (N, 3) world offsets (on the region's floor)."""
     c, s = np.cos(heading), np.sin(heading)
     n = len(heading)
     rot = np.zeros((n, 3, 3))
@@ -103,8 +105,49 @@ def agent_transforms(position, heading, radius, floor_y):
     rot[:, 0, 0], rot[:, 0, 2] = c, s
     rot[:, 1, 1] = 1.0
     rot[:, 2, 0], rot[:, 2, 2] = -s, c
-    offset = np.stack([position[:, 0], np.full(n, floor_y), position[:, 1]], -1)
-    return rot * radius, offset
+    offset = np.stack([position[:, 0], np.full(n, region.y), position[:, 1]], -1)
+    basis = region.basis
+    return np.einsum("ij,njk->nik", basis, rot) * radius, offset @ basis.T
+
+
+@dataclasses.dataclass
+class Environment:
+    """What a crowd needs from its inputs, each checked with a one-line error: the scene (its
+    perspective camera), the ground region in the ground frame, the agent mesh."""
+
+    path: str
+    scene: object  # mi.Scene, without the agents
+    region: Region
+    agent: AgentMesh
+
+    @classmethod
+    def load(cls, config: CrowdConfig) -> "Environment":
+        path = os.path.normpath(config.scene or BUILTIN_SCENE)
+        try:
+            base = lightcuts.load_file(path, optimize=False)
+        except RuntimeError as e:
+            raise ValueError(f"crowd: scene {path} could not be read: {_one_line(e)}") from None
+        if not base.sensors():
+            raise ValueError(f"crowd: scene {path} has no sensor")
+        if not base.emitters():
+            raise ValueError(f"crowd: scene {path} has no emitter: nothing lights the crowd")
+        _check_camera(base.sensors()[0])
+        up = config.up or ground.detect_up(base.sensors()[0])
+        index = ground.ground_index(base, config.region, up, path)
+        shape = base.shapes()[index]
+        region = ground.region_of(shape, up, repr(config.region or shape.id() or index))
+        agent = AgentMesh.load(config.agent_mesh) if config.agent_mesh else AgentMesh.cube()
+        return cls(path, base, region, agent)
+
+
+def _one_line(e: Exception) -> str:
+    return " ".join(str(e).split())
+
+
+def _check_camera(sensor) -> None:
+    if "x_fov" not in mi.traverse(sensor):
+        raise ValueError(f"crowd: the scene's sensor is a {sensor.class_name()}; the crowd "
+                         "renderer needs a perspective camera")
 
 
 class CrowdScene:
@@ -112,14 +155,19 @@ class CrowdScene:
 
     def __init__(self, config: CrowdConfig):
         self.config = config
-        path = config.scene or BUILTIN_SCENE
-        base = lightcuts.load_file(path, optimize=False)
-        if not base.sensors():
-            raise ValueError(f"crowd: scene {path} has no sensor")
-        self.region = find_region(base, config.region, path)
+        env = Environment.load(config)
+        base, self.region, self.agent = env.scene, env.region, env.agent
         w, d = self.region.size
+        height = float(self.agent.vertices[:, 1].max())
         self.radius = config.radius_for(w * d)
-        self.agent = AgentMesh.load(config.agent_mesh) if config.agent_mesh else AgentMesh.cube()
+        self.walkable = None
+        if config.obstacles:
+            grid = ground.occupancy(base, self.region, self.radius, height * self.radius)
+            if grid.blocked.any():
+                # the radius for the free area; the grid found for the taller agents of the
+                # whole area's radius stays conservative
+                self.radius = config.radius_for(w * d * grid.free_fraction)
+                self.walkable = grid.prepare(self.radius)
         n, nv, nf = config.agents, len(self.agent.vertices), len(self.agent.faces)
         self.faces_per_agent = nf
         mesh = mi.Mesh(AGENTS_ID, n * nv, n * nf)
@@ -143,9 +191,6 @@ class CrowdScene:
 
     def _sensor(self, sensor):
         p = mi.traverse(sensor)
-        if "x_fov" not in p:
-            raise ValueError(f"crowd: the scene's sensor is a {sensor.class_name()}; the crowd "
-                             "renderer needs a perspective camera")
         c = self.config
         return {"type": "perspective", "fov": float(p["x_fov"][0]), "fov_axis": "x",
                 "to_world": mi.ScalarTransform4f(np.array(p["to_world"].matrix)[..., 0]),
@@ -155,7 +200,7 @@ class CrowdScene:
 
     def vertices(self, position, heading) -> np.ndarray:
         """World vertex positions (N·V, 3) of the agents at these poses."""
-        rot, offset = agent_transforms(position, heading, self.radius, self.region.y)
+        rot, offset = agent_transforms(position, heading, self.radius, self.region)
         v = np.einsum("nij,vj->nvi", rot, self.agent.vertices) + offset[:, None, :]
         return v.reshape(-1, 3)
 
@@ -168,19 +213,3 @@ class CrowdScene:
     def agent_of(self, prim_index):
         """Agent index of a triangle of the agents' mesh."""
         return prim_index // self.faces_per_agent
-
-
-def find_region(scene, shape_id: str | None, path: str) -> Region:
-    """The floor region: the bounding box of shape ``shape_id`` (default "floor") in x and z;
-    the floor height is the top of that box."""
-    ids = [s.id() for s in scene.shapes()]
-    name = shape_id or "floor"
-    if name not in ids:
-        hint = "" if shape_id else " (name the agents' floor with --region SHAPE_ID)"
-        raise ValueError(f"crowd: region: scene {path} has no shape with id {name!r}{hint}; "
-                         f"its shape ids: {', '.join(repr(i) for i in ids if i) or 'none'}")
-    box = scene.shapes()[ids.index(name)].bbox()
-    lo, hi = np.array(box.min), np.array(box.max)
-    if not (hi[0] > lo[0] and hi[2] > lo[2]):
-        raise ValueError(f"crowd: region {name!r} has no extent on the floor (x-z plane)")
-    return Region(float(lo[0]), float(hi[0]), float(lo[2]), float(hi[2]), float(hi[1]))

@@ -82,9 +82,9 @@ class Candidates:
     def __len__(self) -> int:
         return len(self.area)
 
-    def world(self, position, heading, radius, floor_y):
+    def world(self, position, heading, radius, region):
         """Candidates of every agent at these poses: positions, normals (N·C, 3), areas."""
-        rot, offset = agent_transforms(position, heading, radius, floor_y)
+        rot, offset = agent_transforms(position, heading, radius, region)
         p = np.einsum("nij,cj->nci", rot, self.position) + offset[:, None, :]
         n = np.einsum("nij,cj->nci", rot, self.normal) / radius
         area = np.broadcast_to(self.area * radius ** 2, (len(heading), len(self)))
@@ -165,7 +165,7 @@ def _concat(kind, groups):
 
 
 def frame_vpls(scene, agents_shape, direct: LightSet, candidates: Candidates | None,
-               pose, radius, floor_y, n_paths: int, max_depth: int, seed: int):
+               pose, radius, region, n_paths: int, max_depth: int, seed: int):
     """The frame's VPLs ``{Kind.VPL: static, Kind.VPL_DYNAMIC: on agents}``.
 
     With ``candidates`` (stable scheme, module doc) the light paths use ``seed`` every frame;
@@ -174,7 +174,7 @@ def frame_vpls(scene, agents_shape, direct: LightSet, candidates: Candidates | N
     if candidates is None:
         return generate_vpl_groups(scene, n_paths, max_depth, seed, dyn) if n_paths else \
             {kind: PointLights.empty(kind) for kind in (Kind.VPL, Kind.VPL_DYNAMIC)}
-    cand = candidates.world(*pose, radius, floor_y)
+    cand = candidates.world(*pose, radius, region)
     out = candidate_vpls(scene, agents_shape, direct, *cand, seed, max_depth, radius)
     if n_paths:
         paths = generate_vpl_groups(scene, n_paths, max_depth, seed, dyn,

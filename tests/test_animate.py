@@ -514,3 +514,23 @@ def test_cli_error_exits_2_before_any_frame(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["--help"])
     assert e.value.code == 0 and "animate" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("bad", ["mesh", "xml", "region"])
+def test_cli_bad_inputs_are_one_line_before_any_worker(tmp_path, capsys, bad):
+    """A mesh that is not a mesh, an XML syntax error, a region that is not there: exit 2 and one
+    line, from the parent, with parallel workers asked for (none is started: the run takes
+    well under a Dask cluster's start-up)."""
+    from lightcuts.tools.cli import main
+
+    args = {"mesh": ["--agent-mesh", str(tmp_path / "agent.obj")],
+            "xml": [str(tmp_path / "scene.xml")], "region": ["--region", "nowhere"]}[bad]
+    (tmp_path / "agent.obj").write_text("this is not a mesh\n")
+    (tmp_path / "scene.xml").write_text('<scene version="3.0.0"><shape type="sphere"></scene>')
+    t = time.perf_counter()
+    assert main(["animate", *args, "--out", str(tmp_path / "out"), "--workers", "2",
+                 "--frames", "2"]) == 2
+    err = capsys.readouterr().err
+    assert time.perf_counter() - t < 5
+    assert err.count("\n") == 1 and err.startswith("lightcuts: error: crowd: ")
+    assert {"mesh": "agent.obj", "xml": "scene.xml", "region": "'nowhere'"}[bad] in err

@@ -107,7 +107,7 @@ def test_candidate_flux_matches_particle_tracing():
     r.crowd.pose(*r.pose(0))
     direct = light_set_from_scene(r.scene, 4096, 4096, 0)
     cand = Candidates.on(r.crowd.agent, 16, 0).world(*r.pose(0), r.crowd.radius,
-                                                     r.crowd.region.y)
+                                                     r.crowd.region)
     ours = candidate_vpls(r.scene, r.crowd.agents_shape, direct, *cand, seed=0, max_depth=1,
                           radius=r.crowd.radius)
     ref = generate_vpl_groups(r.scene, 400_000, 1, 7, (r.crowd.agents_shape,))
@@ -127,7 +127,7 @@ def test_stable_vpls_move_rigidly_with_their_agents():
         r.crowd.pose(*r.pose(frame))
         v = r.vpls(frame)[Kind.VPL_DYNAMIC].numpy()
         pos, heading = r.pose(frame)
-        cand, _, _ = r.candidates.world(pos, heading, r.crowd.radius, r.crowd.region.y)
+        cand, _, _ = r.candidates.world(pos, heading, r.crowd.radius, r.crowd.region)
         # Every VPL sits exactly on a candidate of this frame.
         d = np.linalg.norm(v["position"][:, None] - cand[None], axis=2).min(1)
         assert d.max() < 1e-5
@@ -237,8 +237,8 @@ def test_user_scene_with_named_region(tmp_path):
     assert f.rgb.shape == (30, 40, 3) and np.all(np.isfinite(f.rgb))
     assert f.stats["vpls_dynamic"] > 0 and f.layers["indirect"].mean() > 0
     assert set(r.direct_lights.counts()) == {"omni", "directional"}
-    with pytest.raises(ValueError, match="'floor'.*--region"):
-        FrameRenderer(dataclasses.replace(config, region=None))
+    # no id "floor": the largest upward-facing surface, the same rectangle
+    assert FrameRenderer(dataclasses.replace(config, region=None)).crowd.region == r.crowd.region
 
 
 def test_scene_without_a_perspective_camera_is_refused(tmp_path):
