@@ -9,8 +9,11 @@ next-event estimate is chosen by :class:`lightcuts.tree.emitter_tree.LightTreeSa
 shading point — ∝ each light cluster's bounded importance (power · cos / d²) instead of
 Mitsuba's uniform (or ``sampling_weight``) choice — and sampled continuously by Mitsuba's
 ``emitter.sample_direction``; when a BSDF sample hits an emitter, the MIS weight uses the
-probability the tree would have chosen that emitter from the previous vertex. The expected
-image is the same as ``path``'s (tests/test_light_tree_path.py).
+probability the tree would have chosen that emitter from the previous vertex. The sampler's
+dimensions go as in ``path`` (per vertex: one 2D sample for the emitter choice — the tree
+rescales its x — and the point on the emitter, the BSDF's 1D and 2D, Russian roulette's 1D), so
+stratified and low-discrepancy samplers pay as they do there (tests/test_stratified.py). The
+expected image is the same as ``path``'s (tests/test_light_tree_path.py).
 
 .. pluginparameters::
 
@@ -133,9 +136,11 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
             if dr.hint(self.split > 0 and tree.n_finite > 1, mode="scalar"):
                 # Adaptive splitting: one or two emitters (LightTreeSampler.sample_split),
                 # each shaded in one traced loop body (the emitters' code traced once).
-                idx_a, p_a, idx_b, p_b = tree.sample_split(
-                    si.p, facing_normal(si), sampler.next_1d(), sampler.next_1d(),
-                    sampler.next_1d(), active_em, one_sided)
+                # Each choice re-uses its 2D sample's x for the point on the emitter.
+                s_a, s_b = sampler.next_2d(), sampler.next_2d()
+                idx_a, p_a, u_a, idx_b, p_b, u_b = tree.sample_split(
+                    si.p, facing_normal(si), s_a.x, s_b.x, active_em, one_sided)
+                s_a.x, s_b.x = u_a, u_b
                 k = dr.zeros(mi.UInt32, width)
                 more = mi.Bool(active_em)
                 while more:
@@ -143,7 +148,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
                     act = more & (dr.select(first, p_a, p_b) > 0)
                     ds, em_weight = tree.sample_emitter_direction_of(
                         scene, si, dr.select(first, idx_a, idx_b), dr.select(first, p_a, p_b),
-                        sampler.next_2d(), act)
+                        dr.select(first, s_a, s_b), act)
                     act &= ds.pdf != 0
                     bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), act)
                     mis_em = dr.select(ds.delta, 1.0, _mis(ds.pdf, bsdf_pdf))
@@ -151,9 +156,11 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
                     k += 1
                     more &= (k < 2) & (p_b > 0)
             else:
-                ds, em_weight = tree.sample_emitter_direction(scene, si, sampler.next_1d(),
-                                                              sampler.next_2d(), active_em,
-                                                              one_sided)
+                # One 2D sample for the choice and the point on the emitter, then the BSDF's
+                # 1D and 2D, then Russian roulette's 1D: path's dimensions, in path's order,
+                # so that stratified and low-discrepancy samplers pay as they do there.
+                ds, em_weight = tree.sample_emitter_direction(scene, si, sampler.next_2d(),
+                                                              active_em, one_sided)
                 active_em &= ds.pdf != 0
                 bsdf_val, bsdf_pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), active_em)
                 mis_em = dr.select(ds.delta, 1.0, _mis(ds.pdf, bsdf_pdf))

@@ -106,7 +106,7 @@ def test_pmf_sums_to_one_and_matches_descent(kinds_scene):
     table = _pmf_table(tree, x, n, n_points)
     np.testing.assert_allclose(table.sum(1), 1.0, rtol=1e-5)
     u = mi.Float(np.random.default_rng(2).random(n_points).astype(np.float32))
-    index, prob = tree.sample(x, n, u)
+    index, prob, _ = tree.sample(x, n, u)
     index = np.array(index)
     assert (index < tree.n_emitters).all()
     np.testing.assert_allclose(np.array(prob), table[np.arange(n_points), index], rtol=1e-5)
@@ -119,7 +119,7 @@ def test_choice_frequencies_follow_pmf(kinds_scene):
     pmf = _pmf_table(tree, x, n, 1)[0]
     draws = 200_000
     u = mi.Float(np.random.default_rng(3).random(draws).astype(np.float32))
-    index, _ = tree.sample(dr.gather(mi.Point3f, x, dr.zeros(mi.UInt32, draws)),
+    index, _, _ = tree.sample(dr.gather(mi.Point3f, x, dr.zeros(mi.UInt32, draws)),
                            dr.gather(mi.Vector3f, n, dr.zeros(mi.UInt32, draws)), u)
     counts = np.bincount(np.array(index), minlength=tree.n_emitters)
     expected = pmf * draws
@@ -317,8 +317,8 @@ def test_split_probabilities_match_pmf(kinds_scene, split):
     draws = 200
     lanes = np.arange(n_points)
     for _ in range(draws):
-        u = [mi.Float(rng.random(n_points).astype(np.float32)) for _ in range(3)]
-        ia, pa, ib, pb = map(np.array, tree.sample_split(x, n, *u))
+        u = [mi.Float(rng.random(n_points).astype(np.float32)) for _ in range(2)]
+        ia, pa, _, ib, pb, _ = map(np.array, tree.sample_split(x, n, *u))
         assert (pa > 0).all()
         np.testing.assert_allclose(pa, table[lanes, ia], rtol=1e-4)
         two = pb > 0

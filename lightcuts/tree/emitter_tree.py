@@ -215,68 +215,71 @@ class LightTreeSampler:
 
     def _pick_infinite(self, u, active, index, prob):
         """Where u falls in the infinite emitters' share, writes the one chosen (uniformly)
-        into ``index`` and its probability into ``prob``; returns the lanes left to the tree."""
+        into ``index`` and its probability into ``prob``; returns (the lanes left to the tree,
+        u rescaled within its part: the chosen emitter's, or the tree's)."""
         if not self.n_infinite:
-            return active
+            return active, u
         pick = active & (u < self.p_infinite)
-        k = dr.minimum(mi.UInt32(u / self.p_infinite * self.n_infinite), self.n_infinite - 1)
+        scaled = u / self.p_infinite * self.n_infinite
+        k = dr.minimum(mi.UInt32(scaled), self.n_infinite - 1)
         index[pick] = dr.gather(mi.UInt32, self._infinite, k, pick)
         prob[pick] = self.p_infinite / self.n_infinite
-        return active & ~pick
+        tree_u = (u - self.p_infinite) / (1.0 - self.p_infinite) if self.n_finite else u
+        u = dr.select(pick, scaled - mi.Float(k), tree_u)
+        return active & ~pick, dr.clip(u, 0.0, dr.one_minus_epsilon(mi.Float))
 
     def sample(self, x, n, u, active=True, one_sided=False):
-        """Index into ``scene.emitters_dr()`` chosen at x (normal n) with the uniform number
-        u, and the probability of that choice (0 where nothing was chosen). ``one_sided``
-        (per lane): the surface at x only reflects, on the side n points to, so emitters
-        wholly behind it get no importance (else |cos| counts both sides)."""
+        """(index into ``scene.emitters_dr()`` chosen at x (normal n) with the uniform number
+        u, the probability of that choice (0 where nothing was chosen), u rescaled within the
+        choice: uniform again, for the emitter's own sample, as Mitsuba's
+        ``Scene::sample_emitter`` re-uses its number). ``one_sided`` (per lane): the surface
+        at x only reflects, on the side n points to, so emitters wholly behind it get no
+        importance (else |cos| counts both sides)."""
         n = _receiver(n, one_sided)
         active = mi.Bool(active)
         index = dr.full(mi.UInt32, _NONE, dr.width(u))
         prob = dr.zeros(mi.Float, dr.width(u))
-        active = self._pick_infinite(u, active, index, prob)
+        active, u = self._pick_infinite(u, active, index, prob)
         if self.n_finite:
-            u = dr.clip((u - self.p_infinite) / (1.0 - self.p_infinite), 0.0,
-                        dr.one_minus_epsilon(mi.Float))
-            leaf, p, _, _ = self._descend(x, n, u, active)
+            leaf, p, u_leaf, _ = self._descend(x, n, u, active)
             index[active] = dr.gather(mi.UInt32, self._finite, leaf, active)
             prob[active] = (1.0 - self.p_infinite) * p
-        return index, prob
+            u[active] = u_leaf
+        return index, prob, u
 
-    def sample_split(self, x, n, u, u_a, u_b, active=True, one_sided=False):
+    def sample_split(self, x, n, u, u_b, active=True, one_sided=False):
         """Adaptive tree splitting (after Conty Estevez & Kulla 2018), at most one split: the
         descent from the root with u stops at the first node whose two children both have
         probability ≥ ``split`` — where the choice between them is uncertain — and samples
-        one emitter below *each* child (with u_a, u_b; no further splits), else goes on to a
-        leaf as :meth:`sample` does. Returns (index_a, prob_a, index_b, prob_b): the second
-        choice has prob 0 where nothing split. Each probability leaves the split node's
-        factor out, so that each sample weighted by 1 / its probability is unbiased and the
-        two add up to the estimate; :meth:`pmf` gives the same probabilities."""
+        one emitter below *each* child (below the first with u, which the split node did not
+        spend, below the second with u_b; no further splits), else goes on to a leaf as
+        :meth:`sample` does. Returns (index_a, prob_a, u_a, index_b, prob_b, u_b), each u
+        rescaled within its choice as in :meth:`sample`: the second choice has prob 0 where
+        nothing split. Each probability leaves the split node's factor out, so that each
+        sample weighted by 1 / its probability is unbiased and the two add up to the
+        estimate; :meth:`pmf` gives the same probabilities."""
+        def nothing():
+            return dr.full(mi.UInt32, _NONE, dr.width(u)), dr.zeros(mi.Float, dr.width(u))
         if not (self.n_finite and self.split > 0):
-            index, prob = self.sample(x, n, u, active, one_sided)
-            return index, prob, dr.full(mi.UInt32, _NONE, dr.width(u)), \
-                dr.zeros(mi.Float, dr.width(u))
+            return (*self.sample(x, n, u, active, one_sided), *nothing(), u_b)
         n = _receiver(n, one_sided)
         active = mi.Bool(active)
-        index = dr.full(mi.UInt32, _NONE, dr.width(u))
-        prob = dr.zeros(mi.Float, dr.width(u))
-        index_b = dr.full(mi.UInt32, _NONE, dr.width(u))
-        prob_b = dr.zeros(mi.Float, dr.width(u))
-        active = self._pick_infinite(u, active, index, prob)
-        u = dr.clip((u - self.p_infinite) / (1.0 - self.p_infinite), 0.0,
-                    dr.one_minus_epsilon(mi.Float))
-        node, p, _, split = self._descend(x, n, u, active, to_split=True)
+        (index, prob), (index_b, prob_b) = nothing(), nothing()
+        active, u = self._pick_infinite(u, active, index, prob)
+        node, p, u, split = self._descend(x, n, u, active, to_split=True)
         split &= active
         v = self._pair(node, split)
         start_a = dr.select(split, dr.reinterpret_array(mi.UInt32, v[LEFT]), node)
         start_b = dr.reinterpret_array(mi.UInt32, v[RIGHT])
-        leaf_a, p_a, _, _ = self._descend(x, n, u_a, active, start_a)
-        leaf_b, p_b, _, _ = self._descend(x, n, u_b, split, start_b)
+        leaf_a, p_a, u_a, _ = self._descend(x, n, u, active, start_a)
+        leaf_b, p_b, u_b, _ = self._descend(x, n, u_b, split, start_b)
         scale = (1.0 - self.p_infinite) * p
         index[active] = dr.gather(mi.UInt32, self._finite, leaf_a, active)
         prob[active] = scale * p_a
+        u[active] = u_a
         index_b[split] = dr.gather(mi.UInt32, self._finite, leaf_b, split)
         prob_b[split] = scale * p_b
-        return index, prob, index_b, prob_b
+        return index, prob, u, index_b, prob_b, u_b
 
     def pmf(self, x, n, index, active=True, one_sided=False):
         """Probability that :meth:`sample` at x picks emitter ``index`` (0 for _NONE); with
@@ -301,14 +304,20 @@ class LightTreeSampler:
         return dr.select(ok, dr.gather(mi.UInt32, self._id_to_index, ids, ok), _NONE)
 
     # -- what the path tracer calls -------------------------------------------------------
-    def sample_emitter_direction(self, scene, si, u, sample, active, one_sided=False):
+    def sample_emitter_direction(self, scene, si, sample, active, one_sided=False):
         """Like ``scene.sample_emitter_direction(si, sample, True, active)`` with the emitter
-        chosen through the tree by ``u``: (DirectionSample3f with the pdf including the
-        choice, emitter radiance / pdf, visibility tested). ``one_sided``: si's BSDF only
-        reflects (no transmission), so only emitters on si.wi's side matter."""
+        chosen through the tree by ``sample.x``, which, rescaled within the choice, then
+        serves the emitter's sample, as Mitsuba re-uses it (one 2D sample dimension: a
+        stratified sampler's strata cover the choice and the point on the emitter together):
+        (DirectionSample3f with the pdf including the choice, emitter radiance / pdf,
+        visibility tested). ``one_sided``: si's BSDF only reflects (no transmission), so only
+        emitters on si.wi's side matter."""
+        sample = mi.Point2f(sample)
         if not self.n_emitters:
-            return dr.zeros(mi.DirectionSample3f, dr.width(u)), dr.zeros(mi.Spectrum, dr.width(u))
-        index, prob = self.sample(si.p, facing_normal(si), u, active, one_sided)
+            return dr.zeros(mi.DirectionSample3f, dr.width(sample.x)), \
+                dr.zeros(mi.Spectrum, dr.width(sample.x))
+        index, prob, sample.x = self.sample(si.p, facing_normal(si), sample.x, active,
+                                            one_sided)
         return self.sample_emitter_direction_of(scene, si, index, prob, sample, active)
 
     def sample_emitter_direction_of(self, scene, si, index, prob, sample, active):
