@@ -49,6 +49,7 @@ from lightcuts.lights.light_set import Kind, LightSet
 from lightcuts.params import Params, check_hide_emitters
 from lightcuts.lights.evaluate import Attenuation
 from lightcuts.lights.visibility import ShadowRays
+from lightcuts.materials.bounds import SharpLobes
 from lightcuts.lights.vpl import generate_vpls
 from lightcuts.integrators.scene_cache import SceneCache
 from lightcuts.scene import bsdfs
@@ -94,6 +95,8 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         #: crop (None: all do; False only for samples in the border of a film that
         #: has ``sample_border`` set, whose ``pixel`` is the nearest crop pixel)
         self.in_crop = None
+        #: where the rough conductors and dielectrics of the scene being rendered are deltas
+        self.sharp = SharpLobes(())
 
     def parse(self, p: Params) -> None:
         self.area_samples = p.int("area_samples", 16384)
@@ -209,6 +212,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         if isinstance(sensor, int):
             sensor = scene.sensors()[sensor]
         self.check_scene(scene)
+        self.sharp = SharpLobes(bsdfs(scene))
         t0 = time.perf_counter()
         lights = self.light_set(scene)
         build_seconds = time.perf_counter() - t0
@@ -369,7 +373,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         active = mi.Bool(si.is_valid())
         depth = dr.zeros(mi.UInt32, dr.width(active))
         delta, mixed = delta_bsdfs(scene)
-        if delta:
+        if delta or self.sharp:
             si, L, throughput, active, depth = self._delta_chain(scene, sampler, si, L,
                                                                  throughput, active, depth)
         Ls, stats = self.shade(scene, si, si.bsdf(), active, pixel)
@@ -411,14 +415,17 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         return si, active
 
     def _delta_chain(self, scene, sampler, si, L, throughput, active, depth):
-        """Follows purely delta surfaces (mirror, glass) until a surface with a smooth
-        component, adding the emission seen through them."""
+        """Follows purely delta surfaces (mirror, glass, and rough conductors and dielectrics
+        where their roughness is below SHARP_ALPHA) until a surface with a smooth component,
+        adding the emission seen through them."""
         ctx = mi.BSDFContext()
+        sharp = self.sharp
 
         def is_delta(si, active):
             flags = si.bsdf().flags()
-            return active & mi.has_flag(flags, mi.BSDFFlags.Delta) & \
+            delta = active & mi.has_flag(flags, mi.BSDFFlags.Delta) & \
                 ~mi.has_flag(flags, mi.BSDFFlags.Smooth)
+            return delta | sharp.at(si, active) if sharp else delta
 
         def cond(sampler, si, L, throughput, active, depth):
             return is_delta(si, active) & (depth < self.max_depth)

@@ -26,6 +26,21 @@ conservative over a box of light directions (vectors from the shading point):
   ``α = clip(tan θh, lo, hi)`` (GGX and Beckmann alike); an anisotropic one is bounded with
   the normalisation ``1/(π αu_lo αv_lo)`` and the widest shape ``max(αu_hi, αv_hi)``.
 
+Sharp lobes: Mitsuba clamps a microfacet roughness to α ≥ 1e-4, where the NDF peaks at
+``1/(π α²)`` = 3·10⁷ — a bound that makes every cluster near the mirror direction refine to
+its leaves, and a lobe whose reflected cone (half-angle ≈ 2α) holds at most one point light:
+the light reaches it as rare spikes or not at all. Where a ``roughconductor``'s or
+``roughdielectric``'s roughness (per texel: the texture at the hit, the larger of αu, αv) is
+below :data:`SHARP_ALPHA` = 1e-3 the render follows the BSDF as a delta instead (sampled by
+Mitsuba, the emission it reaches added, shading where the path lands, like a mirror:
+:class:`SharpLobes`, used by :mod:`lightcuts.integrators.base`), so those lanes are never
+shaded and the lobe's bound needs α ≥ 1e-3 only (NDF peak 100× lower). The cut-off is where
+the cone stops resolving the light set: it spans ``4πα²`` = 1.3·10⁻⁵ sr, one point of the
+default 16,384 of a lamp subtending 0.2 sr, and a mirror's reflection then blurs by less than
+2α = 0.002 rad (a pixel of a 512², 40° view is 0.0014 rad). ``roughplastic`` (a constant α in
+Mitsuba 3) below the cut-off is refused: its coat cannot be split from its base per lane
+(``plastic`` is that BSDF); a sharp lobe inside a ``blendbsdf`` or ``mask`` is refused too.
+
 The frame is the BSDF's own: ``bumpmap`` and ``normalmap`` perturb the shading normal, and the
 bound is taken about the perturbed normal (computed here as those plugins compute it). A BSDF
 lit from behind (``twosided``, dielectrics, masks: the ``BackSide`` flag) is bounded about the
@@ -50,6 +65,11 @@ from lightcuts.scene import bsdfs as scene_bsdfs
 from lightcuts.tree.geometric_bound import box_cos_bound, dist2_to_box
 
 DIFFUSE, UNIFORM, PHONG, GGX, BECKMANN, GTR1 = range(6)
+#: Mitsuba's floor on a microfacet roughness (MicrofacetDistribution clamps α to it)
+MITSUBA_ALPHA = 1e-4
+#: below this roughness a rough conductor's or dielectric's lobe is followed as a delta
+#: (module doc, "Sharp lobes")
+SHARP_ALPHA = 1e-3
 MICROFACET = {GGX, BECKMANN, GTR1}
 _NAMES = {"diffuse": DIFFUSE, "uniform": UNIFORM, "phong": PHONG, "ggx": GGX,
           "beckmann": BECKMANN, "gtr1": GTR1}
@@ -122,6 +142,9 @@ class BsdfInfo:
     lobes: list = dataclasses.field(default_factory=list)
     measured: bool = False  # has diffuse components whose K_d is measured through Mitsuba
     perturbation: Perturbation | None = None
+    #: the microfacet BSDF whose roughness decides where this one is a delta (SharpLobes)
+    sharp: object = None
+    mixing: int = 0  # while walking: inside how many blendbsdf / mask
 
 
 class _Children(mi.TraversalCallback):
@@ -180,15 +203,40 @@ def _hi(obj, key, default=1.0):
     return _range(obj, key, default)[1]
 
 
-def _roughness(obj):
-    """(alpha_u, alpha_v) ranges of a microfacet BSDF."""
+def _roughness(obj, floor: float = MITSUBA_ALPHA):
+    """(alpha_u, alpha_v) ranges of a microfacet BSDF, raised to ``floor`` (Mitsuba's own
+    clamp, or :data:`SHARP_ALPHA` where smaller values are followed as deltas)."""
     a = _range(obj, "alpha", -1.0)
     if a[1][0] >= 0:
         au = av = a
     else:
         au, av = _range(obj, "alpha_u", 0.1), _range(obj, "alpha_v", 0.1)
-    rng = lambda r: (max(float(r[0].min()), 1e-4), max(float(r[1].max()), 1e-4))
+    rng = lambda r: (max(float(r[0].min()), floor), max(float(r[1].max()), floor))
     return rng(au), rng(av)
+
+
+def _alpha(obj, key: str, si, active):
+    """A microfacet BSDF's roughness parameter ``key`` at ``si`` (texture or constant)."""
+    child = _children(obj).get(key)
+    if isinstance(child, mi.Texture):
+        return child.eval_1(si, active)
+    return mi.Float(float(np.array(mi.traverse(obj)[key]).reshape(-1)[0]))
+
+
+def _sharp_lobe(obj, info: "BsdfInfo", name: str):
+    """The roughness ranges of a rough conductor or dielectric; one whose roughness reaches
+    below :data:`SHARP_ALPHA` is recorded in ``info.sharp`` (followed as a delta there, so
+    its isotropic bound needs only α ≥ SHARP_ALPHA)."""
+    au, av = _roughness(obj, 0.0)
+    if max(au[0], av[0]) >= SHARP_ALPHA:
+        return _roughness(obj)
+    if info.mixing or info.sharp is not None:
+        raise ValueError(f"BSDF {info.name}: a {name} whose roughness reaches "
+                         f"{max(au[0], av[0]):g} < {SHARP_ALPHA:g} (a mirror there) inside a "
+                         "blendbsdf, mask or two-sided pair has no lightcuts bound; use it "
+                         "on its own (or in a twosided, bumpmap, normalmap)")
+    info.sharp = obj
+    return _roughness(obj, SHARP_ALPHA if au == av else MITSUBA_ALPHA)
 
 
 def _distribution(obj) -> int:
@@ -219,14 +267,18 @@ def _walk(obj, weight, info: BsdfInfo, in_twosided: bool) -> None:
         info.measured = True
     elif name == "RoughPlastic":
         info.measured = True
+        if _roughness(obj, 0.0)[0][0] < SHARP_ALPHA:
+            raise ValueError(f"BSDF {info.name}: roughplastic with alpha < {SHARP_ALPHA:g} "
+                             "is a mirror coat over its base, which lightcuts follows as a "
+                             "delta only for plastic: use plastic")
         info.lobes.append(Lobe(_distribution(obj), weight, *_roughness(obj),
                                eta=float(_hi(obj, "eta")[0]), fresnel=True,
                                flip_eta=not in_twosided))
     elif name == "RoughConductor":
         info.lobes.append(Lobe(_distribution(obj), weight * _hi(obj, "specular_reflectance"),
-                               *_roughness(obj)))
+                               *_sharp_lobe(obj, info, "roughconductor")))
     elif name == "RoughDielectric":
-        au, av = _roughness(obj)
+        au, av = _sharp_lobe(obj, info, "roughdielectric")
         dist, eta = _distribution(obj), float(_hi(obj, "eta")[0])
         info.lobes.append(Lobe(dist, weight * _hi(obj, "specular_reflectance"), au, av,
                                eta=eta, fresnel=True, flip_eta=not in_twosided))
@@ -249,8 +301,10 @@ def _walk(obj, weight, info: BsdfInfo, in_twosided: bool) -> None:
                                    flip_eta=not in_twosided))
     elif name == "BlendBSDF":
         lo, hi = (np.clip(v, 0, 1) for v in _range(obj, "weight", 0.5))
+        info.mixing += 1
         _walk(kids["bsdf_0"], weight * (1 - lo), info, in_twosided)
         _walk(kids["bsdf_1"], weight * hi, info, in_twosided)
+        info.mixing -= 1
     elif name == "TwoSidedBRDF":
         sides = [kids["brdf_0"]]
         if kids["brdf_1"].ptr != kids["brdf_0"].ptr:
@@ -258,8 +312,10 @@ def _walk(obj, weight, info: BsdfInfo, in_twosided: bool) -> None:
         for side in sides:
             _walk(side, weight, info, True)
     elif name == "MaskBSDF":
+        info.mixing += 1
         _walk(kids["nested_bsdf"], weight * np.clip(_hi(obj, "opacity", 0.5), 0, 1), info,
               in_twosided)
+        info.mixing -= 1
     elif name in ("BumpMap", "NormalMap"):
         if info.perturbation is not None:
             raise ValueError(f"BSDF {info.name}: nests two bump/normal maps, which the "
@@ -275,6 +331,38 @@ def _walk(obj, weight, info: BsdfInfo, in_twosided: bool) -> None:
         shown = type(obj).__name__ if name == "BSDF" else name
         raise ValueError(f"BSDF {shown} has no lightcuts error bound (supported: "
                          f"{SUPPORTED_NAMES})")
+
+
+class SharpLobes:
+    """Where the rough conductors and dielectrics of a scene are sharper than
+    :data:`SHARP_ALPHA` (module doc, "Sharp lobes"): :meth:`at` says per lane whether the hit's
+    BSDF is a delta there; false (no lane) in a scene without such BSDFs."""
+
+    def __init__(self, bsdfs):
+        #: (registry id of the BSDF a hit carries, the microfacet BSDF whose α decides)
+        self.entries = []
+        for bsdf in bsdfs:
+            try:
+                info = describe(bsdf)
+            except ValueError:  # refused (or left out) by the material table
+                continue
+            if info.sharp is not None:
+                self.entries.append((registry_id(bsdf), info.sharp))
+
+    def __bool__(self) -> bool:
+        return bool(self.entries)
+
+    def at(self, si, active) -> mi.Bool:
+        idx = dr.reinterpret_array(mi.UInt32, si.bsdf())
+        sharp = dr.zeros(mi.Bool, dr.width(active))
+        for k, obj in self.entries:
+            m = active & (idx == k)
+            keys = ("alpha",) if "alpha" in _children(obj) else ("alpha_u", "alpha_v")
+            alpha = _alpha(obj, keys[0], si, m)
+            for key in keys[1:]:
+                alpha = dr.maximum(alpha, _alpha(obj, key, si, m))
+            sharp |= m & (alpha < SHARP_ALPHA)
+        return sharp
 
 
 def registry_id(bsdf) -> int:
