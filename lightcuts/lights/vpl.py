@@ -2,10 +2,11 @@
 thesis A.3, 2.2.2).
 
 Light paths start at the scene's emitters: every emitter gets a stratified share of the
-``vpls`` paths proportional to its power (estimated from a pilot batch of Mitsuba's own
-``emitter.sample_ray``, whose weights are power estimates), and its emission rays come from
-``emitter.sample_ray``. A path carries flux Φ (the ray weight over the emitter's path count);
-at every surface hit it deposits a VPL and continues by BSDF sampling (importance transport),
+``vpls`` paths proportional to its power (estimated from a pilot batch of its emission rays,
+whose weights are power estimates); the rays come from ``emitter.sample_ray``, for infinite
+emitters from :func:`emission_rays`' own disk sampling (Mitsuba's is wrong under a rotated
+``envmap``). A path carries flux Φ (the ray weight over the emitter's path count); at every
+surface hit it deposits a VPL and continues by BSDF sampling (importance transport),
 with Russian roulette after the second bounce, up to ``max_depth`` hits.
 
 A VPL is a cosine-weighted point light: from a surface hit with flux Φ the reflected radiant
@@ -38,12 +39,35 @@ def _u(rng, n):
     return floats(rng.random(n, dtype=np.float32) * np.float32(1 - 2**-24))
 
 
+def emission_rays(scene, emitter, n: int, rng):
+    """``n`` emission rays of ``emitter`` and their weights (flux estimates). Infinite
+    emitters (``envmap``, ``constant``, ``directional``) are sampled here: the direction by
+    the emitter's own ``sample_direction`` (the map's importance; independent of the
+    reference point), the origin uniform on the disk of the scene's bounding sphere
+    perpendicular to it, weight L/pdf · πR². Mitsuba 3.9.1's ``envmap.sample_ray`` places
+    the origins off that disk under a rotating ``to_world`` (VPLs 1.4× too bright,
+    measured). Other emitters use their ``sample_ray``."""
+    u = lambda: mi.Point2f(_u(rng, n), _u(rng, n))
+    if not mi.has_flag(emitter.flags(), mi.EmitterFlags.Infinite):
+        return emitter.sample_ray(0.0, _u(rng, n), u(), u())
+    sphere = scene.bbox().bounding_sphere()
+    centre, radius = mi.Point3f(sphere.center), max(float(sphere.radius), 1e-6)
+    it = dr.zeros(mi.Interaction3f, n)
+    it.p = centre
+    ds, weight = emitter.sample_direction(it, u())
+    towards = mi.Vector3f(ds.d)
+    disk = mi.warp.square_to_uniform_disk_concentric(u())
+    origin = centre + radius * (towards + mi.Frame3f(towards).to_world(
+        mi.Vector3f(disk.x, disk.y, 0.0)))
+    weight = dr.select(ds.pdf > 0, weight, 0.0) * (dr.pi * radius * radius)
+    return mi.Ray3f(origin, -towards), mi.Color3f(weight)
+
+
 def emitter_powers(scene, rng) -> np.ndarray:
     """Luminance of each emitter's total emitted power (pilot estimate)."""
     powers = []
     for e in ordered_emitters(scene):
-        _, w = e.sample_ray(0.0, _u(rng, PILOT), mi.Point2f(_u(rng, PILOT), _u(rng, PILOT)),
-                            mi.Point2f(_u(rng, PILOT), _u(rng, PILOT)))
+        _, w = emission_rays(scene, e, PILOT, rng)
         powers.append(max(float(dr.mean(mi.luminance(mi.Color3f(w)))[0]), 0.0))
     return np.array(powers)
 
@@ -80,8 +104,7 @@ def emission_paths(scene, n_paths: int, seed: int):
     for e, count in zip(emitters, counts):
         if count == 0:
             continue
-        ray, w = e.sample_ray(0.0, _u(rng, count), mi.Point2f(_u(rng, count), _u(rng, count)),
-                              mi.Point2f(_u(rng, count), _u(rng, count)))
+        ray, w = emission_rays(scene, e, int(count), rng)
         # A point light's origin and a uniform emitter's weight come back as single values:
         # widen them to the paths (concatenation does not broadcast).
         widen = dr.zeros(mi.Vector3f, int(count))
