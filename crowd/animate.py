@@ -28,6 +28,7 @@ import secrets
 import tempfile
 import threading
 import time
+import warnings
 
 import lightcuts  # noqa: F401  (configures LLVM and the variant before mitsuba, also on workers)
 from tqdm import tqdm
@@ -68,7 +69,7 @@ def animate(config: CrowdConfig, out_dir: str, workers: int | None = None,
         rows.update(_render_serial(config, out_dir, todo, renderer_factory, bar))
     elif todo:
         # in this process, before any worker starts: one line per bad input, no tracebacks
-        getattr(renderer_factory, "check", lambda c: None)(config)
+        _warn(getattr(renderer_factory, "check", lambda c: [])(config))
         new, summary["cluster_seconds"] = _render_dask(config, out_dir, todo, renderer_factory,
                                                        bar, workers, cluster)
         rows.update(new)
@@ -140,8 +141,18 @@ def _earlier_frames(out_dir: str, config: CrowdConfig, resume: bool) -> dict[int
     return rows
 
 
+class CrowdWarning(UserWarning):
+    """A crowd that renders, but probably not as meant (e.g. agents of a pixel or two)."""
+
+
+def _warn(messages) -> None:
+    for message in messages:
+        warnings.warn(message, CrowdWarning, stacklevel=3)
+
+
 def _render_serial(config, out_dir, todo, factory, bar) -> dict[int, dict]:
     renderer = factory(config)
+    _warn(getattr(renderer, "warnings", ()))
     rows = {}
     with bar() as progress:
         for frame in todo:

@@ -7,7 +7,9 @@ dataclass field (int, float, bool, ``none`` for an optional, ``a,b,c`` for a tup
 """
 from __future__ import annotations
 
+import sys
 import typing
+import warnings
 
 from .config import CrowdConfig
 
@@ -53,10 +55,16 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from .animate import animate
+    from .animate import CrowdWarning, animate
 
-    s = animate(config_from_args(args), args.out, workers=args.workers, cluster=args.cluster,
-                resume=args.resume)
+    def show(message, category, *rest):
+        print(f"lightcuts: warning: {message}", file=sys.stderr)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", CrowdWarning)
+        warnings.showwarning = show
+        s = animate(config_from_args(args), args.out, workers=args.workers,
+                    cluster=args.cluster, resume=args.resume)
     start = f" (Dask start-up {s['cluster_seconds']:.1f} s)" if s["cluster_seconds"] else ""
     print(f"{s['out_dir']}: {len(s['rendered'])} frames rendered, {len(s['skipped'])} kept, "
           f"{s['seconds']:.1f} s{start}; {s['video']}")

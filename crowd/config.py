@@ -15,8 +15,14 @@ from lightcuts.params import Params
 
 from .motion import BASES, MotionParams
 
-#: fraction of the region covered by the agents' discs when ``agent_radius`` is automatic
-AUTO_COVERAGE = 0.12
+#: fraction of the region covered by the agents' discs when ``agent_radius`` is automatic:
+#: AUTO_COVERAGE up to AUTO_AGENTS agents, then growing as √(agents / AUTO_AGENTS) up to
+#: MAX_AUTO_COVERAGE (at 225 agents), so that a big crowd is dense rather than made of specks
+#: (1,000 agents in the default box: radius 0.020 rather than 0.012); 30% of discs stays under
+#: the placement's packing limit (squares of side 2r on half the area: 39% of discs)
+AUTO_COVERAGE, AUTO_AGENTS, MAX_AUTO_COVERAGE = 0.12, 36, 0.3
+#: agents narrower than this many pixels (at the region's centre) are warned about
+MIN_AGENT_PIXELS = 3.0
 #: the feelers' default reach, in agent radii: a few neighbours deep into the crowd
 FEELER_RADII = 8.0
 
@@ -37,7 +43,7 @@ class CrowdConfig:
     #: OBJ/PLY mesh of one agent (None: a cube); scaled so that its footprint radius is
     #: ``agent_radius``, standing on the floor
     agent_mesh: str | None = None
-    #: None: the agents' discs cover AUTO_COVERAGE of the region whatever their number
+    #: None: automatic, from the free area of the region and the count (AUTO_COVERAGE)
     agent_radius: float | None = None
     frames: int = 24
     fps: float = 24.0
@@ -149,4 +155,6 @@ class CrowdConfig:
         """The agents' footprint radius in a region of this area."""
         if self.agent_radius is not None:
             return float(self.agent_radius)
-        return math.sqrt(AUTO_COVERAGE * region_area / (math.pi * self.agents))
+        coverage = AUTO_COVERAGE * max(1.0, math.sqrt(self.agents / AUTO_AGENTS))
+        coverage = min(coverage, MAX_AUTO_COVERAGE)
+        return math.sqrt(coverage * region_area / (math.pi * self.agents))

@@ -33,7 +33,7 @@ from lightcuts.scene import load_dict
 
 from .config import CrowdConfig
 from .motion import simulate
-from .scene import CrowdScene, Environment
+from .scene import CrowdScene
 from .stable_vpl import Candidates, frame_vpls
 from .threshold import ThresholdMap, threshold_map
 
@@ -110,11 +110,15 @@ class FrameRenderer:
             if c.stable else None
 
     @staticmethod
-    def check(config: CrowdConfig) -> None:
-        """Loads and checks the inputs (scene, camera, region, agent mesh) without building the
-        crowd: the parent of parallel workers calls it, so that a bad input is one line before
-        any worker starts."""
-        Environment.load(config.validate())
+    def check(config: CrowdConfig) -> list[str]:
+        """Loads and checks the inputs (scene, camera, region, agent mesh) and returns the
+        crowd's warnings: the parent of parallel workers calls it, so that a bad input is one
+        line before any worker starts."""
+        return CrowdScene(config.validate()).warnings
+
+    @property
+    def warnings(self) -> list[str]:
+        return self.crowd.warnings
 
     def pose(self, frame: int):
         t = self.trajectory

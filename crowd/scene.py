@@ -20,7 +20,7 @@ import lightcuts
 from lightcuts.scene import load_dict
 
 from . import ground
-from .config import CrowdConfig
+from .config import MIN_AGENT_PIXELS, CrowdConfig
 from .motion import Region
 
 BUILTIN_SCENE = os.path.join(os.path.dirname(__file__), os.pardir, "scenes", "crowd_box.xml")
@@ -188,6 +188,24 @@ class CrowdScene:
         self.agents_shape = next(s for s in self.scene.shapes() if s.id() == AGENTS_ID)
         self.params = mi.traverse(self.scene)
         self._key = f"{AGENTS_ID}.vertex_positions"
+        px = self.agent_pixels()
+        #: one-line warnings about the crowd as configured (crowd/animate.py shows them)
+        self.warnings = [] if px >= MIN_AGENT_PIXELS else [
+            f"crowd: agents are {px:.1f} pixels wide at the region's centre (radius "
+            f"{self.radius:.3g}, {n} agents, {config.width}x{config.height}), under "
+            f"{MIN_AGENT_PIXELS:g}: raise --res, lower --agents or set -P agent_radius"]
+
+    def agent_pixels(self) -> float:
+        """An agent's width (2 radii) in pixels at the region's centre (inf behind the camera)."""
+        sensor = self.scene.sensors()[0]
+        m = np.array(sensor.world_transform().matrix).reshape(4, 4)
+        r = self.region
+        centre = r.basis @ [0.5 * (r.x0 + r.x1), r.y, 0.5 * (r.z0 + r.z1)]
+        depth = float(np.dot(centre - m[:3, 3], m[:3, 2] / np.linalg.norm(m[:3, 2])))
+        if depth <= 0:
+            return np.inf
+        fov = np.radians(float(mi.traverse(sensor)["x_fov"][0]))
+        return 2 * self.radius * self.config.width / (2 * depth * np.tan(0.5 * fov))
 
     def _sensor(self, sensor):
         p = mi.traverse(sensor)

@@ -491,7 +491,7 @@ def test_cli_options_and_typed_params():
 
 
 @pytest.mark.parametrize("argv, match", [
-    (["-P", "bogus=1"], "unknown parameter; valid: scene, region, agents"),
+    (["-P", "bogus=1"], "unknown parameter; valid: scene, region, up, obstacles, agents"),
     (["-P", "agents=1.5"], r"agents='1.5': expected int"),
     (["-P", "atten_static=1,2"], r"expected tuple\[float, float, float\]"),
     (["-P", "mlaa=maybe"], "expected true or false"),

@@ -276,3 +276,35 @@ def test_default_frame_matches_path():
     assert lum(f.layers["indirect"]) == pytest.approx(lum(indirect), rel=0.12)
     assert lum(f.layers["direct"]) == pytest.approx(lum(direct), rel=0.03)
     assert lum(f.rgb) == pytest.approx(lum(full), rel=0.05)
+
+
+# -- agent size -----------------------------------------------------------------------------
+def test_automatic_radius_does_not_collapse_with_the_count():
+    """Up to 36 agents the discs cover 12% of the region (as before); beyond, the coverage
+    grows to 30%, so 1,000 agents in the default box get radius √(0.3·4/(π·1000)) = 0.0195,
+    not 0.0124, and are still placed (30% of discs is under the packing rule)."""
+    radius = {n: CrowdConfig(agents=n).radius_for(4.0) for n in (12, 36, 100, 1000)}
+    assert radius[12] == pytest.approx(np.sqrt(0.12 * 4 / (np.pi * 12)))
+    assert radius[1000] == pytest.approx(np.sqrt(0.3 * 4 / (np.pi * 1000)))
+    assert radius[12] > radius[36] > radius[100] > radius[1000]
+    from crowd.motion import Region, place_agents
+    assert len(place_agents(1000, Region(-1, 1, -1, 1), radius[1000], 0)) == 1000
+
+
+def test_warning_for_agents_of_a_few_pixels():
+    """The projected width that decides the warning, against the pixels one agent covers in a
+    row of primary hits (an independent measurement by ray casting), and the warning itself."""
+    from crowd.threshold import primary_hits
+
+    config = dataclasses.replace(TINY, agents=1, width=128, height=128, agent_radius=0.1)
+    crowd = CrowdScene(config)
+    assert crowd.warnings == []
+    r = crowd.region
+    crowd.pose(np.array([[0.5 * (r.x0 + r.x1), 0.5 * (r.z0 + r.z1)]]), np.zeros(1))
+    si, shape = primary_hits(crowd.scene, crowd.scene.sensors()[0])
+    covered = np.array(si.shape == mi.ShapePtr(crowd.agents_shape)).reshape(shape)
+    # a cube of footprint radius r is √2·r wide face-on, its top recedes: the widest row
+    widest = covered.sum(1).max()
+    assert widest == pytest.approx(crowd.agent_pixels() / np.sqrt(2), abs=1.5)  # of 7.9
+    small = CrowdScene(dataclasses.replace(config, agent_radius=0.01))
+    assert len(small.warnings) == 1 and "pixels wide" in small.warnings[0]
