@@ -76,10 +76,15 @@ _NAMES = {"diffuse": DIFFUSE, "uniform": UNIFORM, "phong": PHONG, "ggx": GGX,
 
 #: BSDF classes with only delta components: the camera path goes through them.
 DELTA_CLASSES = {"SmoothConductor", "SmoothDielectric", "ThinDielectric", "Null"}
+#: pure pass-throughs in RGB variants (Mitsuba 3.9: ``eval`` is 0, the light goes straight on
+#: weighted by ``eval_null_transmission``: ½·transmittance for the linear and circular
+#: polarizers, the transmittance for the retarder); shadow rays cross them
+#: (:mod:`lightcuts.lights.visibility`), camera paths through the delta chain
+DELTA_CLASSES |= {"LinearPolarizer", "CircularPolarizer", "LinearRetarder"}
 #: what :func:`describe` bounds, for the refusal message
 SUPPORTED_NAMES = ("diffuse, plastic, roughplastic, conductor, roughconductor, dielectric, "
                    "thindielectric, roughdielectric, phong, principled, blendbsdf, twosided, "
-                   "mask, bumpmap, normalmap, null")
+                   "mask, bumpmap, normalmap, null, pplastic, polarizer, retarder, circular")
 
 
 @dataclasses.dataclass
@@ -265,14 +270,18 @@ def _walk(obj, weight, info: BsdfInfo, in_twosided: bool) -> None:
         return
     if name in ("SmoothDiffuse", "SmoothPlastic"):
         info.measured = True
-    elif name == "RoughPlastic":
+    elif name in ("RoughPlastic", "PolarizedPlastic"):
+        # pplastic unpolarized (Mitsuba 3.9, RGB): spec·F(wi·h)·D·G / (4 cos θi) plus
+        # ρ (1 − F(θi)) (1 − F(θo)) cos θo / π — roughplastic's two terms, the second measured.
         info.measured = True
-        if _roughness(obj, 0.0)[0][0] < SHARP_ALPHA:
-            raise ValueError(f"BSDF {info.name}: roughplastic with alpha < {SHARP_ALPHA:g} "
-                             "is a mirror coat over its base, which lightcuts follows as a "
-                             "delta only for plastic: use plastic")
-        info.lobes.append(Lobe(_distribution(obj), weight, *_roughness(obj),
-                               eta=float(_hi(obj, "eta")[0]), fresnel=True,
+        plugin = "roughplastic" if name == "RoughPlastic" else "pplastic"
+        au, av = _roughness(obj, 0.0)
+        if min(au[0], av[0]) < SHARP_ALPHA:
+            raise ValueError(f"BSDF {info.name}: {plugin} with alpha < {SHARP_ALPHA:g} is a "
+                             "mirror coat over its base, which lightcuts follows as a delta "
+                             "only for plastic: use plastic")
+        info.lobes.append(Lobe(_distribution(obj), weight * _hi(obj, "specular_reflectance"),
+                               *_roughness(obj), eta=float(_hi(obj, "eta")[0]), fresnel=True,
                                flip_eta=not in_twosided))
     elif name == "RoughConductor":
         info.lobes.append(Lobe(_distribution(obj), weight * _hi(obj, "specular_reflectance"),
