@@ -75,7 +75,7 @@ def animate(config: CrowdConfig, out_dir: str, workers: int | None = None,
         rows.update(new)
     output.remove_temporaries(out_dir)  # of workers killed mid-write
     summary["csv"], summary["json"] = output.write_stats(out_dir, list(rows.values()))
-    summary["video"] = output.write_video(out_dir, config.fps)
+    summary["video"] = output.write_video(out_dir, config.fps, range(config.frames))
     summary["exr"] = [output.frame_path(out_dir, f, "exr") for f in range(config.frames)]
     summary["out_dir"] = out_dir
     summary["seconds"] = time.perf_counter() - start
@@ -119,7 +119,8 @@ def _probe(folder: str):
 
 
 def _earlier_frames(out_dir: str, config: CrowdConfig, resume: bool) -> dict[int, dict]:
-    """The stats rows of the complete frames to keep, checked to come from the same config."""
+    """The stats rows of the complete frames to keep, checked to come from the same config (up
+    to the number of frames: a frame does not depend on it, so a resume may extend a run)."""
     done = output.frame_files(out_dir, "exr")
     if not resume:
         if done or output.frame_files(out_dir, "png"):
@@ -127,18 +128,27 @@ def _earlier_frames(out_dir: str, config: CrowdConfig, resume: bool) -> dict[int
                              "them with resume (--resume) or choose an empty folder")
         return {}
     output.remove_temporaries(out_dir)
-    want = json.loads(output.config_json(config))
     rows = {}
     for frame, path in sorted(done.items()):
         header = output.read_header(path)
-        differ = sorted(k for k in want if header["config"].get(k) != want[k])
+        differ = _differences(header, config)
         if differ:
             raise ValueError(f"animate: cannot resume: {path} was rendered with other parameters ("
-                             + ", ".join(f"{k} = {header['config'].get(k)!r}, now {want[k]!r}"
-                                         for k in differ)
-                             + "); use the same parameters or an empty folder")
-        rows[frame] = output.stats_row(header)
+                             + ", ".join(differ) + "); use the same parameters or an empty folder")
+        if frame < config.frames:
+            rows[frame] = output.stats_row(header)
     return rows
+
+
+#: config fields that a frame does not depend on
+_FRAME_INDEPENDENT = ("frames",)
+
+
+def _differences(header: dict, config: CrowdConfig) -> list[str]:
+    """The parameters a frame file was rendered with that differ from ``config``'s."""
+    want = json.loads(output.config_json(config))
+    return [f"{k} = {header['config'].get(k)!r}, now {want[k]!r}" for k in sorted(want)
+            if k not in _FRAME_INDEPENDENT and header["config"].get(k) != want[k]]
 
 
 class CrowdWarning(UserWarning):
@@ -248,10 +258,24 @@ _RENDERER: dict = {}
 
 def _frame_task(factory, config: CrowdConfig, out_dir: str, frame: int,
                 threads_by_host: dict[str, int]) -> dict:
+    # A task re-run after its worker died may find its frame complete (the worker died after
+    # writing it, before the scheduler heard back): the file's own row, naming its writer.
+    done = _complete_frame(out_dir, frame, config)
+    if done is not None:
+        return done
     # one loaded scene per process: frames of one worker render one after another
     with _LOCK:
         return _render_frame(_worker_renderer(factory, config, threads_by_host), config,
                              out_dir, frame)
+
+
+def _complete_frame(out_dir: str, frame: int, config: CrowdConfig) -> dict | None:
+    path = output.frame_path(out_dir, frame, "exr")
+    try:
+        header = output.read_header(path)
+    except (FileNotFoundError, ValueError):
+        return None
+    return None if _differences(header, config) else output.stats_row(header)
 
 
 def _worker_renderer(factory, config: CrowdConfig, threads_by_host: dict[str, int]):

@@ -227,12 +227,14 @@ def _json_value(v):
     return None if isinstance(v, float) and not math.isfinite(v) else v
 
 
-def write_video(out_dir: str, fps: float) -> str:
-    """``animation.mp4`` (H.264, yuv420p) from the PNGs of the complete frames in frame order;
+def write_video(out_dir: str, fps: float, frames=None) -> str:
+    """``animation.mp4`` (H.264, yuv420p) from the PNGs of the complete frames in frame order
+    (of ``frames`` only, when given);
     odd sizes are padded by one edge row / column, as yuv420p needs even dimensions."""
     import imageio_ffmpeg
 
-    frames = sorted(frame_files(out_dir, "exr"))
+    done = frame_files(out_dir, "exr")
+    frames = sorted(done if frames is None else set(frames) & done.keys())
     if not frames:
         raise ValueError(f"write_video: no complete frame in {out_dir}")
     images = (np.array(mi.Bitmap(frame_path(out_dir, f, "png"))) for f in frames)

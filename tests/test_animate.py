@@ -321,6 +321,44 @@ def test_resume_after_kill(tmp_path, any_factory):
     assert len(_video_frames(summary["video"])[1]) == config.frames
 
 
+def test_resume_extends_an_animation(tmp_path, renderer_factory):
+    """``--resume --frames 5`` after 3 frames renders frames 3 and 4 (a frame does not depend on
+    the total) and the result equals a 5-frame run; other parameters are still refused."""
+    short, full = str(tmp_path / "short"), str(tmp_path / "full")
+    config = dataclasses.replace(SMALL, frames=5)
+    _bounded(animate, config, full, workers=1, progress=False,
+             renderer_factory=_reference_factory(renderer_factory))
+    _bounded(animate, dataclasses.replace(config, frames=3), short, workers=1, progress=False,
+             renderer_factory=_reference_factory(renderer_factory))
+    summary = _bounded(animate, config, short, workers=1, resume=True, progress=False,
+                       renderer_factory=_reference_factory(renderer_factory))
+    assert summary["skipped"] == [0, 1, 2] and summary["rendered"] == [3, 4]
+    _assert_same_frames(full, short, 5)
+    assert len(_video_frames(summary["video"])[1]) == 5
+    with pytest.raises(ValueError, match="fps = 24.0, now 12.0"):
+        animate(dataclasses.replace(config, fps=12.0, frames=6), short, workers=1, resume=True,
+                renderer_factory=NeverRenderer)
+
+
+def test_task_finds_its_frame_complete(tmp_path):
+    """A frame task re-run after its worker died, whose frame that worker had written: nothing
+    is rendered again and the row is the file's own, naming the worker that wrote it."""
+    from crowd.animate import _complete_frame, _frame_task
+
+    config = dataclasses.replace(SMALL, frames=2)
+    _bounded(animate, config, str(tmp_path), workers=1, progress=False,
+             renderer_factory=InstantRenderer)
+    path = output.frame_path(str(tmp_path), 1, "exr")
+    header = output.read_header(path)
+    before = os.stat(path).st_mtime_ns
+    row = _frame_task(NeverRenderer, config, str(tmp_path), 1, {})
+    assert row == output.stats_row(header) and row["worker"] == header["worker"]
+    assert os.stat(path).st_mtime_ns == before
+    # a file from other parameters, or none, is no complete frame: the task renders
+    assert _complete_frame(str(tmp_path), 1, dataclasses.replace(config, seed=8)) is None
+    assert _complete_frame(str(tmp_path), 2, config) is None
+
+
 # --- Dask ------------------------------------------------------------------------------------
 
 def test_local_cluster_matches_serial(tmp_path, any_factory):
@@ -359,6 +397,9 @@ def test_killed_worker_still_yields_every_frame(tmp_path, any_factory):
         survivor = next(a for a in client.scheduler_info()["workers"] if a != busy[0])
         pid = client.run(os.getpid, workers=busy[:1])[busy[0]]
         os.kill(pid, signal.SIGKILL)
+        # frames complete at the kill are never rendered again (same file, same inode)
+        kept = {f: (os.stat(p).st_ino, os.stat(p).st_mtime_ns)
+                for f, p in output.frame_files(out, "exr").items()}
         summary = run.result(timeout=BOUND)
         pool.shutdown()
         assert pid not in client.run(os.getpid).values()
@@ -367,6 +408,14 @@ def test_killed_worker_still_yields_every_frame(tmp_path, any_factory):
         assert threads == max(1, os.cpu_count() // 2)
     assert summary["rendered"] == list(range(config.frames))
     assert _temporaries(out) == []
+    for f, stat in kept.items():
+        p = output.frame_path(out, f, "exr")
+        assert (os.stat(p).st_ino, os.stat(p).st_mtime_ns) == stat, f
+    with open(summary["json"]) as f:
+        rows = json.load(f)
+    # the CSV credits each frame to the process that wrote its file
+    assert [r["worker"] for r in rows] == [
+        output.read_header(output.frame_path(out, r["frame"], "exr"))["worker"] for r in rows]
     assert len(_video_frames(summary["video"])[1]) == config.frames
     _bounded(animate, config, reference, workers=1, progress=False,
              renderer_factory=_reference_factory(any_factory))

@@ -195,7 +195,7 @@ def test_frame_is_a_pure_function_of_config_and_frame():
     a = FrameRenderer(TINY)
     f2 = a.render(2)
     f0 = a.render(0)
-    b = FrameRenderer(TINY)
+    b = FrameRenderer(dataclasses.replace(TINY, frames=5))  # nor on the number of frames
     assert_nontrivial(f0.rgb, "frame 0")
     assert np.array_equal(b.render(0).rgb, f0.rgb)
     assert np.array_equal(b.render(2).rgb, f2.rgb)
