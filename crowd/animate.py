@@ -271,9 +271,11 @@ def _frame_task(factory, config: CrowdConfig, out_dir: str, frame: int,
 
 def _complete_frame(out_dir: str, frame: int, config: CrowdConfig) -> dict | None:
     path = output.frame_path(out_dir, frame, "exr")
+    if not os.path.exists(path):
+        return None
     try:
         header = output.read_header(path)
-    except (FileNotFoundError, ValueError):
+    except ValueError:  # unreadable: rendered again, and replaced atomically
         return None
     return None if _differences(header, config) else output.stats_row(header)
 
