@@ -43,6 +43,10 @@ class CrowdConfig:
     #: OBJ/PLY mesh of one agent (None: a cube); scaled so that its footprint radius is
     #: ``agent_radius``, standing on the floor
     agent_mesh: str | None = None
+    #: the agent mesh's up axis as the file stores it, "y" or "z"
+    agent_up: str = "y"
+    #: each agent one of crowd.scene.PALETTE's albedos (False: one albedo for all)
+    palette: bool = True
     #: None: automatic, from the free area of the region and the count (AUTO_COVERAGE)
     agent_radius: float | None = None
     frames: int = 24
@@ -126,6 +130,7 @@ class CrowdConfig:
         p.choice("criterion", None, CRITERIA)
         if self.up is not None:
             p.choice("up", None, tuple(BASES))
+        p.choice("agent_up", None, tuple(BASES))
         if self.t_min > self.t_max:
             raise ValueError(f"crowd: t_min = {self.t_min} is larger than t_max = {self.t_max}; "
                              "allowed: t_min <= t_max")

@@ -21,12 +21,17 @@ from lightcuts.scene import load_dict
 
 from . import ground
 from .config import MIN_AGENT_PIXELS, CrowdConfig
-from .motion import Region
+from .motion import BASES, Region
 
 BUILTIN_SCENE = os.path.join(os.path.dirname(__file__), os.pardir, "scenes", "crowd_box.xml")
 AGENTS_ID = "crowd_agents"
-#: diffuse reflectance of the agents (one material for the whole crowd)
+#: diffuse reflectance of the agents without a palette
 AGENT_ALBEDO = (0.75, 0.55, 0.3)
+#: the agents' albedos with ``palette`` (linear RGB): muted clothing colours, none darker
+#: than 0.1 or brighter than 0.75 in any channel, so that every agent reflects light
+PALETTE = ((0.75, 0.55, 0.3), (0.2, 0.3, 0.6), (0.6, 0.15, 0.12), (0.25, 0.45, 0.2),
+           (0.7, 0.7, 0.65), (0.35, 0.25, 0.4))
+_STREAM_PALETTE = 21
 
 
 @dataclasses.dataclass
@@ -60,8 +65,9 @@ class AgentMesh:
         return cls(v, f)
 
     @classmethod
-    def load(cls, path: str) -> "AgentMesh":
-        """An OBJ or PLY file through Mitsuba's own loaders, normalised (see class doc)."""
+    def load(cls, path: str, up: str = "y") -> "AgentMesh":
+        """An OBJ or PLY file through Mitsuba's own loaders, its ``up`` axis ("y" or "z", as
+        the file stores it) turned to the agent's up, normalised (see class doc)."""
         if not os.path.isfile(path):
             raise FileNotFoundError(f"crowd: agent mesh not found: {path}")
         ext = os.path.splitext(path)[1].lower()
@@ -75,7 +81,8 @@ class AgentMesh:
         p = mi.traverse(mesh)
         v = np.array(p["vertex_positions"], np.float64).reshape(-1, 3)
         f = np.array(p["faces"], np.int64).reshape(-1, 3)
-        return cls(v, f).normalised(path)
+        # the ground frame's basis maps the agent's (x, y, z) to the file's axes
+        return cls(v @ BASES[up], f).normalised(path)
 
     def normalised(self, name: str = "agent mesh") -> "AgentMesh":
         v, f = self.vertices, self.faces
@@ -136,7 +143,8 @@ class Environment:
         index = ground.ground_index(base, config.region, up, path)
         shape = base.shapes()[index]
         region = ground.region_of(shape, up, repr(config.region or shape.id() or index))
-        agent = AgentMesh.load(config.agent_mesh) if config.agent_mesh else AgentMesh.cube()
+        agent = AgentMesh.load(config.agent_mesh, config.agent_up) if config.agent_mesh \
+            else AgentMesh.cube()
         return cls(path, base, region, agent)
 
 
@@ -182,8 +190,17 @@ class CrowdScene:
         for i, emitter in enumerate(base.emitters()):
             if emitter.get_shape() is None:
                 content[f"emitter_{i}"] = emitter
-        mesh.set_bsdf(mi.load_dict({"type": "diffuse", "reflectance": {
-            "type": "rgb", "value": list(AGENT_ALBEDO)}}))
+        if config.palette:
+            #: each agent's diffuse albedo (one of PALETTE's, drawn with the seed)
+            rng = np.random.default_rng(np.random.SeedSequence([config.seed, _STREAM_PALETTE]))
+            self.albedo = np.array(PALETTE)[rng.integers(0, len(PALETTE), n)]
+            mesh.add_attribute("vertex_color", 3, mi.Float(
+                np.repeat(self.albedo, nv, axis=0).astype(np.float32).ravel()))
+            reflectance = {"type": "mesh_attribute", "name": "vertex_color"}
+        else:
+            self.albedo = np.tile(AGENT_ALBEDO, (n, 1))
+            reflectance = {"type": "rgb", "value": list(AGENT_ALBEDO)}
+        mesh.set_bsdf(mi.load_dict({"type": "diffuse", "reflectance": reflectance}))
         self.scene = mi.load_dict(content, parallel=False, optimize=False)
         self.agents_shape = next(s for s in self.scene.shapes() if s.id() == AGENTS_ID)
         self.params = mi.traverse(self.scene)

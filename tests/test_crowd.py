@@ -47,6 +47,9 @@ def test_posed_agents_are_hit_where_they_stand():
     assert np.array_equal(np.array(crowd.agent_of(si.prim_index)), np.arange(12))
     top = crowd.region.y + 1.6 * crowd.radius
     assert np.allclose(np.array(si.p.y), top, atol=1e-5)
+    # each agent's albedo, from the palette, as Mitsuba's BSDF evaluates it where it is hit
+    rho = np.array(si.bsdf().eval_diffuse_reflectance(si)).T
+    assert np.allclose(rho, crowd.albedo, atol=1e-6) and len(np.unique(rho, axis=0)) > 2
 
 
 def test_agent_mesh_errors(tmp_path):
@@ -70,6 +73,13 @@ def test_user_mesh_agent(tmp_path):
     assert crowd.faces_per_agent == 4
     v = crowd.agent.vertices
     assert np.isclose(np.sqrt(v[:, 0] ** 2 + v[:, 2] ** 2).max(), 1.0)
+    # stored z-up (3 high along z over a 2 × 2 footprint): --agent-up z stands it up
+    assert np.isclose(v[:, 1].max(), 3 / np.sqrt(2))
+    z_up = tmp_path / "tet_z.obj"
+    z_up.write_text("v 0 0 0\nv 2 0 0\nv 0 -2 0\nv 0 0 3\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n")
+    standing = AgentMesh.load(str(z_up), up="z").vertices
+    assert np.isclose(standing[:, 1].max(), 3 / np.sqrt(2)) and np.isclose(standing[:, 1].min(), 0)
+    assert np.allclose(np.sort(standing, 0), np.sort(v, 0))
 
 
 @pytest.mark.parametrize("change, match", [
