@@ -49,7 +49,8 @@ class ShadowRays:
         scene, n = self.scene, dr.width(active)
         ray = mi.Ray3f(ray)
         t = dr.select(active, mi.Color3f(1.0), mi.Color3f(0.0))
-        go = mi.Bool(active)
+        # Most rays meet nothing: one ray_test settles them, the loop walks the others.
+        go = active & scene.ray_test(ray, active)
 
         def cond(ray, t, go, depth):
             return go
