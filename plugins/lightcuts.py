@@ -46,7 +46,8 @@ traced together.
      fewer shadow rays at 256² on the shipped scenes, the same error criterion except where an
      occluder thinner than the spacing falls between samples (see
      ``lightcuts/cut/reconstruction.py``); not faster on the LLVM backend, whose lock-step loop
-     traces a ray for a whole SIMD packet while any lane needs it (README) (default: false).
+     traces a ray for a whole SIMD packet while any lane needs it (README); refused in scenes
+     with null/mask BSDFs, whose shadow rays pass partly (default: false).
  * - reconstruction_spacing
    - |int|
    - Grid spacing in pixels, in [1, 64] (default: 4: the fewest rays on the shipped scenes).

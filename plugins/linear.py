@@ -1,8 +1,9 @@
 """Linear integrator (``type="linear"``): the exact many-light baseline (thesis A.5).
 
 At the first non-delta hit of every camera ray it sums M·G·V·I over *every* point light of
-the scene's light set, tracing one shadow ray for each light with M·G·I > 0. Exact for the
-light set, and the reference every approximation in this package is measured against.
+the scene's light set, tracing one shadow ray for each light with M·G·I > 0 (it passes
+through ``mask`` / ``null`` surfaces, weighted by their transmission). Exact for the light
+set, and the reference every approximation in this package is measured against.
 
 The render loop (``lightcuts/integrators/base.py``, shared by ``ward``, ``lightcuts`` and
 ``stochastic_lightcuts``) follows Mitsuba's SamplingIntegrator: the same camera samples, a
@@ -22,9 +23,11 @@ alpha (1 where a surface is hit or a visible environment shows). RGB JIT variant
    - Seed of the light-set sampling; the same seed gives the same set (default: 0).
  * - max_depth
    - |int|
-   - Most delta bounces followed from the camera: through mirrors and glass, and out of
-     BSDFs with a delta part besides a smooth one (``plastic``'s coat, a ``mask``'s holes),
-     whose smooth part is shaded at every vertex (default: 8).
+   - Most delta bounces followed from the camera: through mirrors and glass (and rough
+     conductors and dielectrics where their roughness is below 1e-3), and out of BSDFs with a
+     delta part besides a smooth one (``plastic``'s coat, a ``mask``'s holes), whose smooth
+     part is shaded at every vertex; also the most ``mask`` / ``null`` surfaces a shadow ray
+     passes through (default: 8).
  * - hide_emitters
    - |bool|
    - Hide directly visible emitters (default: false).
