@@ -13,7 +13,10 @@
   the VPL bounces + 2), a reference that shares neither the light set nor the attenuation;
 - ``geometry``: seconds per frame to move N agents: one mesh's vertex positions against one
   instance per agent (``to_world`` of each), both through ``mi.traverse``;
-- ``scale``: seconds per stage and peak memory per frame for several crowd sizes.
+- ``scale``: seconds per stage and peak memory per frame for several crowd sizes;
+- ``parallel``: wall seconds of a whole animation (crowd.animate: scene load, frames, files,
+  video) serial against a local Dask cluster of 2 and of one-per-core worker processes,
+  alternating, median of ``--repeats`` (what the default worker count is chosen from).
 
     python benchmarks/crowd_pipeline.py --sections flicker,map,accuracy,geometry,scale --res 128
 """
@@ -226,7 +229,7 @@ def instances_timing(r: FrameRenderer, n: int, repeats: int):
     params = mi.traverse(s)
     out = []
     for k in range(repeats):
-        pos, heading = r.pose(k + 1)
+        pos, heading, _ = r.pose(k + 1)
         t = time.perf_counter()
         for i in range(n):
             params[f"a{i}.to_world"] = mi.ScalarTransform4f().translate(
@@ -257,6 +260,34 @@ def section_scale(agents_list, res: int, frames: int, vpls: int):
               f"{med['shadow_rays_per_pixel']:.0f} | {rss:.0f} |")
 
 
+def section_parallel(base: CrowdConfig, frames: int, repeats: int):
+    import os
+    import tempfile
+
+    from crowd.animate import animate
+
+    cores = os.cpu_count() or 1
+    config = dataclasses.replace(base, frames=frames)
+    modes = {"serial": 1, "Dask, 2 workers": 2}
+    if cores > 2:
+        modes[f"Dask, {cores} workers"] = cores
+    print(f"\n## parallel ({frames} frames, {base.width}², {base.agents} agents, {cores} cores,"
+          f" load {os.getloadavg()[0]:.1f}; wall s, median of {repeats})")
+    times = {name: [] for name in modes}
+    for _ in range(repeats):
+        for name, workers in modes.items():
+            with tempfile.TemporaryDirectory() as out:
+                t = time.perf_counter()
+                s = animate(config, out, workers=workers, progress=False)
+                times[name].append((time.perf_counter() - t, s["cluster_seconds"]))
+    print("| run | wall s | of which Dask start-up | runs |")
+    print("|---|---:|---:|---|")
+    for name, t in times.items():
+        wall, start = np.median(np.array(t), axis=0)
+        print(f"| {name} | {wall:.1f} | {start:.1f} | "
+              + ", ".join(f"{w:.1f}" for w, _ in t) + " |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sections", default="flicker,map,accuracy,geometry,scale")
@@ -268,6 +299,7 @@ def main(argv=None):
     ap.add_argument("--scale-res", type=int, default=256)
     ap.add_argument("--geometry-agents", default="100,1000")
     ap.add_argument("--path-spp", type=int, default=4096, help="the accuracy section's path")
+    ap.add_argument("--repeats", type=int, default=3, help="the parallel section's runs")
     a = ap.parse_args(argv)
     base = CrowdConfig(agents=a.agents, width=a.res, height=a.res, frames=a.frames + 1,
                        vpls=a.vpls, area_samples=4096)
@@ -280,6 +312,8 @@ def main(argv=None):
         section_accuracy(base, a.frames, a.path_spp)
     if "geometry" in sections:
         section_geometry([int(v) for v in a.geometry_agents.split(",")], max(a.frames, 3))
+    if "parallel" in sections:
+        section_parallel(base, a.frames, a.repeats)
     if "scale" in sections:
         section_scale([int(v) for v in a.scale_agents.split(",")], a.scale_res, a.frames,
                       a.vpls)

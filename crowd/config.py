@@ -61,6 +61,9 @@ class CrowdConfig:
     alignment: float = MotionParams.alignment
     cohesion: float = MotionParams.cohesion
     neighbours: int = MotionParams.neighbours
+    #: the walk cycle's bob, in agent radii (0: agents glide); its rate follows each agent's
+    #: speed (crowd.motion.walk_cycle)
+    bob: float = 0.1
     #: units per second; None: crowd.motion's default for the region and agent size
     max_speed: float | None = MotionParams.max_speed
     # lighting
@@ -125,6 +128,7 @@ class CrowdConfig:
         p.float("fps", None, 0.0, lo_open=True)
         for name in ("threshold", "clamp"):
             p.float(name, None)
+        p.float("bob", None, 0.0, 1.0)
         for name in ("t_min", "t_max", "w_depth", "w_motion"):
             p.float(name, None, 0.0)
         p.choice("criterion", None, CRITERIA)

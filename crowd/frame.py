@@ -32,7 +32,7 @@ from lightcuts.image.mlaa import mlaa
 from lightcuts.scene import load_dict
 
 from .config import CrowdConfig
-from .motion import simulate
+from .motion import bob, simulate, walk_cycle
 from .scene import CrowdScene
 from .stable_vpl import Candidates, frame_vpls
 from .threshold import ThresholdMap, threshold_map
@@ -99,6 +99,9 @@ class FrameRenderer:
         self.motion = c.motion()
         self.trajectory = simulate(c.agents, self.crowd.region, self.crowd.radius, self.motion,
                                    c.seed, c.frames, self.crowd.walkable)
+        #: (F, N) each agent's height above the floor: the walk cycle's bob
+        self.lift = bob(walk_cycle(self.trajectory.position, self.crowd.radius, c.seed),
+                        c.bob * self.crowd.radius)
         self.direct = _integrator(c, threshold=c.threshold)
         self.direct_lights = light_set_from_scene(self.scene, c.area_samples, c.env_samples,
                                                   c.seed)
@@ -122,7 +125,7 @@ class FrameRenderer:
 
     def pose(self, frame: int):
         t = self.trajectory
-        return t.position[frame], t.heading[frame]
+        return t.position[frame], t.heading[frame], self.lift[frame]
 
     def render(self, frame: int) -> FrameResult:
         c = self.config

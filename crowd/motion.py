@@ -55,7 +55,10 @@ DEFAULT_SPEED_RADII = 8.0
 # the floor, so that the crowd has room to move.
 MAX_PACKING = 0.5
 
-_STREAM_PLACE, _STREAM_VELOCITY, _STREAM_STEP = 0, 1, 2
+_STREAM_PLACE, _STREAM_VELOCITY, _STREAM_STEP, _STREAM_CYCLE = 0, 1, 2, 3
+# One walk cycle (two steps) per this many agent radii walked: a stride of about one and a half
+# body widths per step.
+STRIDE_RADII = 6.0
 # Separation acts on neighbours closer than PERSONAL_SPACE radii (centre to centre).
 _PERSONAL_SPACE = 4.0
 _WALL_GAIN = 2.0
@@ -529,6 +532,22 @@ def _step(pos, vel, rng, radius, lo, hi, params, v_min, v_max, dt, walkable=None
                 new_pos = _resolve_contacts(new_pos, lo, hi, radius)
             new_pos = walkable.project(new_pos)
     return new_pos, _limit_speed((new_pos - pos) / dt, wanted, v_min, v_max)
+
+
+def walk_cycle(position: np.ndarray, radius: float, seed: int,
+               stride_radii: float = STRIDE_RADII) -> np.ndarray:
+    """(F, N) walk-cycle phase in cycles of two steps: a random start per agent plus the
+    distance it has walked over ``stride_radii`` radii, so the cycle runs at the agent's own
+    speed (and frame f still depends only on frames up to f)."""
+    walked = np.concatenate([np.zeros((1, position.shape[1])),
+                             np.cumsum(np.linalg.norm(np.diff(position, axis=0), axis=-1), 0)])
+    start = _rng(seed, _STREAM_CYCLE).random(position.shape[1])
+    return start + walked / (stride_radii * radius)
+
+
+def bob(phase: np.ndarray, height: float) -> np.ndarray:
+    """The body's rise over the walk cycle: 0 at each foot fall, ``height`` mid-step."""
+    return 0.5 * height * (1.0 - np.cos(4 * np.pi * phase))
 
 
 def heading(velocity: np.ndarray) -> np.ndarray:

@@ -102,7 +102,7 @@ class AgentMesh:
         return AgentMesh(v / radius, f)
 
 
-def agent_transforms(position, heading, radius, region: Region):
+def agent_transforms(position, heading, radius, region: Region, lift=None):
     """(N, 3, 3) world rotations (about the ground frame's up axis by the heading) times
     ``radius``, and (N, 3) world offsets (on the region's floor)."""
     c, s = np.cos(heading), np.sin(heading)
@@ -112,7 +112,8 @@ def agent_transforms(position, heading, radius, region: Region):
     rot[:, 0, 0], rot[:, 0, 2] = c, s
     rot[:, 1, 1] = 1.0
     rot[:, 2, 0], rot[:, 2, 2] = -s, c
-    offset = np.stack([position[:, 0], np.full(n, region.y), position[:, 1]], -1)
+    height = region.y + (0.0 if lift is None else np.asarray(lift, np.float64))
+    offset = np.stack([position[:, 0], np.broadcast_to(height, n), position[:, 1]], -1)
     basis = region.basis
     return np.einsum("ij,njk->nik", basis, rot) * radius, offset @ basis.T
 
@@ -233,15 +234,16 @@ class CrowdScene:
                 "film": {"type": "hdrfilm", "width": c.width, "height": c.height,
                          "rfilter": {"type": "box"}, "pixel_format": "rgb"}}
 
-    def vertices(self, position, heading) -> np.ndarray:
+    def vertices(self, position, heading, lift=None) -> np.ndarray:
         """World vertex positions (N·V, 3) of the agents at these poses."""
-        rot, offset = agent_transforms(position, heading, self.radius, self.region)
+        rot, offset = agent_transforms(position, heading, self.radius, self.region, lift)
         v = np.einsum("nij,vj->nvi", rot, self.agent.vertices) + offset[:, None, :]
         return v.reshape(-1, 3)
 
-    def pose(self, position, heading) -> None:
-        """Moves the agents (one vertex upload, one acceleration-structure update)."""
-        v = self.vertices(position, heading).astype(np.float32)
+    def pose(self, position, heading, lift=None) -> None:
+        """Moves the agents (one vertex upload, one acceleration-structure update); ``lift``:
+        each agent's height above the floor (the walk cycle's bob), default 0."""
+        v = self.vertices(position, heading, lift).astype(np.float32)
         self.params[self._key] = mi.Float(v.ravel())
         self.params.update()
 

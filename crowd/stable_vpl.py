@@ -82,9 +82,10 @@ class Candidates:
     def __len__(self) -> int:
         return len(self.area)
 
-    def world(self, position, heading, radius, region):
-        """Candidates of every agent at these poses: positions, normals (N·C, 3), areas."""
-        rot, offset = agent_transforms(position, heading, radius, region)
+    def world(self, position, heading, lift, radius, region):
+        """Candidates of every agent at these poses (``lift``: crowd.scene.agent_transforms'):
+        positions, normals (N·C, 3), areas."""
+        rot, offset = agent_transforms(position, heading, radius, region, lift)
         p = np.einsum("nij,cj->nci", rot, self.position) + offset[:, None, :]
         n = np.einsum("nij,cj->nci", rot, self.normal) / radius
         area = np.broadcast_to(self.area * radius ** 2, (len(heading), len(self)))

@@ -39,13 +39,14 @@ def test_posed_agents_are_hit_where_they_stand():
     crowd = CrowdScene(TINY)
     pos = np.array([[-0.5 + 0.1 * i, 0.3 * (i % 3) - 0.3] for i in range(12)])
     heading = np.linspace(0, 3, 12)
-    crowd.pose(pos, heading)
+    lift = np.linspace(0, 0.02, 12)  # the walk cycle's bob
+    crowd.pose(pos, heading, lift)
     # A ray straight down onto each agent's centre hits that agent's top.
     o = mi.Point3f(mi.Float(pos[:, 0]), mi.Float(np.full(12, 0.5)), mi.Float(pos[:, 1]))
     si = crowd.scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(0, -1, 0)))
     assert np.all(np.array(si.shape == mi.ShapePtr(crowd.agents_shape)))
     assert np.array_equal(np.array(crowd.agent_of(si.prim_index)), np.arange(12))
-    top = crowd.region.y + 1.6 * crowd.radius
+    top = crowd.region.y + 1.6 * crowd.radius + lift
     assert np.allclose(np.array(si.p.y), top, atol=1e-5)
     # each agent's albedo, from the palette, as Mitsuba's BSDF evaluates it where it is hit
     rho = np.array(si.bsdf().eval_diffuse_reflectance(si)).T
@@ -136,8 +137,7 @@ def test_stable_vpls_move_rigidly_with_their_agents():
     for frame in (0, 1):
         r.crowd.pose(*r.pose(frame))
         v = r.vpls(frame)[Kind.VPL_DYNAMIC].numpy()
-        pos, heading = r.pose(frame)
-        cand, _, _ = r.candidates.world(pos, heading, r.crowd.radius, r.crowd.region)
+        cand, _, _ = r.candidates.world(*r.pose(frame), r.crowd.radius, r.crowd.region)
         # Every VPL sits exactly on a candidate of this frame.
         d = np.linalg.norm(v["position"][:, None] - cand[None], axis=2).min(1)
         assert d.max() < 1e-5

@@ -271,3 +271,20 @@ def test_bad_simulate_arguments(args, name):
 def test_bad_region(bounds, name):
     with pytest.raises(ValueError, match=name):
         Region(*bounds)
+
+
+def test_walk_cycle_runs_at_each_agents_speed():
+    """Two agents walking straight at speeds 1 and 2: the phase advances by the distance
+    walked over STRIDE_RADII radii, so the faster one cycles twice as fast; the bob is 0 at a
+    foot fall (phase 0, 1/2) and its full height mid-step (1/4)."""
+    from crowd.motion import STRIDE_RADII, bob, walk_cycle
+
+    t = np.arange(10)[:, None] * 0.1
+    pos = np.stack([np.hstack([t, 2 * t]), np.zeros((10, 2))], axis=-1)
+    phase = walk_cycle(pos, 0.5, seed=3)
+    step = np.diff(phase, axis=0)
+    assert np.allclose(step[:, 0], 0.1 / (STRIDE_RADII * 0.5))
+    assert np.allclose(step[:, 1], 2 * step[:, 0])
+    assert np.array_equal(walk_cycle(pos[:4], 0.5, seed=3), phase[:4])  # prefix property
+    assert not np.allclose(phase[0, 0], phase[0, 1])  # each agent starts its own cycle
+    assert np.allclose(bob(np.array([0.0, 0.25, 0.5, 0.75]), 0.2), [0, 0.2, 0, 0.2])
