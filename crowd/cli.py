@@ -11,6 +11,7 @@ import sys
 import typing
 import warnings
 
+from . import camera
 from .config import CrowdConfig
 
 #: CrowdConfig fields that have an option of their own (``--res`` sets width and height)
@@ -32,6 +33,8 @@ def register(sub) -> None:
                    help="ground shape: id, index or mesh file name (default: id 'floor', else "
                         "the largest upward-facing surface)")
     p.add_argument("--up", choices=("y", "z"), help="the scene's up axis (default: the camera's)")
+    p.add_argument("--camera-path", metavar="F,OX,OY,OZ,TX,TY,TZ;...",
+                   help="look-at keyframes at frames F, interpolated (default: the scene's)")
     p.add_argument("--frames", type=int, help="number of frames")
     p.add_argument("--res", metavar="WxH", help="image size, e.g. 256x256")
     p.add_argument("--spp", type=int, help="samples per pixel")
@@ -77,6 +80,8 @@ def config_from_args(args) -> CrowdConfig:
               if getattr(args, name) is not None}
     if args.res is not None:
         values["width"], values["height"] = _parse_res(args.res)
+    if args.camera_path is not None:
+        values["camera_path"] = camera.parse(args.camera_path)
     for item in args.params:
         key, value = _parse_param(item)
         if key in values:

@@ -13,6 +13,7 @@ import os
 from lightcuts.cut.refine import CRITERIA
 from lightcuts.params import Params
 
+from . import camera
 from .motion import BASES, MotionParams
 
 #: fraction of the region covered by the agents' discs when ``agent_radius`` is automatic:
@@ -49,6 +50,9 @@ class CrowdConfig:
     palette: bool = True
     #: None: automatic, from the free area of the region and the count (AUTO_COVERAGE)
     agent_radius: float | None = None
+    #: None: the scene's camera; else look-at keyframes (frame, ox, oy, oz, tx, ty, tz), two or
+    #: more, interpolated (crowd/camera.py)
+    camera_path: tuple[tuple[float, ...], ...] | None = None
     frames: int = 24
     fps: float = 24.0
     width: int = 256
@@ -144,6 +148,8 @@ class CrowdConfig:
                                   not all(math.isfinite(c) and c >= 0 for c in v)):
                 fail(name, "none (1/d²) or three finite numbers >= 0 (a, b, c of "
                            "1/(1 + a + b·d + c·d²))")
+        if self.camera_path is not None:
+            camera.check(self.camera_path)
         try:
             self.motion()
         except ValueError as e:

@@ -136,6 +136,7 @@ class FrameRenderer:
 
         t = clock()
         self.crowd.pose(*self.pose(frame))
+        self.crowd.set_camera(frame)
         seconds["geometry"] = clock() - t
 
         t = clock()

@@ -19,7 +19,7 @@ import numpy as np
 import lightcuts
 from lightcuts.scene import load_dict
 
-from . import ground
+from . import camera, ground
 from .config import MIN_AGENT_PIXELS, CrowdConfig
 from .motion import BASES, Region
 
@@ -228,6 +228,7 @@ class CrowdScene:
     def _sensor(self, sensor):
         p = mi.traverse(sensor)
         c = self.config
+        self._camera_up = np.array(p["to_world"].matrix).reshape(4, 4)[:3, 1]
         return {"type": "perspective", "fov": float(p["x_fov"][0]), "fov_axis": "x",
                 "to_world": mi.ScalarTransform4f(np.array(p["to_world"].matrix)[..., 0]),
                 "sampler": {"type": "independent", "sample_count": c.spp},
@@ -246,6 +247,18 @@ class CrowdScene:
         v = self.vertices(position, heading, lift).astype(np.float32)
         self.params[self._key] = mi.Float(v.ravel())
         self.params.update()
+
+    def set_camera(self, frame: int) -> None:
+        """The camera of ``frame`` along the config's camera path (none: the scene's)."""
+        if self.config.camera_path is None:
+            return
+        sensor = self.scene.sensors()[0]
+        params = mi.traverse(sensor)
+        origin, target = camera.look_at(self.config.camera_path, frame)
+        params["to_world"] = mi.ScalarTransform4f().look_at(
+            origin=mi.ScalarPoint3f(origin), target=mi.ScalarPoint3f(target),
+            up=mi.ScalarVector3f(self._camera_up))
+        params.update()
 
     def agent_of(self, prim_index):
         """Agent index of a triangle of the agents' mesh."""

@@ -533,10 +533,12 @@ def _parse(argv):
 def test_cli_options_and_typed_params():
     config = _parse(["scene.xml", "--out", "d", "--agents", "12", "--res", "64x32",
                      "--no-mlaa", "--random-vpls", "-P", "t_max=0.08", "-P",
-                     "atten_dynamic=0,0.5,1", "-P", "threshold_map=off", "-P", "region=none"])
+                     "atten_dynamic=0,0.5,1", "-P", "threshold_map=off", "-P", "region=none",
+                     "--up", "z", "--agent-up", "z", "--camera-path", "0,0,1,3,0,0,0;8,1,1,3,0,0,0"])
     assert config == CrowdConfig(scene="scene.xml", agents=12, width=64, height=32, mlaa=False,
                                  stable=False, t_max=0.08, atten_dynamic=(0.0, 0.5, 1.0),
-                                 threshold_map=False, region=None)
+                                 threshold_map=False, region=None, up="z", agent_up="z",
+                                 camera_path=((0, 0, 1, 3, 0, 0, 0), (8, 1, 1, 3, 0, 0, 0)))
 
 
 @pytest.mark.parametrize("argv, match", [
@@ -547,6 +549,8 @@ def test_cli_options_and_typed_params():
     (["-P", "agents"], "expects KEY=VALUE"),
     (["--agents", "3", "-P", "agents=4"], "already set by its own option"),
     (["--res", "64"], "expected WxH"),
+    (["--camera-path", "0,1,2,3,0,0,0"], "camera_path: 1 keyframe"),
+    (["--camera-path", "4,0,1,3,0,0,0;2,0,1,2,0,0,0"], "increasing frames"),
 ])
 def test_cli_bad_params(argv, match):
     with pytest.raises(ValueError, match=match):

@@ -318,3 +318,23 @@ def test_warning_for_agents_of_a_few_pixels():
     assert widest == pytest.approx(crowd.agent_pixels() / np.sqrt(2), abs=1.5)  # of 7.9
     small = CrowdScene(dataclasses.replace(config, agent_radius=0.01))
     assert len(small.warnings) == 1 and "pixels wide" in small.warnings[0]
+
+
+# -- camera path ----------------------------------------------------------------------------
+def test_camera_follows_its_keyframes():
+    """Keyframes at frames 0 and 4 with one target: at frame 2 the camera's rays start at the
+    origins' midpoint and the centre pixel's ray passes through the target (Mitsuba's own
+    sensor.sample_ray, not our interpolation), and the frame differs from frame 0's view."""
+    a, b, target = np.array([-0.8, 0.6, 2.4]), np.array([0.8, 0.2, 2.0]), np.zeros(3) - 0.5
+    path = ((0, *a, *target), (4, *b, *target))
+    r = FrameRenderer(dataclasses.replace(TINY, frames=3, camera_path=path))
+    r.crowd.set_camera(2)
+    ray, _ = r.scene.sensors()[0].sample_ray(0.0, 0.5, mi.Point2f(0.5, 0.5), mi.Point2f(0.5))
+    o, d = np.array(ray.o).ravel(), np.array(ray.d).ravel()
+    # rays start on the near plane (0.01 ahead of the camera's origin), along d
+    mid = 0.5 * (a + b)
+    assert np.allclose(o, mid + 0.01 * d, atol=1e-5)
+    assert np.allclose(d, (target - mid) / np.linalg.norm(target - mid), atol=1e-5)
+    assert not np.array_equal(r.render(2).rgb, r.render(0).rgb)
+    with pytest.raises(ValueError, match="camera_path"):
+        CrowdConfig(camera_path=((0, *a, *target),)).validate()
