@@ -534,7 +534,8 @@ def test_cli_options_and_typed_params():
     config = _parse(["scene.xml", "--out", "d", "--agents", "12", "--res", "64x32",
                      "--no-mlaa", "--random-vpls", "-P", "t_max=0.08", "-P",
                      "atten_dynamic=0,0.5,1", "-P", "threshold_map=off", "-P", "region=none",
-                     "--up", "z", "--agent-up", "z", "--camera-path", "0,0,1,3,0,0,0;8,1,1,3,0,0,0"])
+                     "--up", "z", "--agent-up", "z",
+                     "--camera-path", "0,0,1,3,0,0,0;8,1,1,3,0,0,0"])
     assert config == CrowdConfig(scene="scene.xml", agents=12, width=64, height=32, mlaa=False,
                                  stable=False, t_max=0.08, atten_dynamic=(0.0, 0.5, 1.0),
                                  threshold_map=False, region=None, up="z", agent_up="z",
