@@ -4,6 +4,11 @@
   VPLs + random representative: mean |ΔL_indirect| between consecutive frames on pixels of
   static geometry, relative to their mean; and the bias of each against a run with many more
   VPLs (per-frame random, averaged over the frames);
+- ``error_flicker``: the issue's flicker of the error: e_t = frame − a converged ``path``
+  reference of that frame (every reference with one seed, so that their own change stays
+  small), mean |e_t − e_{t−1}| over the pixels that no agent covers in either frame, relative to
+  the references' mean there; stable against per-frame random VPLs, and the references' own
+  noise (two seeds, one frame) as the floor the metric can resolve;
 - ``map``: the feeler-ray threshold map against a uniform 2% on the indirect pass: shadow rays
   and seconds per frame, error (FLIP, mean relative) against a reference frame (many VPLs,
   threshold 0.5%, many spp);
@@ -114,6 +119,49 @@ def section_flicker(base: CrowdConfig, frames: int):
             print(f"flicker random/stable, {label} "
                   f"({'away from agents' if away else 'static pixels'}): "
                   f"{flicker(r_, away) / max(flicker(s, away), 1e-12):.1f}×")
+
+
+def section_error_flicker(base: CrowdConfig, frames: int, path_spp: int):
+    print(f"\n## error flicker against per-frame path references ({base.agents} agents, "
+          f"{base.width}², {frames} frames, path {path_spp} spp)")
+    depth = base.vpl_max_depth + 2
+    refs, masks = [], []
+    rows = {}
+    for name, stable in (("stable VPLs", True), ("per-frame random VPLs", False)):
+        r = FrameRenderer(dataclasses.replace(base, stable=stable))
+        frames_y = []
+        for f in range(frames):
+            frames_y.append(mi_lum(r.render(f).rgb))
+            if len(refs) < frames:  # the same poses for both: references made once
+                refs.append(mi_lum(path_image(r.scene, depth, path_spp)))
+                masks.append(static_mask(r, f))
+        rows[name] = frames_y
+        if len(refs) == frames and "noise" not in rows:
+            r.crowd.pose(*r.pose(0))
+            other = mi_lum(np.array(mi.render(r.scene, integrator=load_dict(
+                {"type": "path", "max_depth": depth}), spp=path_spp, seed=2))[..., :3])
+            rows["noise"] = float(np.abs(other - refs[0])[masks[0]].mean()
+                                  / refs[0][masks[0]].mean())
+
+    def error_flicker(ys):
+        d, m = [], []
+        for t in range(1, frames):
+            both = masks[t] & masks[t - 1]
+            e_t, e_p = ys[t] - refs[t], ys[t - 1] - refs[t - 1]
+            d.append(np.abs(e_t - e_p)[both].mean())
+            m.append(refs[t][both].mean())
+        return float(np.mean(d) / np.mean(m))
+
+    print("| VPLs | error flicker | frame flicker | mean bias vs path |")
+    print("|---|---:|---:|---:|")
+    for name in ("stable VPLs", "per-frame random VPLs"):
+        ys = rows[name]
+        plain = np.mean([np.abs(ys[t] - ys[t - 1])[masks[t] & masks[t - 1]].mean()
+                         for t in range(1, frames)]) / np.mean([y[m].mean() for y, m in
+                                                                zip(ys, masks)])
+        b = np.mean([y[m].mean() / ref[m].mean() - 1 for y, ref, m in zip(ys, refs, masks)])
+        print(f"| {name} | {error_flicker(ys):.3%} | {plain:.3%} | {b:+.2%} |")
+    print(f"references' own noise (|two seeds|, frame 0): {rows['noise']:.3%} of the mean")
 
 
 def section_map(base: CrowdConfig, frames: int):
@@ -306,6 +354,8 @@ def main(argv=None):
     sections = a.sections.split(",")
     if "flicker" in sections:
         section_flicker(base, a.frames)
+    if "error_flicker" in sections:
+        section_error_flicker(base, a.frames, a.path_spp)
     if "map" in sections:
         section_map(base, a.frames)
     if "accuracy" in sections:
