@@ -41,14 +41,16 @@ from .frame import FrameRenderer
 RETRIES = 1
 #: seconds to wait for a worker to join an existing cluster
 WORKER_WAIT_SECONDS = 60
+#: the default local cluster: a worker per this many cores and per this many frames
+CORES_PER_WORKER, FRAMES_PER_WORKER = 4, 8
 
 
 def animate(config: CrowdConfig, out_dir: str, workers: int | None = None,
             cluster: str | None = None, resume: bool = False, progress: bool = True,
             renderer_factory=FrameRenderer) -> dict:
     """Renders frames 0..config.frames-1 into ``out_dir`` (frame_NNNN.exr/.png, frames.csv,
-    frames.json, animation.mp4). ``workers``: processes of a local Dask cluster (None: one per
-    core; 1: in this process); ``cluster``: address of an existing Dask scheduler instead.
+    frames.json, animation.mp4). ``workers``: processes of a local Dask cluster (None:
+    :func:`default_workers`; 1: in this process); ``cluster``: address of an existing Dask scheduler instead.
     ``resume``: keep the complete frames of an earlier run with the same config and render the
     rest; without it a folder that holds frames is refused. Everything is validated before the
     first frame. ``renderer_factory(config)`` makes the object whose ``render(frame)`` returns a
@@ -56,7 +58,7 @@ def animate(config: CrowdConfig, out_dir: str, workers: int | None = None,
     ``skipped`` (lists), ``seconds``, ``cluster_seconds`` (start-up), the output paths."""
     start = time.perf_counter()
     config = config.validate()
-    workers = _check_workers(workers, cluster)
+    workers = _check_workers(workers, cluster, config.frames)
     out_dir = _prepare_folder(out_dir)
     rows = _earlier_frames(out_dir, config, resume)
     todo = [f for f in range(config.frames) if f not in rows]
@@ -82,14 +84,26 @@ def animate(config: CrowdConfig, out_dir: str, workers: int | None = None,
     return summary
 
 
-def _check_workers(workers, cluster) -> int | None:
+def default_workers(frames: int, cores: int | None = None) -> int:
+    """Local worker processes when none are asked for: one per CORES_PER_WORKER cores and per
+    FRAMES_PER_WORKER frames, serial (1) below two. A serial run already uses every core
+    (Dr.Jit's threads); workers add a cluster start-up (≈ 8 s) and a scene load and kernel
+    compilation each, which pays only with cores and frames to spare: on 2 cores, 8 frames at
+    128², Dask with 2 workers took 49.6–100.2 s against serial 45.0–60.2 s (load 5–8,
+    benchmarks/crowd_pipeline.py --sections parallel)."""
+    cores = cores or os.cpu_count() or 1
+    n = min(cores // CORES_PER_WORKER, frames // FRAMES_PER_WORKER)
+    return n if n >= 2 else 1
+
+
+def _check_workers(workers, cluster, frames: int) -> int | None:
     if cluster is not None:
         if workers is not None:
             raise ValueError(f"animate: give workers ({workers}) or cluster ({cluster!r}), "
                              "not both")
         return None
     if workers is None:
-        return os.cpu_count() or 1
+        return default_workers(frames)
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"animate: workers = {workers!r} is invalid; allowed: an integer >= 1")
     return workers

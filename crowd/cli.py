@@ -44,7 +44,8 @@ def register(sub) -> None:
                    help="keep the complete frames in DIR and render the missing ones")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, metavar="N",
-                       help="local Dask worker processes (default: one per core; 1: serial)")
+                       help="local Dask worker processes (default: serial on up to 7 cores "
+                            "or 15 frames, else one per 4 cores and 8 frames; 1: serial)")
     where.add_argument("--cluster", metavar="ADDRESS",
                        help="existing Dask scheduler (DIR must be shared with its workers)")
     p.add_argument("--no-mlaa", dest="mlaa", action="store_false", default=None,

@@ -442,6 +442,19 @@ class _Client:
         return {"workers": {a: {} for a in self.workers}}
 
 
+def test_default_workers_never_slower_than_serial(tmp_path, monkeypatch):
+    """Serial where a cluster was measured not to pay (2 cores; few frames), a worker per 4
+    cores and 8 frames beyond; animate with no workers given follows it."""
+    from crowd.animate import default_workers
+
+    assert [default_workers(f, c) for f, c in ((8, 2), (1000, 2), (8, 16), (24, 16),
+                                               (1000, 16), (16, 8))] == [1, 1, 1, 3, 4, 2]
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    summary = animate(dataclasses.replace(SMALL, frames=2), str(tmp_path), progress=False,
+                      renderer_factory=InstantRenderer)
+    assert summary["workers"] == 1 and summary["cluster_seconds"] == 0.0
+
+
 def test_threads_per_worker_share_the_host():
     from crowd.animate import _threads_by_host
 
