@@ -71,26 +71,31 @@ def render(scene, **kwargs):
         raise _unwrap(e) from None
 
 
-def _children(obj) -> list:
-    """The objects ``obj`` hands to ``traverse`` (its children). The callback class is made
-    per call: it derives from the current variant's ``TraversalCallback``."""
-    class Children(mi.TraversalCallback):
-        def __init__(self):
-            mi.TraversalCallback.__init__(self)
-            self.objects = []
+_COLLECTORS = {}
 
-        def put(self, name, value, flags, cpptype=None):
-            if isinstance(value, mi.Object):
-                self.put_object(name, value, flags)
 
-        def put_value(self, name, value, flags, cpptype=None):
-            pass
+def children(obj) -> list:
+    """The objects ``obj`` hands to ``traverse`` (its children)."""
+    variant = mi.variant()
+    if variant not in _COLLECTORS:  # derives from the variant's TraversalCallback
+        class Children(mi.TraversalCallback):
+            def __init__(self):
+                mi.TraversalCallback.__init__(self)
+                self.objects = []
 
-        def put_object(self, name, child, flags):
-            if child is not None:
-                self.objects.append(child)
+            def put(self, name, value, flags, cpptype=None):
+                if isinstance(value, mi.Object):
+                    self.put_object(name, value, flags)
 
-    cb = Children()
+            def put_value(self, name, value, flags, cpptype=None):
+                pass
+
+            def put_object(self, name, child, flags):
+                if child is not None:
+                    self.objects.append(child)
+
+        _COLLECTORS[variant] = Children
+    cb = _COLLECTORS[variant]()
     obj.traverse(cb)
     return cb.objects
 
@@ -105,9 +110,9 @@ def bsdfs(scene) -> list:
     if any(s.class_name() == "Instance" for s in shapes):
         listed = shapes
         shapes = [s for s in shapes if s.class_name() != "Instance"]
-        for group in _children(scene):
+        for group in children(scene):
             if isinstance(group, mi.Shape) and not any(group is s for s in listed):
-                shapes += [s for s in _children(group) if isinstance(s, mi.Shape)]
+                shapes += [s for s in children(group) if isinstance(s, mi.Shape)]
     out, seen = [], set()
     for b in (s.bsdf() for s in shapes):
         if b is not None and id(b) not in seen:

@@ -49,10 +49,10 @@ def area_scene():
     )
 
 
-def analytic_area_power(scene):
+def analytic_area_power(scene, emitters=None):
     """π · radiance · area summed over uniform area emitters (Lambertian emission)."""
     total = np.zeros(3)
-    for e in scene.emitters():
+    for e in emitters or scene.emitters():
         radiance = np.array(mi.traverse(e)["radiance.value"], np.float64).reshape(3)
         total += math.pi * radiance * float(e.get_shape().surface_area()[0])
     return total
@@ -69,11 +69,18 @@ def test_area_light_power_matches_emitters(n):
     np.testing.assert_allclose(power, analytic_area_power(s), rtol=0.01)
     # Samples are on the emitters and the axes are unit normals.
     np.testing.assert_allclose(np.linalg.norm(g["axis"], axis=1), 1.0, rtol=1e-5)
-    # Each emitter's share follows its area (jittered strata: the partial strata at both ends
-    # of its interval put it less than two samples off).
-    areas = np.array([float(e.get_shape().surface_area()[0]) for e in ordered_emitters(s)])
+    # Each emitter's share follows its power, π · radiance · area (all four are above the
+    # floor; systematic sampling gives the floor or the ceiling of its share), and its lights
+    # carry its flux exactly.
+    emitters = ordered_emitters(s)
+    flux = np.array([analytic_area_power(s, [e]) for e in emitters])
+    y = flux.mean(1)  # Mitsuba's Texture.mean: the mean over the colour channels
+    share = n * y / y.sum()
     counts = np.bincount(g["emitter"], minlength=4)
-    assert np.all(np.abs(counts - n * areas / areas.sum()) < 2.0)
+    assert np.all(np.abs(counts - share) < 1.0)
+    for k in range(4):
+        np.testing.assert_allclose(math.pi * g["intensity"][g["emitter"] == k].sum(0), flux[k],
+                                   rtol=1e-4)
 
 
 def test_textured_area_light_keeps_its_texture():
@@ -166,17 +173,19 @@ def test_every_area_light_lies_on_its_own_emitter_and_carries_its_radiance():
     """Each light of the set, sampled for all area emitters in one pass, against its source:
     a ray cast back along its axis from just in front of it hits that emitter's shape (and no
     other) at the light, with the light's axis as the normal, and its intensity × N / total
-    area is that emitter's radiance (four shapes, four radiances)."""
+    area is that emitter's radiance × area / its count of lights (four shapes, four
+    radiances)."""
     import drjit as dr
 
     s, n, delta = area_scene(), 4000, 1e-3
     g = light_set_from_scene(s, area_samples=n).groups[Kind.COSINE].numpy()
     emitters = ordered_emitters(s)
-    total_area = sum(float(e.get_shape().surface_area()[0]) for e in emitters)
+    area = np.array([float(e.get_shape().surface_area()[0]) for e in emitters])
     radiance = np.array([np.array(mi.traverse(e)["radiance.value"], np.float64).reshape(3)
                          for e in emitters])
-    np.testing.assert_allclose(g["intensity"] * n / total_area, radiance[g["emitter"]],
-                               rtol=1e-5)
+    count = np.bincount(g["emitter"], minlength=len(emitters))
+    np.testing.assert_allclose(g["intensity"] * (count / area)[g["emitter"], None],
+                               radiance[g["emitter"]], rtol=1e-5)
     origin, direction = g["position"] + delta * g["axis"], -g["axis"]
     si = s.ray_intersect(mi.Ray3f(mi.Point3f(*origin.T), mi.Vector3f(*direction.T)))
     def shape_id(shape):

@@ -1,13 +1,14 @@
 """Turning a Mitsuba scene's emitters into a point-light set (thesis A.1–A.3, thesis A.1–A.2).
 
 - ``point`` → OMNI, ``spot`` → SPOT (Mitsuba's falloff), ``directional`` → DIRECTIONAL.
-- Every area emitter, whatever its shape → COSINE point lights. Emitters receive a
-  stratified share of the ``area_samples`` (proportional to area); inside one emitter the
-  samples follow a randomly shifted rank-1 lattice through the emitter's
-  ``sample_position`` (uniform by area for a uniform radiance, triangles ∝ area for meshes;
-  a textured radiance's own distribution otherwise). Each light carries
-  radiance(sample) / pdf(sample) / (the emitter's expected sample count), so textures are
-  kept.
+- Every area emitter, whatever its shape → COSINE point lights. Emitters share the
+  ``area_samples`` by power (radiant flux, with a floor per emitter: :func:`allocate`),
+  turned into counts by systematic sampling; inside one emitter the samples follow a
+  randomly shifted rank-1 lattice through the emitter's ``sample_position`` (uniform by area
+  for a uniform radiance, triangles ∝ area for meshes; a textured radiance's own
+  distribution otherwise). Each light carries radiance(sample) / pdf(sample) / (the
+  emitter's count), so textures are kept and a uniform emitter's flux is exact. Shared by
+  area instead, Veach's small lamp beside large ones of equal power got 16 of 16,384 points.
 - ``envmap`` / ``constant`` → DIRECTIONAL lights on a stratified (jittered Fibonacci) sphere:
   every light covers 4π/N sr and carries radiance(direction) × 4π/N.
 
@@ -24,10 +25,13 @@ import numpy as np
 
 from lightcuts.lights.light_set import Kind, LightSet, PointLights
 from lightcuts.params import MAX_SAMPLES
+from lightcuts.scene import children
 
 SUPPORTED = ("PointLight", "SpotLight", "DirectionalEmitter", "AreaLight",
              "EnvironmentMapEmitter", "ConstantBackgroundEmitter")
 
+#: an area emitter's least share of the samples, as a fraction of an equal share (allocate)
+FLOOR_SHARE = 0.25
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 _PLASTIC = 1.324717957244746  # generalised golden ratio for the 2D R2 lattice
 _R2 = (1.0 / _PLASTIC, 1.0 / _PLASTIC**2)
@@ -173,6 +177,35 @@ def _lattice(n: int, rng: np.random.Generator) -> np.ndarray:
     return np.minimum(u, np.nextafter(1.0, 0.0)).astype(np.float32)
 
 
+def area_light_powers(areas) -> np.ndarray:
+    """Radiant flux of each area emitter, π · area · mean radiance (a texture's mean, over
+    its texels: an estimate good enough to share samples by, the weights stay exact)."""
+    def mean(e):
+        tex = next(c for c in children(e) if isinstance(c, mi.Texture))
+        return max(float(tex.mean()[0]), 0.0)  # one value (np.mean on it: 15 µs)
+    return np.array([math.pi * area * mean(e) for _, e, area in areas])
+
+
+def allocate(power: np.ndarray, n: int) -> np.ndarray:
+    """Expected sample counts (summing to ``n``) proportional to ``power``, raised to a floor
+    per emitter of max(1, FLOOR_SHARE · n / M) (at most n / M; M emitters): proportional
+    shares minimise the error summed over emitters weighted by their power, but a dim emitter
+    can still light a place alone (a dim lamp against a wall), so it keeps a quarter of an
+    equal share — which costs the others at most a quarter of the budget — and at least one
+    point, so that it is in the set with its exact flux (see :func:`_sample_area_lights`)."""
+    m = len(power)
+    floor = min(max(1.0, FLOOR_SHARE * n / m), n / m)
+    weight = power if power.sum() > 0 else np.ones(m)
+    fixed = np.zeros(m, bool)
+    while True:  # water-filling: raise the shares below the floor, rescale the rest
+        free = weight[~fixed].sum()
+        share = np.where(fixed, floor, (n - floor * fixed.sum()) * weight / max(free, 1e-300))
+        low = ~fixed & (share < floor)
+        if not low.any():
+            return share
+        fixed |= low
+
+
 def _sample_area_lights(areas, n: int, rng, labels) -> PointLights:
     """All area emitters' samples in one pass: ``sample_position`` and ``eval`` as calls
     through an ``EmitterPtr`` array, evaluated once. One kernel pair and host copy per
@@ -180,19 +213,27 @@ def _sample_area_lights(areas, n: int, rng, labels) -> PointLights:
     through the emitters, not their shapes: a symbolic call through ``ShapePtr`` traces every
     registered shape, and an ``instance`` has no ``sample_position`` (the load failed). The
     emitter's ``sample_position`` is its shape's (uniform by area) for a uniform radiance
-    and follows a textured radiance's own distribution; its weight is 1/pdf."""
-    total_area = sum(a for _, _, a in areas)
-    if not total_area > 0:
+    and follows a textured radiance's own distribution; its weight is 1/pdf.
+
+    Counts: the expected shares of :func:`allocate` (by power) are turned into integers by
+    systematic sampling (one random offset for all), so an emitter whose share s ≥ 1 gets
+    ⌊s⌋ or ⌈s⌉ ≥ 1 points; its lights then carry radiance / pdf / count, the mean of its
+    points: exact in expectation whatever the count, and a uniform emitter's flux exactly.
+    An emitter with s < 1 (only with fewer samples than emitters) gets one point with
+    probability s, weighted 1/s."""
+    if not sum(a for _, _, a in areas) > 0:
         raise ValueError("area emitters have zero total surface area")
-    cdf = np.cumsum([a for _, _, a in areas]) / total_area
-    strata = (np.arange(n) + rng.random(n)) / n
-    counts = np.bincount(np.minimum(np.searchsorted(cdf, strata, side="right"), len(areas) - 1),
-                         minlength=len(areas))
-    used = [(index, e, int(c)) for (index, e, _), c in zip(areas, counts) if c > 0]
-    sizes = np.array([c for _, _, c in used])
-    u = np.concatenate([_lattice(c, rng) for _, _, c in used])
+    share = allocate(area_light_powers(areas), n)
+    ends = np.cumsum(share)
+    ends[-1] = n
+    edges = np.ceil(np.concatenate([[0.0], ends]) - rng.random())
+    counts = np.diff(edges).astype(np.int64)
+    scale = np.where(share >= 1, 1.0 / np.maximum(counts, 1), 1.0 / share)
+    used = [(index, e, int(c), w) for (index, e, _), c, w in zip(areas, counts, scale) if c > 0]
+    sizes = np.array([c for _, _, c, _ in used])
+    u = np.concatenate([_lattice(c, rng) for _, _, c, _ in used])
     owner = mi.UInt32(np.repeat(np.arange(len(used), dtype=np.uint32), sizes))
-    emitters = dr.gather(mi.EmitterPtr, mi.EmitterPtr([e for _, e, _ in used]), owner)
+    emitters = dr.gather(mi.EmitterPtr, mi.EmitterPtr([e for _, e, _, _ in used]), owner)
     ps, weight = emitters.sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
     si = dr.zeros(mi.SurfaceInteraction3f, len(u))
     si.p, si.n, si.uv = ps.p, ps.n, ps.uv
@@ -201,11 +242,9 @@ def _sample_area_lights(areas, n: int, rng, labels) -> PointLights:
     value = emitters.eval(si)
     dr.eval(ps.p, ps.n, value, weight)
     radiance = _host_colors(value, len(u))
-    src = np.repeat(np.array([index for index, _, _ in used], np.uint32), sizes)
+    src = np.repeat(np.array([index for index, _, _, _ in used], np.uint32), sizes)
     _check_area_radiance(radiance, src, labels)
-    # radiance / pdf / (expected samples of the emitter: n · area / total area)
-    scale = np.array(weight, np.float64) * np.repeat(
-        total_area / (n * np.array([a for (_, _, a), c in zip(areas, counts) if c > 0])), sizes)
+    scale = np.array(weight, np.float64) * np.repeat([w for _, _, _, w in used], sizes)
     return PointLights.from_numpy(Kind.COSINE, np.array(ps.p, np.float32).reshape(3, -1).T,
                                   radiance * scale[:, None],
                                   _host_colors(ps.n, len(u)).astype(np.float32), src)
