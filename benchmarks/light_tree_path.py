@@ -16,6 +16,12 @@ box, and relMSE at equal time on the many-lamps street (issue 18, part 4).
     their own seeds, cached in ``--out``. Every spp of ``--spp`` renders once per seed of
     ``--seeds`` for each integrator (interleaved), frame time measured around ``mi.render``
     (the traced kernels' launch, so the per-frame tracing of the emitters' code counts too).
+    Each (integrator, spp) first renders ``--warm`` frames untimed (default 2): the kernels compiled and, for
+    light_tree_path, its frames recorded (dr.freeze records a new configuration's first two
+    frames and replays later ones), as for a user rendering a loaded scene again; ``path``
+    re-traces every frame (``--freeze-path`` wraps its ``mi.render`` in ``dr.freeze`` too, as
+    a user could). Frame times are the process's CPU time (``--clock cpu``, all threads: on
+    a loaded machine wall time measures the neighbours) or wall time (``--clock wall``).
     relMSE is ``lightcuts.tools.compare.rel_mse`` (mean of (x − ref)² / (ref² + 0.01)), the
     median over seeds. "path @ equal time": path's frame time fitted as a + b · spp, so a
     light_tree_path row's time t buys path (t − a) / b samples, at which path's relMSE is
@@ -45,6 +51,8 @@ import time_to_error  # noqa: E402  (the scaled street and its generator)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PASS_SPP = 1024
+CLOCK = {"cpu": time.process_time, "wall": time.perf_counter}
+clock = time.process_time
 
 
 def street(scale: int, out: pathlib.Path) -> pathlib.Path:
@@ -58,11 +66,26 @@ def integrator(name: str, max_depth: int):
 
 
 def timed_render(scene, integ, spp, seed=0):
-    t = time.perf_counter()
-    img = mi.render(scene, integrator=integ, spp=spp, seed=seed)
+    t = clock()
+    img = integ(scene, spp, seed) if callable(integ) else \
+        mi.render(scene, integrator=integ, spp=spp, seed=seed)
     dr.eval(img)
     dr.sync_thread()
-    return np.array(img, np.float64), time.perf_counter() - t
+    return np.array(img, np.float64), clock() - t
+
+
+def frozen_path(integ):
+    """``mi.render`` with ``integ`` in ``dr.freeze`` (the seed opaque): a user's frozen path."""
+    @dr.freeze
+    def render(scene, spp, seed):
+        return mi.render(scene, integrator=integ, spp=spp, seed=seed)
+    return lambda scene, spp, seed: render(scene, spp, dr.opaque(mi.UInt32, seed))
+
+
+def warm(scene, integs, spp, frames):
+    for integ in integs:
+        for k in range(frames):
+            timed_render(scene, integ, spp, seed=100 + k)
 
 
 def cornell(args):
@@ -71,13 +94,13 @@ def cornell(args):
     names = ("path", "light_tree_path")
     integs = {n: integrator(n, -1) for n in names}
     times = {n: [] for n in names}
-    for n in names:
-        timed_render(scene, integs[n], args.cb_spp, seed=1)  # compile
+    warm(scene, integs.values(), args.cb_spp, args.warm)
     for r in range(args.repeats):
         for n in (names if r % 2 == 0 else names[::-1]):
             times[n].append(timed_render(scene, integs[n], args.cb_spp, seed=2 + r)[1])
     samples = args.cb_res ** 2 * args.cb_spp
-    print(f"## (a) Cornell box, {args.cb_res}² × {args.cb_spp} spp, median of {args.repeats}; "
+    print(f"## (a) Cornell box, {args.cb_res}² × {args.cb_spp} spp, median of {args.repeats}, "
+          f"{args.clock} time; "
           f"`uptime`: {load()}")
     print("| integrator | frame s | ns / camera sample | × path |")
     print("|---|---|---|---|")
@@ -131,15 +154,16 @@ def street_table(args):
     t0 = time.perf_counter()
     ref = reference(scene, file, args)
     print(f"## (b) {file.name} (scale {args.scale}), {args.res}², max_depth {args.max_depth}; "
-          f"reference light_tree_path {args.ref_spp} spp ({time.perf_counter() - t0:.0f} s "
+          f"{args.clock} time{', path frozen' if args.freeze_path else ''}; reference light_tree_path {args.ref_spp} spp ({time.perf_counter() - t0:.0f} s "
           f"or cached); {len(args.seeds)} seed(s); `uptime`: {load()}")
     # path, then light_tree_path with each --split value
     configs = [("path", {})] + [("light_tree_path", {"split": v}) for v in args.split]
     integs = [mi.load_dict({"type": t, "max_depth": args.max_depth, **p}) for t, p in configs]
-    for integ in integs:
-        timed_render(scene, integ, 1, seed=1)  # compile
+    if args.freeze_path:
+        integs[0] = frozen_path(integs[0])
     res = [{} for _ in configs]
     for spp in args.spp:
+        warm(scene, integs, spp, args.warm)
         for si, seed in enumerate(args.seeds):
             order = range(len(configs)) if si % 2 == 0 else reversed(range(len(configs)))
             for c in order:
@@ -188,13 +212,20 @@ def main(argv=None):
     ap.add_argument("--cb-res", type=int, default=128)
     ap.add_argument("--cb-spp", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--clock", choices=tuple(CLOCK), default="cpu")
+    ap.add_argument("--warm", type=int, default=2, help="untimed frames per integrator and spp")
+    ap.add_argument("--freeze-path", action="store_true",
+                    help="path's frames in dr.freeze too (recorded, then replayed)")
     ap.add_argument("--skip-cornell", action="store_true")
     ap.add_argument("--skip-street", action="store_true")
     ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("/tmp/bench_out/light_tree_path"))
     args = ap.parse_args(argv)
+    global clock
+    clock = CLOCK[args.clock]
     if args.quick:
         args.res, args.spp, args.seeds, args.ref_spp = 8, [1, 4], [1], 16
         args.cb_res, args.cb_spp, args.repeats = 8, 4, 1
+        args.split, args.warm = [0.0], 1
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.skip_cornell:
         cornell(args)

@@ -12,8 +12,11 @@ Mitsuba's uniform (or ``sampling_weight``) choice — and sampled continuously b
 probability the tree would have chosen that emitter from the previous vertex. The sampler's
 dimensions go as in ``path`` (per vertex: one 2D sample for the emitter choice — the tree
 rescales its x — and the point on the emitter, the BSDF's 1D and 2D, Russian roulette's 1D), so
-stratified and low-discrepancy samplers pay as they do there (tests/test_stratified.py). The
-expected image is the same as ``path``'s (tests/test_light_tree_path.py).
+stratified and low-discrepancy samplers pay as they do there (tests/test_stratified.py). A
+frame's kernels are recorded once with ``dr.freeze`` and replayed for later frames of the same
+scene, spp and film (any seed): tracing the loop, every emitter's code in it, is the larger
+part of a small frame's time. The expected image is the same as ``path``'s
+(tests/test_light_tree_path.py).
 
 .. pluginparameters::
 
@@ -67,6 +70,9 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         p.known.update({"samples_per_pass", "timeout"})  # read by mi.SamplingIntegrator
         p.check_unknown()
         self._trees = SceneCache()
+        # A few recordings (LRU): a user alternating sensors, spp or scenes keeps them warm.
+        self._in_frame = False
+        self._frozen = dr.freeze(self._render_frame, limit=4, warn_after=1 << 30)
 
     def light_tree(self, scene) -> LightTreeSampler:
         """The scene's light tree, built once per scene (a scene at a freed scene's address
@@ -80,11 +86,31 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
 
     @errors.reported
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
-        self.light_tree(scene)  # host-side build, outside Mitsuba's traced render
+        tree = self.light_tree(scene)  # host-side build, outside Mitsuba's traced render
         # Dr.Jit's loop optimisation re-traces a loop to drop its unchanged state; tracing
         # twice cost more (~0.3 s a frame) than the few unchanged variables do in the kernel.
         with dr.scoped_set_flag(dr.JitFlag.OptimizeLoops, False):
-            return super().render(scene, sensor, seed, spp, develop, evaluate)
+            # Without emitters there is nothing to trace, and Dr.Jit cannot record the
+            # (empty) emitter calls: the scene offers no instance to traverse. Mitsuba's
+            # render calls this method again (a virtual call through the Python override):
+            # inside the frozen frame it goes straight to Mitsuba's.
+            if not (develop and tree.n_emitters) or self._in_frame:
+                return super().render(scene, sensor, seed, spp, develop, evaluate)
+            # A frame's kernels are recorded once and replayed (dr.freeze): tracing the
+            # path loop, with every emitter's code in it, is most of a small frame's time
+            # (1,000 lamps at 64²: ~0.7 s of CPU a frame). The tree's state is an input, the
+            # seed opaque, so a replay reads this scene's tree and this seed; a new spp,
+            # film size or tree layout records anew.
+            seed = mi.UInt32(seed)  # an int, or mi.render's UInt32
+            dr.make_opaque(seed)
+            return self._frozen(scene, sensor, seed, spp, tree.device_state())
+
+    def _render_frame(self, scene, sensor, seed, spp, tree_state):
+        self._in_frame = True
+        try:
+            return super().render(scene, sensor, seed, spp, True, True)
+        finally:
+            self._in_frame = False
 
     def to_string(self) -> str:
         return (f"LightTreePathIntegrator[max_depth={self.max_depth}, "

@@ -23,7 +23,7 @@ import pytest
 import lightcuts
 import lightcuts.tree.emitter_tree as light_sampler
 from lightcuts.tree.emitter_tree import LightTreeSampler
-from scenes import bsdf_grid_scene, diffuse, perspective
+from scenes import assert_nontrivial, bsdf_grid_scene, diffuse, perspective
 
 T = mi.ScalarTransform4f
 FAMILY_ALPHA = 1e-3  # probability that a correct integrator fails one comparison
@@ -238,6 +238,22 @@ def test_render_traces_its_loop_once(kinds_scene):
     finally:
         mp.undo()
     assert len(calls) == 1
+
+
+def test_frozen_frames_replay_the_seed_they_are_given(kinds_scene):
+    """Frames are recorded once (dr.freeze) and then replayed without tracing: every frame,
+    recorded or replayed, is the image that an unfrozen render of its seed gives, and frames
+    of other seeds differ."""
+    integ = mi.load_dict({"type": "light_tree_path"})
+    seeds = (3, 4, 5, 6)
+    with dr.scoped_set_flag(dr.JitFlag.KernelFreezing, False):
+        want = [np.array(mi.render(kinds_scene, integrator=integ, spp=2, seed=k)) for k in seeds]
+    assert integ._frozen.n_recordings == 0
+    got = [np.array(mi.render(kinds_scene, integrator=integ, spp=2, seed=k)) for k in seeds]
+    assert 1 <= integ._frozen.n_recordings < len(seeds)  # the last frames were replays
+    assert_nontrivial(want[0])
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+    assert np.abs(want[0] - want[1]).max() > 1e-3
 
 
 def test_bad_parameters():

@@ -122,6 +122,18 @@ class LightTreeSampler:
         if finite:
             self._build(scene, emitters, finite)
 
+    def device_state(self):
+        """Everything of the tree that a traced kernel reads: its device arrays and the Python
+        numbers baked into the kernels (a frozen render takes it as an input, so that a replay
+        reads this tree's arrays and a tree with other numbers records anew)."""
+        arrays = tuple(getattr(self, k) for k in ("_record", "_leaf_parent", "_id_to_index",
+                                                  "_infinite", "_leaf_of", "_finite")
+                       if hasattr(self, k) and dr.width(getattr(self, k)))  # none empty
+        numbers = (self.n_emitters, self.n_infinite, self.n_finite, self.p_infinite,
+                   self.mix, self.split, getattr(self, "root", -1),
+                   getattr(self, "_n_leaves", 0))
+        return arrays, numbers
+
     # -- build (host) ---------------------------------------------------------------------
     def _build(self, scene, emitters, finite):
         leaves = [_leaf_bounds(emitters[i]) for i in finite]
