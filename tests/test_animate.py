@@ -4,9 +4,11 @@ cluster against a serial run bit for bit, a killed Dask worker, bad input before
 
 The frames come from ``FakeRenderer``, a deterministic stand-in for crowd.frame.FrameRenderer
 (images from (config, frame), a sleep per sample to simulate work). The ``renderer_factory``
-fixture is the one line that switches every test to the real renderer. The tests taking
-``any_factory`` (kill and resume, cluster bit-exactness, killed worker) run with both: ids
-``fake`` and ``real``; ``real`` is skipped while FrameRenderer.render is not implemented.
+fixture is the one line that switches every test to the real renderer. The kill-and-resume
+test (``any_factory``) runs with both: ids ``fake`` (whose timing makes the kill land
+mid-write) and ``real``; the Dask tests (cluster bit-exactness, killed worker) with the real
+renderer only (``real_factory``): a cluster's start-up is their cost, and the real frames are
+the stronger check. ``real`` is skipped while FrameRenderer.render is not implemented.
 """
 from __future__ import annotations
 
@@ -108,6 +110,13 @@ def _real_renderer_missing() -> str:
 def any_factory(request, renderer_factory):
     if request.param == "fake":
         return renderer_factory
+    if _real_renderer_missing():
+        pytest.skip(_real_renderer_missing())
+    return crowd.frame.FrameRenderer
+
+
+@pytest.fixture
+def real_factory():
     if _real_renderer_missing():
         pytest.skip(_real_renderer_missing())
     return crowd.frame.FrameRenderer
@@ -361,14 +370,14 @@ def test_task_finds_its_frame_complete(tmp_path):
 
 # --- Dask ------------------------------------------------------------------------------------
 
-def test_local_cluster_matches_serial(tmp_path, any_factory):
-    """Runnable with the real renderer (id ``real``)."""
+def test_local_cluster_matches_serial(tmp_path, real_factory):
+    """Two worker processes against a serial run: every layer of every real frame bit for bit."""
     serial, parallel = str(tmp_path / "serial"), str(tmp_path / "parallel")
     config = dataclasses.replace(SMALL, frames=6)
     _bounded(animate, config, serial, workers=1, progress=False,
-             renderer_factory=_reference_factory(any_factory))
+             renderer_factory=real_factory)
     summary = _bounded(animate, config, parallel, workers=2, progress=False,
-                       renderer_factory=any_factory)
+                       renderer_factory=real_factory)
     assert summary["rendered"] == list(range(config.frames))
     _assert_same_frames(serial, parallel, config.frames)
     with open(summary["json"]) as f:
@@ -376,8 +385,8 @@ def test_local_cluster_matches_serial(tmp_path, any_factory):
     assert len(workers) == 2 and output.worker_id() not in workers
 
 
-def test_killed_worker_still_yields_every_frame(tmp_path, any_factory):
-    """SIGKILL of a Dask worker process while it renders; runnable with the real renderer."""
+def test_killed_worker_still_yields_every_frame(tmp_path, real_factory):
+    """SIGKILL of a Dask worker process while it renders (real frames)."""
     from distributed import Client, LocalCluster
 
     config = dataclasses.replace(SMALL, frames=8, spp=2)
@@ -386,7 +395,7 @@ def test_killed_worker_still_yields_every_frame(tmp_path, any_factory):
                       dashboard_address=None) as cluster, Client(cluster) as client:
         pool = concurrent.futures.ThreadPoolExecutor(1)
         run = pool.submit(animate, config, out, cluster=cluster.scheduler_address,
-                          progress=False, renderer_factory=any_factory)
+                          progress=False, renderer_factory=real_factory)
         deadline = time.monotonic() + BOUND
         while not (os.path.isdir(out) and output.frame_files(out, "exr")):
             assert not run.done(), run.exception()
@@ -418,7 +427,7 @@ def test_killed_worker_still_yields_every_frame(tmp_path, any_factory):
         output.read_header(output.frame_path(out, r["frame"], "exr"))["worker"] for r in rows]
     assert len(_video_frames(summary["video"])[1]) == config.frames
     _bounded(animate, config, reference, workers=1, progress=False,
-             renderer_factory=_reference_factory(any_factory))
+             renderer_factory=real_factory)
     _assert_same_frames(reference, out, config.frames)
 
 

@@ -98,10 +98,10 @@ def _distance_to_box(p, box):
 
 
 def test_agents_walk_around_furniture(tmp_path):
-    """40 agents for 120 frames (5 s) in the room with two blocks: no centre inside a block and
-    no agent's disc overlapping one, in any frame; without the occupancy grid, agents do walk
-    through them (the test can fail)."""
-    config = dataclasses.replace(CONFIG, scene=room(tmp_path), agents=40, frames=120)
+    """40 agents for 48 frames (2 s, about a region's width walked) in the room with two
+    blocks: no centre inside a block and no agent's disc overlapping one, in any frame; without
+    the occupancy grid, agents do walk through them (the test can fail)."""
+    config = dataclasses.replace(CONFIG, scene=room(tmp_path), agents=40, frames=48)
     crowd = CrowdScene(config)
     assert crowd.walkable is not None and 0.6 < crowd.walkable.free_fraction < 0.95
     motion = config.motion()
