@@ -8,7 +8,6 @@ import sys
 import textwrap
 
 import mitsuba as mi
-import numpy as np
 import pytest
 
 import lightcuts
@@ -16,20 +15,18 @@ from lightcuts import errors
 from scenes import perspective, point_light, scene
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-PROBLEM = "emitter Projector[1] (Mitsuba class Projector) is not supported by lightcuts"
+PROBLEM = "emitter DirectionalArea[0] (Mitsuba class DirectionalArea) is not supported by lightcuts"
 
-# A user's script: a projector light, which no lightcuts integrator supports.
+# A user's script: a directional area light, which no lightcuts integrator supports.
 SCRIPT = textwrap.dedent("""\
     import sys
     sys.path.insert(0, {tests!r})
     import lightcuts
     import mitsuba as mi
-    import numpy as np
     from scenes import perspective, point_light, scene
 
     d = scene({{"type": "{integrator}"}}, perspective(8), light=point_light(),
-              proj={{"type": "projector", "irradiance": {{
-                  "type": "bitmap", "bitmap": mi.Bitmap(np.ones((4, 4, 3), np.float32))}}}})
+              lamp={{"type": "rectangle", "emitter": {{"type": "directionalarea"}}}})
     mi.render(mi.load_dict(d))
 """)
 
@@ -41,9 +38,8 @@ def _script(integrator):
 def _projector_scene():
     """The script's scene, in this process."""
     return mi.load_dict(scene({"type": "linear"}, perspective(8), light=point_light(),
-                              proj={"type": "projector", "irradiance": {
-                                  "type": "bitmap",
-                                  "bitmap": mi.Bitmap(np.ones((4, 4, 3), np.float32))}}))
+                              lamp={"type": "rectangle",
+                                    "emitter": {"type": "directionalarea"}}))
 
 
 def test_a_scripts_first_line_of_stderr_names_the_problem(tmp_path):
@@ -53,8 +49,8 @@ def test_a_scripts_first_line_of_stderr_names_the_problem(tmp_path):
                          timeout=120)
     assert run.returncode == 1
     lines = run.stderr.splitlines()
-    assert lines[0] == f"linear: ValueError: {PROBLEM}; supported: point, spot, directional, " \
-                       "area, envmap, constant"
+    assert lines[0] == f"linear: ValueError: {PROBLEM}; supported: point, spot, projector, " \
+                       "directional, area, envmap, constant"
     assert lines[1] == "Traceback (most recent call last):"
     # what Mitsuba prints last is still its wrapper: the log line is what says what is wrong
     assert "custom differentiable operation" in lines[-1] and PROBLEM not in lines[-1]
@@ -88,7 +84,7 @@ def test_bare_mi_render_logs_once(caplog):
 def test_lightcuts_render_raises_the_plugins_error_without_logging_it(caplog):
     scene = _projector_scene()
     with caplog.at_level(logging.ERROR, logger="lightcuts"):
-        with pytest.raises(ValueError, match=r"Projector\[1\]"):
+        with pytest.raises(ValueError, match=r"DirectionalArea\[0\]"):
             lightcuts.render(scene)
     assert not caplog.records
 

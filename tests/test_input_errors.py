@@ -10,10 +10,9 @@ from scenes import area_rect, diffuse, perspective, point_light, scene
 
 def test_unknown_emitter_at_render():
     d = scene({"type": "linear"}, perspective(8), light=point_light(),
-              proj={"type": "projector", "irradiance": {
-                  "type": "bitmap", "bitmap": mi.Bitmap(np.ones((4, 4, 3), np.float32))}})
+              lamp={"type": "rectangle", "emitter": {"type": "directionalarea"}})
     s = lightcuts.load_dict(d)
-    with pytest.raises(ValueError, match="Projector.*not supported"):
+    with pytest.raises(ValueError, match="DirectionalArea.*not supported"):
         lightcuts.render(s)
 
 

@@ -133,9 +133,8 @@ def test_same_seed_same_set_bit_for_bit():
 
 
 def test_unknown_emitter_is_refused_by_name():
-    s = load(proj={"type": "projector", "irradiance": {"type": "bitmap",
-                                                        "bitmap": mi.Bitmap(np.ones((4, 4, 3), np.float32))}})
-    with pytest.raises(ValueError, match="Projector"):
+    s = load(lamp={"type": "rectangle", "emitter": {"type": "directionalarea"}})
+    with pytest.raises(ValueError, match="DirectionalArea"):
         light_set_from_scene(s)
 
 

@@ -1,6 +1,9 @@
 """Turning a Mitsuba scene's emitters into a point-light set (thesis A.1–A.3, thesis A.1–A.2).
 
 - ``point`` → OMNI, ``spot`` → SPOT (Mitsuba's falloff), ``directional`` → DIRECTIONAL.
+  A textured ``spot`` and a ``projector`` → one SPOT each whose intensity per direction is
+  Mitsuba's own (``emitter.sample_direction``), stored as its bound over all directions,
+  and whose cone contains its beam (the projector's frustum): the tree bounds them as spots.
 - Every area emitter, whatever its shape → COSINE point lights. Emitters share the
   ``area_samples`` by power (radiant flux, with a floor per emitter: :func:`allocate`),
   turned into counts by systematic sampling; inside one emitter the samples follow a
@@ -27,7 +30,7 @@ from lightcuts.lights.light_set import Kind, LightSet, PointLights
 from lightcuts.params import MAX_SAMPLES
 from lightcuts.scene import children
 
-SUPPORTED = ("PointLight", "SpotLight", "DirectionalEmitter", "AreaLight",
+SUPPORTED = ("PointLight", "SpotLight", "Projector", "DirectionalEmitter", "AreaLight",
              "EnvironmentMapEmitter", "ConstantBackgroundEmitter")
 
 #: an area emitter's least share of the samples, as a fraction of an equal share (allocate)
@@ -125,7 +128,8 @@ def light_set_from_scene(scene: mi.Scene, area_samples: int = 16384, env_samples
         labels.append(label)
         if cls not in SUPPORTED:
             raise ValueError(f"emitter {label} (Mitsuba class {cls}) is not supported by lightcuts; "
-                             f"supported: point, spot, directional, area, envmap, constant")
+                             f"supported: point, spot, projector, directional, area, envmap, "
+                             f"constant")
         params = mi.traverse(e) if cls != "AreaLight" else None  # see ordered_emitters
         if cls == "PointLight":
             i = _uniform_value(params, "intensity.value", label)
@@ -133,15 +137,19 @@ def light_set_from_scene(scene: mi.Scene, area_samples: int = 16384, env_samples
             parts.setdefault(Kind.OMNI, []).append(
                 PointLights.from_numpy(Kind.OMNI, p[None], i[None], emitter=[index]))
         elif cls == "SpotLight":
-            if "texture.data" in params:
-                raise ValueError(f"emitter {label}: textured spot lights are not supported")
             i = _uniform_value(params, "intensity.value", label)
             cutoff = math.radians(float(params["cutoff_angle"][0]))
             beam = math.radians(float(params["beam_width"][0]))
+            textured = "texture.data" in params
+            if textured:  # I(ω) = intensity · texture(ω) · falloff(ω) ≤ intensity · max texel
+                i = i * _texture_max(params, "texture", label)
             parts.setdefault(Kind.SPOT, []).append(PointLights.from_numpy(
                 Kind.SPOT, _to_world_point(params)[None], i[None],
                 _to_world_vector(params, [0, 0, 1])[None], [index],
-                cos_beam=[math.cos(beam)], cutoff=[cutoff]))
+                cos_beam=[math.cos(beam)], cutoff=[cutoff], profiles=(e,) if textured else (),
+                profile=[1]))
+        elif cls == "Projector":
+            parts.setdefault(Kind.SPOT, []).append(_projector(e, params, index, label))
         elif cls == "DirectionalEmitter":
             e_irr = _uniform_value(params, "irradiance.value", label)
             towards = -_to_world_vector(params, [0, 0, 1])
@@ -162,6 +170,43 @@ def light_set_from_scene(scene: mi.Scene, area_samples: int = 16384, env_samples
 
     groups = {k: (v[0] if len(v) == 1 else PointLights.concat(v)) for k, v in sorted(parts.items())}
     return LightSet(groups, labels, _scene_bbox(scene, groups))
+
+
+def _texture_max(params, name: str, label: str) -> np.ndarray:
+    """Per channel, the largest value the emitter's texture ``name`` takes: its largest texel
+    (bilinear and nearest lookups stay within the texels) or its constant value."""
+    if f"{name}.data" in params:
+        data = np.array(params[f"{name}.data"], np.float64)
+        return data.reshape(-1, data.shape[-1]).max(0)[:3] * np.ones(3)
+    return _uniform_value(params, f"{name}.value", label)
+
+
+def _projector(e, params, index: int, label: str) -> PointLights:
+    """A ``projector`` as one spot whose intensity per direction is Mitsuba's (a perspective
+    frustum of irradiance E on the image plane at z = 1: I(ω) = π · scale · E(uv) / cos³θ).
+    Its cone is the frustum's enclosing cone (half-angle to the image corner, no falloff)
+    and its stored intensity the bound π · scale · max E / cos³ of that corner angle. The
+    frustum's extent (``fov`` is not a traversable parameter) is read back through Mitsuba's
+    own mapping: the uv of the local points (0, 0, 1), (1, 0, 1), (0, 1, 1)."""
+    m = np.array(params["to_world"].matrix, np.float64).reshape(4, 4)
+    local = np.array([[0, 0, 1, 1], [1, 0, 1, 1], [0, 1, 1, 1]], np.float64)
+    world = (m @ local.T).T[:, :3]
+    it = dr.zeros(mi.Interaction3f, 3)
+    it.p = mi.Point3f(*(mi.Float(world[:, k].astype(np.float32)) for k in range(3)))
+    ds, _ = e.sample_direction(it, mi.Point2f(0.5))
+    uv = np.array(ds.uv, np.float64).reshape(2, -1).T
+    slope = np.abs([uv[1, 0] - uv[0, 0], uv[2, 1] - uv[0, 1]])  # uv per unit of x/z, y/z
+    if not (np.all(np.isfinite(slope)) and np.all(slope > 0)):
+        raise ValueError(f"emitter {label}: projector has a degenerate frustum (uv slopes "
+                         f"{slope.tolist()})")
+    tan2 = float(np.sum((0.5 / slope) ** 2))  # tan² of the half-angle to the image corner
+    scale = float(np.array(params["scale"], np.float64).reshape(-1)[0])
+    bound = math.pi * scale * _texture_max(params, "irradiance", label) * (1.0 + tan2) ** 1.5
+    cutoff = math.atan(math.sqrt(tan2))
+    return PointLights.from_numpy(Kind.SPOT, _to_world_point(params)[None], bound[None],
+                                  _to_world_vector(params, [0, 0, 1])[None], [index],
+                                  cos_beam=[math.cos(cutoff)], cutoff=[cutoff], profiles=(e,),
+                                  profile=[1])
 
 
 def _host_colors(c, n: int) -> np.ndarray:

@@ -60,7 +60,7 @@ def spot_falloff(cos_phi, cos_beam, cutoff):
 @dataclasses.dataclass
 class LightSample:
     wo: mi.Vector3f  # unit direction from the shading point to the light (world)
-    g: mi.Float  # geometric term G
+    g: mi.Float  # geometric term G (a Color3f where textured spots are: per channel)
     intensity: mi.Color3f  # the light's I
     ray: mi.Ray3f  # shadow ray; occluded means V = 0
 
@@ -106,12 +106,33 @@ def sample_light(lights: PointLights, index, si: mi.SurfaceInteraction3f, active
     cos_light = -dr.dot(axis, wo)
     if kind == Kind.SPOT:
         g = spot_falloff(cos_light, cos_beam, cutoff) * atten(dist2, dist)
+        if lights.profiles:
+            g = profiled(lights, index, si, intensity, g, active)
     else:
         g = geometric_term(kind, cos_light, dist2, dist, atten)
     # A light exactly at the shading point has no defined direction: it contributes nothing
     # rather than an infinity.
     g = dr.select(dist2 > 0, g, 0.0)
     return LightSample(wo, g, intensity, shadow_ray(si, wo, p, lights.scene_scale))
+
+
+def profiled(lights: PointLights, index, si, bound, g, active) -> mi.Color3f:
+    """G of spots whose intensity varies per direction (textured ``spot``, ``projector``):
+    Mitsuba's own ``sample_direction`` of the emitter gives I(ω)/d² at the shading point (its
+    texture lookup, falloff and frustum), and G = that / the light's stored intensity, the
+    bound ``bound`` of I(ω) over all directions: G·I is then exact for the light, and G stays
+    below the plain spot's 1/d² inside the light's cone, which the tree's bounds assume. One
+    direct call per such emitter (a scene has few), masked to its lights."""
+    which = dr.gather(mi.UInt32, lights.profile, index, active)
+    it = dr.zeros(mi.Interaction3f, dr.width(index))
+    it.p, it.time, it.wavelengths = si.p, si.time, si.wavelengths
+    out = mi.Color3f(g)
+    for k, emitter in enumerate(lights.profiles, 1):
+        m = active & (which == k)
+        _, value = emitter.sample_direction(it, mi.Point2f(0.5), m)
+        per = dr.select(bound > 0, mi.Color3f(value) / dr.maximum(bound, 1e-30), 0.0)
+        out = dr.select(m, per, out)
+    return out
 
 
 def shadow_ray(si, wo, target, scene_scale: float) -> mi.Ray3f:
@@ -143,7 +164,10 @@ def sample_any(lights: LightSet, index, si, active, atten: Attenuation = Attenua
             continue
         ray = mi.Ray3f(dr.select(m, s.ray.o, out.ray.o), dr.select(m, s.ray.d, out.ray.d),
                        dr.select(m, s.ray.maxt, out.ray.maxt), out.ray.time, out.ray.wavelengths)
-        out = LightSample(dr.select(m, s.wo, out.wo), dr.select(m, s.g, out.g),
+        g, g_out = s.g, out.g
+        if type(g) is not type(g_out):  # a textured spot's per-channel G beside a scalar one
+            g, g_out = mi.Color3f(g), mi.Color3f(g_out)
+        out = LightSample(dr.select(m, s.wo, out.wo), dr.select(m, g, g_out),
                           dr.select(m, s.intensity, out.intensity), ray)
     return out
 

@@ -81,6 +81,12 @@ class PointLights:
     #: instead of up to eight scalar ones; :meth:`from_numpy`, which every group goes
     #: through, writes it
     record: mi.Float | None = None
+    #: SPOT only: the Mitsuba emitters (textured ``spot``, ``projector``) whose intensity
+    #: varies per direction, and per light 1 + its index there (0: a plain spot). Such a
+    #: light's ``intensity`` bounds its intensity in every direction, and its cone contains
+    #: where it emits, so that the tree's bounds hold (:mod:`lightcuts.lights.evaluate`).
+    profiles: tuple = ()
+    profile: mi.UInt32 | None = None
 
     @property
     def record_width(self) -> int:
@@ -104,7 +110,7 @@ class PointLights:
 
     @classmethod
     def from_numpy(cls, kind: Kind, position, intensity, axis=None, emitter=None,
-                   cos_beam=None, cutoff=None) -> "PointLights":
+                   cos_beam=None, cutoff=None, profiles=(), profile=None) -> "PointLights":
         position = np.asarray(position, dtype=np.float32).reshape(-1, 3)
         n = len(position)
         # Constant attributes (a flat emitter's normal) may arrive as a single row.
@@ -121,6 +127,8 @@ class PointLights:
             spot = {"cos_beam": floats(cos_beam), "cutoff": floats(cutoff)}
             rec[:, 6] = np.asarray(cos_beam, np.float32).reshape(-1)
             rec[:, 7] = np.asarray(cutoff, np.float32).reshape(-1)
+            if profiles:
+                spot.update(profiles=tuple(profiles), profile=uints(profile))
         return cls(kind, vec3(mi.Point3f, position), vec3(mi.Vector3f, axis),
                    vec3(mi.Color3f, intensity), uints(emitter), **spot, record=floats(rec))
 
@@ -134,8 +142,14 @@ class PointLights:
         kind = groups[0].kind
         arrays = [g.numpy() for g in groups]
         cat = {k: np.concatenate([a[k] for a in arrays]) for k in arrays[0]}
+        profiles, profile = (), []
+        for g in groups:  # each group's profile ids, shifted past the earlier groups' profiles
+            ids = np.array(g.profile, np.uint32) if g.profiles else np.zeros(len(g), np.uint32)
+            profile.append(np.where(ids > 0, ids + len(profiles), 0))
+            profiles += g.profiles
         return PointLights.from_numpy(kind, cat["position"], cat["intensity"], cat["axis"],
-                                      cat["emitter"], cat.get("cos_beam"), cat.get("cutoff"))
+                                      cat["emitter"], cat.get("cos_beam"), cat.get("cutoff"),
+                                      profiles, np.concatenate(profile).astype(np.uint32))
 
 
 
