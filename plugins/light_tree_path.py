@@ -47,6 +47,7 @@ import drjit as dr
 import mitsuba as mi
 
 from lightcuts import errors
+from lightcuts.integrators.base import refuse_media
 from lightcuts.integrators.scene_cache import SceneCache
 from lightcuts.tree.emitter_tree import LightTreeSampler, facing_normal
 from lightcuts.params import Params, check_hide_emitters
@@ -84,8 +85,16 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
     def invalidate(self) -> None:
         self._trees.clear()
 
+    def check_scene(self, scene) -> None:
+        """Refuses (one line naming it) a participating medium: this path tracer has no
+        volumetric path (Mitsuba's ``volpath`` has), so it would render the medium as vacuum.
+        ``lightcuts.load_*`` calls it at load, :meth:`render` at every frame."""
+        refuse_media(scene, self.PLUGIN)
+
     @errors.reported
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        if not self._in_frame:
+            self.check_scene(scene)
         tree = self.light_tree(scene)  # host-side build, outside Mitsuba's traced render
         # Dr.Jit's loop optimisation re-traces a loop to drop its unchanged state; tracing
         # twice cost more (~0.3 s a frame) than the few unchanged variables do in the kernel.

@@ -358,6 +358,47 @@ def test_hide_emitters_matches_path(kinds_scene):
     assert_same_expectation(kinds_scene, seeds=8, hide_emitters=True)
 
 
+def test_projector_matches_path():
+    """A ``projector`` (a textured perspective spot, no bounding box in Mitsuba) is a point
+    leaf at its position, emitting every way; the image is path's."""
+    tex = np.float32([[[1, .2, .2], [.2, 1, .2]], [[.2, .2, 1], [.7, .7, .7]]])
+    d = {"type": "scene", "sensor": perspective(16, spp=8),
+         "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(2),
+                   "bsdf": diffuse()},
+         "cube": {"type": "cube", "to_world": T().translate([0, 0.3, 0]).scale(0.3),
+                  "bsdf": diffuse((0.7, 0.5, 0.3))},
+         "projector": {"type": "projector", "fov": 50, "scale": 16.0,
+                       "to_world": T().look_at(origin=[0.8, 2.0, 0.5], target=[0, 0, 0],
+                                               up=[0, 1, 0]),
+                       "irradiance": {"type": "bitmap", "bitmap": mi.Bitmap(tex),
+                                      "filter_type": "nearest"}},
+         "point": {"type": "point", "position": [-1.0, 1.5, 1.0],
+                   "intensity": {"type": "rgb", "value": [1, 1, 1]}}}
+    scene = mi.load_dict(d)
+    tree = LightTreeSampler(scene)
+    lo = tree.node_bounds["lo"][:tree.n_finite]
+    assert np.isclose(lo, [0.8, 2.0, 0.5], atol=1e-6).all(1).any()
+    assert_nontrivial(np.array(mi.render(scene, integrator=mi.load_dict({"type": "path"}))))
+    assert_same_expectation(scene, seeds=8, block=4)
+
+
+def test_medium_is_refused_by_name():
+    """No volumetric path here: a medium is refused (one line naming it) at load and at
+    render, never rendered as vacuum."""
+    fog = {"type": "homogeneous", "id": "fog", "sigma_t": 0.5, "albedo": 0.8}
+    d = {"type": "scene", "integrator": {"type": "light_tree_path"},
+         "sensor": perspective(8, spp=1),
+         "ball": {"type": "sphere", "radius": 0.5, "interior": fog, "bsdf": {"type": "null"}},
+         "lamp": {"type": "point", "position": [0, 2, 0]}}
+    match = r"^light_tree_path: participating medium 'fog' \(homogeneous\) on the interior " \
+        r"of shape 'ball' is not supported"
+    with pytest.raises(ValueError, match=match):
+        lightcuts.load_dict(d)
+    scene = mi.load_dict(dict(d, integrator={"type": "path"}))
+    with pytest.raises(ValueError, match=match):
+        lightcuts.render(scene, integrator=lightcuts.load_dict({"type": "light_tree_path"}))
+
+
 @pytest.mark.parametrize("lights", ["none", "envmap", "point"])
 def test_degenerate_light_sets(repo, monkeypatch, lights):
     """No emitter renders black; a single emitter (infinite, or the tree's only leaf) is

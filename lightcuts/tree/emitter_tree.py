@@ -452,10 +452,15 @@ def _leaf_bounds(emitter):
     # through a tuple: 1.6 µs instead of 6.9 µs for np.array of a ScalarPoint3f
     lo = np.array(tuple(bb.min), np.float64)
     hi = np.array(tuple(bb.max), np.float64)
-    if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
-        raise ValueError(f"light tree: emitter {emitter.class_name()} has no finite bounding "
-                         f"box ({lo}, {hi})")
     sphere = (np.array([0.0, 0.0, 1.0]), math.pi, 0.0)
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+        position = _delta_position(emitter)
+        if position is None:
+            raise ValueError(f"light tree: emitter {emitter.class_name()} has no finite "
+                             f"bounding box ({lo}, {hi})")
+        # A point emitter without a box (``projector``: a textured perspective spot): its
+        # position, emitting every way (its frustum left out: a looser bound, still sound).
+        return (position, position) + sphere
     if emitter.class_name() == "SpotLight":
         params = mi.traverse(emitter)
         m = np.array(params["to_world"].matrix, np.float64).reshape(4, 4)
@@ -476,6 +481,17 @@ def _leaf_bounds(emitter):
     spread = float(np.arccos(np.clip(normals @ axis, -1.0, 1.0)).max()) + _CONE_SLACK
     # Area lights emit on the front side only: cosine falloff to zero at π/2 beyond the cone.
     return (lo, hi, axis, spread, 0.0) if spread < math.pi / 2 else (lo, hi) + sphere
+
+
+def _delta_position(emitter):
+    """The position of a point emitter (``DeltaPosition``) from its ``to_world``, or None."""
+    if not mi.has_flag(emitter.flags(), mi.EmitterFlags.DeltaPosition):
+        return None
+    params = mi.traverse(emitter)
+    if "to_world" not in params:
+        return None
+    m = np.array(params["to_world"].matrix, np.float64).reshape(4, 4)
+    return m[:3, 3].copy() if np.isfinite(m).all() else None
 
 
 def _shape_normals(shape):
