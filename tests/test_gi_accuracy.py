@@ -5,8 +5,6 @@ without attenuation, two VPL kinds and per-pixel thresholds; the stopping rule i
 a direct heapq implementation (docs/refinement.md)."""
 import heapq
 import pathlib
-import subprocess
-import sys
 
 import drjit as dr
 import mitsuba as mi
@@ -270,15 +268,3 @@ def test_unknown_criterion_is_refused_by_name():
     with pytest.raises(ValueError, match="criterion"):
         lightcuts.load_dict({"type": "lightcuts", "criterion": "sum"})
 
-
-def test_benchmark_smoke_run():
-    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "gi_accuracy.py"),
-                        "--res", "8", "--vpls", "100", "--thresholds", "0.02,map",
-                        "--representatives", "random", "--atten", "none",
-                        "--direct", "cornell_box", "--direct-res", "8",
-                        "--cluster-points", "4"],
-                       capture_output=True, text=True, timeout=120, cwd=ROOT)
-    assert p.returncode == 0, p.stderr[-3000:]
-    for label in ("max", "rms", "map", "Direct light", "Clusters"):
-        assert label in p.stdout
-    assert "nan" not in p.stdout.lower()

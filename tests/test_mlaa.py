@@ -2,8 +2,6 @@
 weights, rendered many-sample references, and its rules, input errors and CLI flag."""
 import importlib.util
 import pathlib
-import subprocess
-import sys
 import time
 
 import mitsuba as mi
@@ -313,14 +311,6 @@ def test_rendered_frame_closer_to_many_sample_reference(name):
     (t0, l0), (t1, l1) = bench.edge_errors(img, ref, mask), bench.edge_errors(out, ref, mask)
     assert t1 < 0.93 * t0 and l1 < 0.93 * l0
     assert bench.flip_error(out, ref) < 0.95 * bench.flip_error(img, ref)
-
-
-def test_benchmark_smoke(tmp_path):
-    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "mlaa.py"), "--res", "24",
-                          "--ref-spp", "4", "--time-sizes", "32", "--repeats", "1"],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, run.stderr
-    assert "cornell_box" in run.stdout and "32x32:" in run.stdout
 
 
 # -- command line -----------------------------------------------------------------------------

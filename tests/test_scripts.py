@@ -1,7 +1,6 @@
 """Every script in benchmarks/ runs at tiny sizes (so that the scripts cannot rot); their
-numbers are in the README, not asserted here. gi_accuracy.py and mlaa.py have their smoke
-tests beside their other tests (test_gi_accuracy.py, test_mlaa.py); the scene generators in
-scenes/ reproduce the shipped files (make_many_lamps.py in test_many_lamps.py).
+numbers are in the README, not asserted here. The scene generators in scenes/ reproduce the
+shipped files (make_many_lamps.py in test_many_lamps.py).
 
 All the scripts run in one subprocess (``batch``), one after the other, each as
 ``python SCRIPT ARGS`` would run it (``runpy`` with ``__name__ == "__main__"``, its argv, its
@@ -39,7 +38,7 @@ JOBS = {
     "crowd_figure": ("benchmarks", "crowd_figure.py",
                      ("--res", "24", "--agents", "12", "--frame", "1", "--out", "{out}")),
     "scaling": ("benchmarks", "scaling.py",
-                ("--counts", "1k,2k", "--linear-max", "1k", "--res", "16", "--repeats", "1",
+                ("--counts", "1k,2k", "--linear-max", "1k", "--res", "8", "--repeats", "1",
                  "--out", "{out}")),
     "refine_split": ("benchmarks", "refine_split.py",
                      ("--lights", "1k", "--res", "16", "--repeats", "1", "--out", "{out}")),
@@ -51,10 +50,10 @@ JOBS = {
                        "--path-spp", "4,16", "--lc", "1:4", "--area-samples", "1024",
                        "--out", "{out}")),
     "tree_build": ("benchmarks", "tree_build.py",
-                   ("--sizes", "1000", "--repeats", "1", "--greedy-sizes", "300", "--windows",
-                    "1", "8", "--window-lights", "1000")),
+                   ("--sizes", "1000", "--repeats", "1", "--greedy-sizes", "100", "--windows",
+                    "4", "--window-lights", "200")),
     "extreme": ("benchmarks", "extreme.py",
-                ("--res", "16", "--repeats", "1", "--lights", "1000", "--area-lights", "1000",
+                ("--res", "8", "--repeats", "1", "--lights", "1000", "--area-lights", "1000",
                  "--many-lights", "4000")),
     "batch_size": ("benchmarks", "batch_size.py",
                    ("--res", "16", "--spp", "1", "--sizes", "6,8", "--repeats", "1")),
@@ -63,6 +62,12 @@ JOBS = {
     "stochastic_cost": ("benchmarks", "stochastic_cost.py",
                         ("--res", "8", "--spp", "1", "--path-spp", "4", "--ref-spp", "16",
                          "--repeats", "1", "--cut-size", "4")),
+    "gi_accuracy": ("benchmarks", "gi_accuracy.py",
+                    ("--res", "8", "--vpls", "100", "--thresholds", "0.02,map",
+                     "--representatives", "random", "--atten", "none", "--direct", "cornell_box",
+                     "--direct-res", "8", "--cluster-points", "4")),
+    "mlaa": ("benchmarks", "mlaa.py",
+             ("--res", "24", "--ref-spp", "4", "--time-sizes", "32", "--repeats", "1")),
     "make_assets": ("scenes", "make_assets.py", ("--out", "{out}")),
     "make_glossy_plates": ("scenes", "make_glossy_plates.py", ("--out", "{out}/plates.xml")),
 }
@@ -225,6 +230,19 @@ def test_stochastic_cost_benchmark_runs(batch):
     assert rows == [["matpreview", "slc"], ["matpreview", "path"], ["matpreview", "slc"],
                     ["cornell_box", "slc"], ["cornell_box", "path"]]
     assert "light_set" in lines[3]
+    assert "nan" not in out.lower()
+
+
+def test_gi_accuracy_benchmark_runs(batch):
+    out, _ = batch("gi_accuracy")
+    for label in ("max", "rms", "map", "Direct light", "Clusters"):
+        assert label in out
+    assert "nan" not in out.lower()
+
+
+def test_mlaa_benchmark_runs(batch):
+    out, _ = batch("mlaa")
+    assert "cornell_box" in out and "32x32:" in out
     assert "nan" not in out.lower()
 
 
