@@ -85,11 +85,11 @@ class CrowdConfig:
     #: temporally stable VPLs (candidates on agents) and brightest representatives
     stable: bool = True
     candidates: int = 4  # candidate VPL positions per face group of an agent
-    #: VPL distance attenuation of static VPLs / of VPLs on agents. None: the physical 1/d²
-    #: with the ``clamp`` (the engine's default, as still frames use: matches a path-traced
-    #: reference); (a, b, c): the thesis' 1/(1 + a + b·d + c·d²) (its §4.2.1, fig. 25), whose
-    #: deviation from 1/d² depends on the scene's scale ((0, 0, 1) halves the default box's
-    #: indirect light)
+    #: VPL distance attenuation of static VPLs. None: the physical 1/d² with the ``clamp`` (the
+    #: engine's default, as still frames use: matches a path-traced reference); (a, b, c): the
+    #: thesis' 1/(1 + a + b·d + c·d²) (its §4.2.1, fig. 25), whose deviation from 1/d² depends
+    #: on the scene's scale ((0, 0, 1) halves the default box's indirect light). The VPLs on
+    #: agents follow ``atten_dynamic``, None: the same law as the static ones'.
     atten_static: tuple[float, float, float] | None = None
     atten_dynamic: tuple[float, float, float] | None = None
     clamp: float = 0.01

@@ -1,12 +1,14 @@
-"""Crowd scenes: N agents in a static Mitsuba scene (thesis ch. 2, thesis ch. 2).
+"""Crowd scenes: N agents in a static Mitsuba scene (thesis ch. 2).
 
 The environment is any Mitsuba XML scene (the built-in one is ``scenes/crowd_box.xml``, the
-thesis' Cornell box); the agent is any OBJ/PLY mesh (the built-in one a cube), scaled so that
-its footprint radius is the motion model's agent radius and standing on the region's floor.
+thesis' Cornell box), its ground and furniture found by crowd/ground.py; the agent is any
+OBJ/PLY mesh (the built-in one a cube), scaled so that its footprint radius is the motion
+model's agent radius and standing on the region's floor, each agent with its own albedo.
 All agents are one Mitsuba mesh (``crowd_agents``): triangle ``t`` belongs to agent
 ``t // faces_per_agent``. A frame moves them by writing that mesh's vertex positions through
 ``mi.traverse`` — one parameter, one acceleration-structure update per frame, never a scene
-reload (``benchmarks/crowd.py`` measures this against one instance per agent).
+reload (``benchmarks/crowd_pipeline.py``'s geometry section measures this against one
+instance per agent).
 """
 from __future__ import annotations
 
@@ -123,7 +125,6 @@ class Environment:
     """What a crowd needs from its inputs, each checked with a one-line error: the scene (its
     perspective camera), the ground region in the ground frame, the agent mesh."""
 
-    path: str
     scene: object  # mi.Scene, without the agents
     region: Region
     agent: AgentMesh
@@ -146,7 +147,7 @@ class Environment:
         region = ground.region_of(shape, up, repr(config.region or shape.id() or index))
         agent = AgentMesh.load(config.agent_mesh, config.agent_up) if config.agent_mesh \
             else AgentMesh.cube()
-        return cls(path, base, region, agent)
+        return cls(base, region, agent)
 
 
 def _one_line(e: Exception) -> str:
@@ -192,7 +193,7 @@ class CrowdScene:
             if emitter.get_shape() is None:
                 content[f"emitter_{i}"] = emitter
         if config.palette:
-            #: each agent's diffuse albedo (one of PALETTE's, drawn with the seed)
+            # each agent's diffuse albedo: one of PALETTE's, drawn with the seed
             rng = np.random.default_rng(np.random.SeedSequence([config.seed, _STREAM_PALETTE]))
             self.albedo = np.array(PALETTE)[rng.integers(0, len(PALETTE), n)]
             mesh.add_attribute("vertex_color", 3, mi.Float(
