@@ -545,13 +545,13 @@ class MaterialBound:
     def bound(self, dmin, dmax) -> mi.Color3f:
         """M^bound for light directions in the box [dmin, dmax] (vectors from the shading
         point; unnormalised)."""
-        cos_n = box_cos_bound(self.n, dmin, dmax)
+        cos_n = self.cos_bound(self.n, dmin, dmax)
         front = cos_n > 0
         cos_n = dr.maximum(cos_n, 0.0)
         m = self.kd * cos_n
         cos_r = c2 = s2 = None
         if self.r is not None:
-            cos_r = box_cos_bound(self.r, dmin, dmax)
+            cos_r = self.cos_bound(self.r, dmin, dmax)
             c2 = 0.5 * (1.0 + cos_r)  # cos²(δ_min / 2) ≥ cos²θh
             s2 = 0.5 * (1.0 - cos_r)
         transmit = cos_h = None
@@ -566,12 +566,17 @@ class MaterialBound:
                     if cos_h is None:
                         # F(wi·h) grows as wi·h = sqrt((1 + wi·wo) / 2) falls: the smallest
                         # wi·wo over the box (minus the largest cosine to −wi) bounds it.
-                        c = -box_cos_bound(self.back, dmin, dmax)
+                        c = -self.cos_bound(self.back, dmin, dmax)
                         cos_h = dr.sqrt(dr.clip(0.5 * (1.0 + c), 0.0, 1.0))
                     value *= mi.fresnel(cos_h, slot.eta)[0]
                 code = kind + 16 * is_t + 32 * fresnel
                 m += dr.select(slot.code == code, slot.ks * value, 0.0)
         return m
+
+    def cos_bound(self, frame, dmin, dmax):
+        """The largest cosine between ``frame``'s axis (``n``, ``r`` or ``back``) and the box:
+        a hook for bounds over many shading points (lightcuts.cut.multidim widens it)."""
+        return box_cos_bound(frame, dmin, dmax)
 
     def _reflection(self, kind, slot, cos_n, front, cos_r, c2, s2):
         if kind == DIFFUSE:
