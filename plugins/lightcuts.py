@@ -59,6 +59,12 @@ traced together.
      grid sample required to borrow a *visible* verdict, for nodes brighter than
      ``threshold`` × the sample's total (dimmer ones cannot break the criterion) (default:
      0.25).
+ * - gather_points
+   - |int|
+   - Multidimensional lightcuts (Walter et al. 2006): each camera sample becomes this many
+     gather points over the pixel (and the lens), in [1, 64], that share one cut in the
+     product of their gather tree and the light trees; 1: one cut per sample (default: 1).
+     Needs a box reconstruction filter; not with ``vpls`` or ``reconstruction``.
  * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, atten_a, atten_b,
      atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, emission_spp, batch_size, progress,
      samples_per_pass, timeout
@@ -83,6 +89,7 @@ import numpy as np
 from lightcuts import errors
 from lightcuts.arrays import floats
 from lightcuts.cut.refine import CRITERIA, Refiner, refine
+from lightcuts.cut.multidim import MAX_GATHER, GatherTree, ProductGraph, refine_pairs
 from lightcuts.tree.forest import LightForest
 from lightcuts.materials.bounds import MaterialTable
 from lightcuts.cut.reconstruction import Reconstruction
@@ -110,6 +117,16 @@ class LightcutsIntegrator(ManyLightIntegrator):
         self.reconstructor = Reconstruction(
             self.reconstruction_spacing, self.reconstruction_tolerance, self.refine_at,
             self.follow_delta) if self.reconstruction else None
+        self.gather_points = p.int("gather_points", 1, 1, MAX_GATHER)
+        if self.gather_points > 1:
+            missing = [what for what, on in (("vpls > 0", self.vpls > 0),
+                                             ("reconstruction=true", self.reconstruction)) if on]
+            if missing:
+                raise ValueError(f"lightcuts: gather_points > 1 is not supported with "
+                                 f"{' or '.join(missing)} (multidimensional cuts clamp no VPLs "
+                                 "and borrow no visibility); use gather_points=1")
+            self.STATS_AOVS = LightcutsIntegrator.STATS_AOVS + ("gather_points",)
+        self._gather_waves = 0
         self.threshold_map_path = p.string("threshold_map", "")
         self._threshold_map = None
         if self.threshold_map_path:
@@ -160,11 +177,20 @@ class LightcutsIntegrator(ManyLightIntegrator):
                                  f"{w}x{h} but the film is {size[0]}x{size[1]}")
         if self.reconstructor:
             self.reconstructor.reset()
+        rfilter = sensor.film().rfilter()
+        if self.gather_points > 1 and not rfilter.is_box_filter():
+            raise ValueError(f"lightcuts: gather_points > 1 needs a box reconstruction filter "
+                             f"(the film's is {rfilter.class_name()}): a group's gather points "
+                             "share one estimate, splatted into their pixel")
+        self._gather_waves = 0
         try:
             return super().render(scene, sensor, seed, spp, develop, evaluate)
         finally:
             if self.reconstructor:
                 self.reconstructor.samples = None
+
+    def lanes_per_sample(self):
+        return self.gather_points
 
     def max_batch_pixels(self):
         if not self.reconstructor:
@@ -196,6 +222,33 @@ class LightcutsIntegrator(ManyLightIntegrator):
         base = dr.select(active, si.emitter(scene).eval(si, active), 0.0)
         return refine(refiner, active, threshold, self.max_cut, base, self.clamp,
                       self.criterion), base
+
+    def shade_into(self, scene, si, active, pixel, L, throughput):
+        """With gather points: every group of ``gather_points`` lanes refines one cut in the
+        product graph (:mod:`lightcuts.cut.multidim`), each point weighted by its path
+        throughput over G; every lane of the group gets the group's estimate and statistics
+        (the film averages the G lanes back to the group's value)."""
+        G = self.gather_points
+        if G == 1:
+            return super().shade_into(scene, si, active, pixel, L, throughput)
+        bsdf = si.bsdf()
+        n = dr.width(active)
+        mat = self.materials.at(si, bsdf, active)
+        weight = dr.select(active, throughput / G, 0.0)
+        self._gather_waves += 1
+        tree = GatherTree(si, mat, weight, active, G)
+        graph = ProductGraph(scene, self.forest, tree, self.atten, self.shadow_rays(scene))
+        first = dr.arange(mi.UInt32, tree.n_groups) * G
+        threshold = self.thresholds(dr.gather(mi.UInt32, pixel, first))
+        base = dr.block_sum(weight * dr.select(active, si.emitter(scene).eval(si, active), 0.0),
+                            G)
+        points = dr.block_sum(dr.select(active & dr.any(weight > 0), 1.0, 0.0), G)
+        res = refine_pairs(graph, points > 0, threshold, self.max_cut, base, self.criterion,
+                           seed=self.seed * 7919 + self._gather_waves)
+        group = dr.arange(mi.UInt32, n) // G
+        stats = [dr.gather(mi.Float, v, group) for v in
+                 (mi.Float(res.cut_size), mi.Float(res.shadow_rays), points)]
+        return L + dr.gather(mi.Color3f, res.L, group), stats
 
     def shade(self, scene, si, bsdf, active, pixel):
         make = None

@@ -179,9 +179,11 @@ class CutStore:
     and a stack of free slots. The heap is :data:`HEAP_ARITY`-ary; entries are unique, so the
     pops come in one order whatever the layout (docs/refinement.md)."""
 
-    def __init__(self, f: LightForest, cap: int):
+    def __init__(self, f: LightForest, cap: int, n_ids: int | None = None):
+        """``n_ids``: how many ids an entry may name (the forest's nodes by default; the
+        product graph's pairs in :mod:`lightcuts.cut.multidim`)."""
         self.cap = cap
-        self.words = _Words(f.n_nodes, cap)
+        self.words = _Words(f.n_nodes if n_ids is None else n_ids, cap)
 
     def heap(self) -> Heap:
         return Heap.alloc(self.cap, payload=None, arity=HEAP_ARITY, key=mi.UInt64, value=None)
@@ -198,13 +200,15 @@ class CutStore:
         key, low = unpack_entry(s.heap.key.read(0, m))
         return key, self.words.slot(low), self.words.node(low, s.node_of, m)
 
-    def replace_top(self, s: _State, slot, first, second, reorder: bool, m):
+    def replace_top(self, s: _State, slot, first, second, reorder: bool, m, side=()):
         """Pops the top entry (in ``slot``) and inserts up to two children in its place.
         ``first`` and ``second`` are (node, key, whether it enters, M·G·V or None where the
         slot already holds it). The first child to enter takes the root's place and slot (one
         sift-down); a second one is pushed (one sift-up) into a slot of its own; with none,
         the last entry takes the root's place and the slot is freed. ``reorder``: with two
-        children the larger takes the root's place (it changes the array order, not the pops)."""
+        children the larger takes the root's place (it changes the array order, not the pops).
+        ``side``: (Local, value) pairs of further per-slot data of the second child, written
+        where its M·G·V goes."""
         (n1, k1, in1, mgv1), (n2, k2, in2, mgv2) = first, second
         w = self.words
         none = m & ~in1 & ~in2
@@ -218,7 +222,10 @@ class CutStore:
         w.set_node(s.node_of, n2, slot2, both)
         # The second child's M·G·V goes to its slot: the root's if it is the only child
         # pushed, else its own (one write for both cases).
-        s.mgv_of.write(mgv2, dr.select(in1, slot2, slot), m & in2)
+        at2 = dr.select(in1, slot2, slot)
+        s.mgv_of.write(mgv2, at2, m & in2)
+        for local, value in side:
+            local.write(value, at2, m & in2)
         e1 = dr.select(none, last, pack_entry(dr.select(in1, k1, k2), w.low(slot, first_node)))
         e2 = pack_entry(k2, w.low(slot2, n2))
         if reorder:

@@ -224,20 +224,25 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         spp = sampler.sample_count()
         spp_pass = self.pass_samples(spp)
         n_passes = spp // spp_pass
-        sampler.set_samples_per_wavefront(spp_pass)
+        # Lanes per camera sample: its gather points, each a sample of the sampler's own.
+        g = self.lanes_per_sample()
+        if g > 1:
+            sampler.set_sample_count(spp * g)
+        lanes = spp_pass * g
+        sampler.set_samples_per_wavefront(lanes)
         film.prepare(self.aov_names())
         block = film.create_block()
         block.set_coalesce(block.coalesce() and spp_pass >= 4)
 
         grid = SampleGrid.of(film)
         n_pixels = grid.count
-        self.batch_used = memory.fit_batch(self.batch_size, spp_pass)
-        pixels_per_batch = max(1, min(self.batch_used // spp_pass, self.max_batch_pixels()))
+        self.batch_used = memory.fit_batch(self.batch_size, lanes)
+        pixels_per_batch = max(1, min(self.batch_used // lanes, self.max_batch_pixels()))
         starts = range(0, n_pixels, pixels_per_batch)
         totals = {name: 0.0 for name in self.STATS_AOVS}
         maxima = {name: 0.0 for name in self.STATS_AOVS}
         t1 = time.perf_counter()
-        emission = _EmissionSamples(sensor, grid, self.emission_samples, spp_pass, n_passes,
+        emission = _EmissionSamples(sensor, grid, self.emission_samples, lanes, n_passes,
                                     seed, block.has_border()) if self.emission_samples else None
         bar = tqdm(total=n_pixels * n_passes, unit="px", delay=3.0, leave=False,
                    desc=self.PLUGIN, disable=not self.progress)
@@ -249,9 +254,9 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
                 self.prepare_batch(scene, sensor, *grid.crop_span(start, count))
                 # Batch 0 of pass 0 is seeded like Mitsuba's single-pass render.
                 sampler.seed(seed if k == 0 else mi.sample_tea_32(seed, k)[0],
-                             count * spp_pass)
+                             count * lanes)
                 stats = self._render_batch(scene, sensor, sampler, block, grid, start, count,
-                                           spp_pass, emission and emission.batch(p, k, count))
+                                           lanes, emission and emission.batch(p, k, count))
                 dr.eval(block.tensor(), *stats, *(emission.state() if emission else ()))
                 for name, s in zip(self.STATS_AOVS, stats):
                     totals[name] += float(dr.sum(mi.Float64(s))[0])
@@ -272,7 +277,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         if develop:
             dr.eval(image)
         render_seconds = time.perf_counter() - t1
-        self.stats = self.summarize(lights, totals, maxima, n_pixels * spp_pass * passes,
+        self.stats = self.summarize(lights, totals, maxima, n_pixels * lanes * passes,
                                     build_seconds=build_seconds, render_seconds=render_seconds)
         self.stats.update(emission_rays=n_pixels * emission_spp, spp=spp_pass * passes,
                           passes=passes)
@@ -288,6 +293,11 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
             raise ValueError(f"{self.PLUGIN}: the sample count ({spp}) must be a multiple of "
                              f"parameter 'samples_per_pass' ({per_pass})")
         return per_pass
+
+    def lanes_per_sample(self) -> int:
+        """Lanes a camera sample takes: 1, or its gather points (multidimensional lightcuts),
+        each traced as a sample of its own and shaded by :meth:`shade_into`."""
+        return 1
 
     def max_batch_pixels(self) -> int:
         """Most pixels per batch for this integrator's own per-pixel memory (reconstruction
@@ -376,8 +386,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         if delta or self.sharp:
             si, L, throughput, active, depth = self._delta_chain(scene, sampler, si, L,
                                                                  throughput, active, depth)
-        Ls, stats = self.shade(scene, si, si.bsdf(), active, pixel)
-        L += throughput * Ls
+        L, stats = self.shade_into(scene, si, active, pixel, L, throughput)
         if not mixed:
             return L, stats
         # One wave per delta bounce out of a mixed vertex (a Python loop bounded by max_depth,
@@ -398,10 +407,16 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
             depth = dr.select(go, depth + 1, depth)
             si, L, throughput, active, depth = self._delta_chain(scene, sampler, si, L,
                                                                  throughput, active, depth)
-            Ls, extra = self.shade(scene, si, si.bsdf(), active, pixel)
-            L += throughput * Ls
+            L, extra = self.shade_into(scene, si, active, pixel, L, throughput)
             stats = [dr.maximum(a, b) if name in self.STATS_MAX else a + b
                      for name, a, b in zip(self.STATS_AOVS, stats, extra)]
+        return L, stats
+
+    def shade_into(self, scene, si, active, pixel, L, throughput):
+        """``L`` plus ``throughput`` × :meth:`shade` at ``si``, and the statistics: a hook for
+        shading that shares work between lanes (gather points)."""
+        Ls, stats = self.shade(scene, si, si.bsdf(), active, pixel)
+        L += throughput * Ls
         return L, stats
 
     def follow_delta(self, scene, sampler, si, active):
