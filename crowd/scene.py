@@ -173,6 +173,11 @@ class CrowdScene:
         self.walkable = None
         if config.obstacles:
             grid = ground.occupancy(base, self.region, self.radius, height * self.radius)
+            if grid.blocked.all():
+                raise ValueError(f"crowd: region {self.region}: no free ground (something "
+                                 "stands within the agents' height everywhere, or no ground "
+                                 "under the region's box); choose another --region or "
+                                 "-P obstacles=false")
             if grid.blocked.any():
                 # the radius for the free area; the grid found for the taller agents of the
                 # whole area's radius stays conservative

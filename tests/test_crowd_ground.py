@@ -68,6 +68,9 @@ def test_ground_found_without_ids(tmp_path):
         pytest.approx(0.5)
     with pytest.raises(ValueError, match=r"region 'sofa'.*1 \(floor_mesh.obj\), 2 \(cube\)"):
         CrowdScene(dataclasses.replace(config, region="sofa"))
+    # the light (index 4) as the ground: the ceiling is within the agents' height everywhere
+    with pytest.raises(ValueError, match="no free ground"):
+        CrowdScene(dataclasses.replace(config, region="4"))
 
 
 def test_z_up_scene(tmp_path):
