@@ -102,8 +102,8 @@ def _distance_to_box(p, box):
 
 def test_agents_walk_around_furniture(tmp_path):
     """40 agents for 48 frames (2 s, about a region's width walked) in the room with two
-    blocks: no centre inside a block and no agent's disc overlapping one, in any frame; without
-    the occupancy grid, agents do walk through them (the test can fail)."""
+    blocks: no centre inside a block, no agent's disc overlapping one or another agent's, in
+    any frame; without the occupancy grid, agents do walk through them (the test can fail)."""
     config = dataclasses.replace(CONFIG, scene=room(tmp_path), agents=40, frames=48)
     crowd = CrowdScene(config)
     assert crowd.walkable is not None and 0.6 < crowd.walkable.free_fraction < 0.95
@@ -113,6 +113,10 @@ def test_agents_walk_around_furniture(tmp_path):
     for box in BLOCKS:
         d = _distance_to_box(t.position, box)
         assert d.min() >= crowd.radius, (box, d.min() / crowd.radius)
+    # nor each other (contacts are resolved to 0.1%; the last obstacle projection may undo a
+    # little of that in a jam against a block: 120 frames measured 0.999 · 2r)
+    pair = np.linalg.norm(t.position[:, :, None] - t.position[:, None], axis=-1)
+    assert (pair + np.eye(config.agents) * 9).min() >= 0.99 * 2 * crowd.radius
     blind = simulate(config.agents, crowd.region, crowd.radius, motion, 0, config.frames)
     assert min(_distance_to_box(blind.position, b).min() for b in BLOCKS) == 0.0
     # the crowd keeps moving (not stuck against the blocks)
