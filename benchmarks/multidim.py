@@ -1,0 +1,86 @@
+"""Multidimensional lightcuts: cost and error against the number of gather points per pixel.
+
+    .venv/bin/python benchmarks/multidim.py [--res 32] [--gather 1,4,16,64] [--criterion rms]
+                                            [--threshold 0.02] [--repeats 3] [--ref-spp 1024]
+
+For each shipped scene and each gather-point count G (``lightcuts`` at 1 spp with
+``gather_points=G``: one cut per pixel over G gather points; G = 1 is the plain 1-spp cut),
+one markdown row: shadow rays per pixel and render CPU time (median of ``--repeats``; process
+time, so other load on the machine counts less), both also as a ratio to G = 1; the error
+against ``linear`` over the same gather points (``linear`` at G spp samples the very same
+camera positions: the pixel's average of the exact sums) as the share of lit pixels within
+2 × threshold and the mean relative error; and the relMSE against a high-spp ``path``
+reference (``max_depth=2``: emission and direct light, what the light set holds), beside
+linear's own (the floor that camera sampling leaves at G samples). ``--tiny`` is the smoke
+test's size.
+"""
+from __future__ import annotations
+
+import argparse
+import pathlib
+import statistics
+import time
+
+import mitsuba as mi
+import numpy as np
+
+import lightcuts
+from lightcuts.tools.compare import luminance, rel_mse
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SCENES = ("scenes/cornell_box.xml", "scenes/many_lights.xml", "scenes/stress/many_lamps.xml")
+
+
+def render(scene, integrator: dict, spp: int, seed: int = 0):
+    integ = lightcuts.load_dict(integrator)
+    t = time.process_time()
+    img = np.array(lightcuts.render(scene, integrator=integ, spp=spp, seed=seed))
+    return img, time.process_time() - t, integ
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenes", default=",".join(SCENES))
+    ap.add_argument("--res", type=int, default=32)
+    ap.add_argument("--gather", default="1,4,16,64")
+    ap.add_argument("--threshold", type=float, default=0.02)
+    ap.add_argument("--criterion", default="rms")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--ref-spp", type=int, default=1024)
+    ap.add_argument("--tiny", action="store_true", help="smoke-test size")
+    args = ap.parse_args()
+    if args.tiny:
+        args.scenes, args.res, args.gather = SCENES[0], 8, "1,4"
+        args.repeats, args.ref_spp = 1, 16
+    t = args.threshold
+    print(f"res {args.res}², 1 spp, threshold {t}, criterion {args.criterion}; CPU s: median "
+          f"of {args.repeats} (process time); path reference {args.ref_spp} spp")
+    print("| scene | G | rays/px | × G=1 | CPU s | × G=1 | within 2t of linear | "
+          "mean rel. err. | relMSE vs path | linear's relMSE vs path |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for path in args.scenes.split(","):
+        scene = lightcuts.load_file(str(ROOT / path), res=args.res, spp=1)
+        name = pathlib.Path(path).stem
+        ref, _, _ = render(scene, {"type": "path", "max_depth": 2}, args.ref_spp, seed=7)
+        base = None
+        for g in (int(v) for v in args.gather.split(",")):
+            params = {"type": "lightcuts", "threshold": t, "criterion": args.criterion,
+                      "gather_points": g, "stats": True}
+            runs = [render(scene, params, 1) for _ in range(args.repeats)]
+            img, _, integ = runs[0]
+            cpu = statistics.median(r[1] for r in runs)
+            rays = integ.stats["mean_shadow_rays"]
+            lin, _, _ = render(scene, {"type": "linear"}, g)
+            y, r = luminance(img), luminance(lin)
+            lit = r > 0
+            rel = np.abs(y - r)[lit] / r[lit]
+            if base is None:
+                base = (rays, cpu)
+            print(f"| {name} | {g} | {rays:.1f} | {rays / base[0]:.2f} | {cpu:.2f} | "
+                  f"{cpu / base[1]:.2f} | {100 * np.mean(rel <= 2 * t):.2f}% | "
+                  f"{rel.mean():.4f} | {rel_mse(img, ref):.3e} | {rel_mse(lin, ref):.3e} |",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,223 @@
+"""Multidimensional lightcuts (``gather_points``): the product graph's error bound covers every
+member pair, the estimate meets the criterion against ``linear`` over the same gather points,
+and ``gather_points=1`` renders today's images bit for bit."""
+
+import subprocess
+import sys
+import zlib
+from pathlib import Path
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import lightcuts
+from lightcuts.cut.multidim import GatherRecord, GatherTree, ProductGraph
+from lightcuts.lights.evaluate import material_geometric, sample_light
+from lightcuts.lights.light_set import Kind, LightSet
+from lightcuts.materials.bounds import MaterialTable
+from lightcuts.tree.forest import LightForest, NodeRecord
+from tests import scenes as S
+from tests.scenes import LUMINANCE, assert_nontrivial
+from tests.test_bounds import BSDFS, _textures, member_pairs, plane_scene, random_lights
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def gather_points(scene, groups: int, G: int, rng):
+    """``groups`` × ``G`` points on the plane y=0, each group's within a patch of random size,
+    seen from near one eye (a few groups from below)."""
+    centre = np.column_stack([rng.uniform(-1.5, 1.5, groups), np.zeros(groups),
+                              rng.uniform(-1.5, 1.5, groups)])
+    size = rng.uniform(0.01, 0.5, groups)
+    target = np.repeat(centre, G, 0) + np.repeat(size, G)[:, None] * \
+        np.column_stack([rng.uniform(-1, 1, groups * G), np.zeros(groups * G),
+                         rng.uniform(-1, 1, groups * G)])
+    eye = np.column_stack([rng.normal(size=groups), np.where(rng.uniform(size=groups) < 0.85,
+                                                              2.5, -2.5),
+                           rng.normal(size=groups)])
+    origin = np.repeat(centre + eye, G, 0)
+    d = target - origin
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    f = lambda a: mi.Float(a.astype(np.float32))
+    return mi.Ray3f(mi.Point3f(*[f(origin[:, k]) for k in range(3)]),
+                    mi.Vector3f(*[f(d[:, k]) for k in range(3)]))
+
+
+def gather_members(P: int, G: int):
+    """(node k, leaf j) for every gather node and every leaf below it (heap order)."""
+    nodes, leaves = [], []
+    for j in range(G):
+        k = P + j
+        while k >= 1:
+            nodes.append(k)
+            leaves.append(j)
+            k //= 2
+    return np.array(nodes), np.array(leaves)
+
+
+BOUND_CASES = [(Kind.OMNI, "diffuse"), (Kind.COSINE, "diffuse"), (Kind.SPOT, "diffuse"),
+               (Kind.DIRECTIONAL, "diffuse"), (Kind.COSINE, "roughplastic_ggx"),
+               (Kind.OMNI, "phong"), (Kind.COSINE, "roughconductor_beckmann_aniso"),
+               (Kind.DIRECTIONAL, "roughplastic_ggx"), (Kind.OMNI, "twosided"),
+               (Kind.COSINE, "bumpmap")]
+
+
+@pytest.mark.parametrize("kind,bsdf", BOUND_CASES, ids=[f"{k.label}-{b}" for k, b in BOUND_CASES])
+def test_pair_bound_covers_every_member_pair(kind, bsdf):
+    """Every pair (gather node, light node)'s bound ≥ W_gather · I_light · M·G of each of its
+    member pairs (a gather point × a light), the worst case of the representative estimate;
+    member values from ``linear``'s own code (Mitsuba's ``bsdf.eval``, the per-kind G)."""
+    rng = np.random.default_rng(zlib.crc32(f"{kind.label}-{bsdf}".encode()))
+    scene = plane_scene(_textures(BSDFS[bsdf]))
+    table = MaterialTable(scene)
+    groups, G = 6, 8
+    lights = random_lights(kind, 24, rng)
+    ls = LightSet({kind: lights}, ["test"], (np.full(3, -2.0), np.full(3, 2.0)))
+    forest = LightForest(ls, seed=1)
+    si = scene.ray_intersect(gather_points(scene, groups, G, rng))
+    active = si.is_valid()
+    mat = table.at(si, si.bsdf(), active)
+    weight = mi.Color3f(*[mi.Float(rng.uniform(0.2, 1.0, groups * G).astype(np.float32))
+                          for _ in range(3)])
+    tree = GatherTree(si, mat, weight, active, G)
+    graph = ProductGraph(scene, forest, tree)
+    lnodes, lleaves = member_pairs(forest.trees[kind])
+    gnodes, gleaves = gather_members(tree.P, G)
+    # lanes: group × (gather node, member point) × (light node, member light)
+    a = np.arange(groups)[:, None, None]
+    b = np.arange(len(gnodes))[None, :, None]
+    c = np.arange(len(lnodes))[None, None, :]
+    a, b, c = (np.broadcast_to(x, (groups, len(gnodes), len(lnodes))).ravel() for x in (a, b, c))
+    k, leaf_j = gnodes[b], gleaves[b]
+    point = tree.perm[a, leaf_j].astype(np.uint32)
+    gidx = mi.UInt32((a * tree.TP + k).astype(np.uint32))
+    lnode, light = mi.UInt32(lnodes[c]), mi.UInt32(lleaves[c])
+    on = mi.Bool(True)
+    grec = GatherRecord(tree, gidx, on)
+    lrec = NodeRecord(forest, lnode, on)
+    leaf_g = mi.Bool(k >= tree.P)
+    bound = np.array(graph.bound(grec, lnode, lrec, leaf_g, forest.is_leaf(lnode), on))
+    sp = dr.gather(mi.SurfaceInteraction3f, si, mi.UInt32(point))
+    act = dr.gather(mi.Bool, active, mi.UInt32(point))
+    s = sample_light(lights, light, sp, act)
+    mg = material_geometric(sp.bsdf(), mi.BSDFContext(), sp, s, act)
+    value = np.array(mi.luminance(mg * lrec.intensity * grec.w))
+    exact = (k >= tree.P) & (forest.columns["other"][lnodes[c]] == 0xFFFFFFFF)
+    assert np.isfinite(value).all() and not np.isnan(bound).any()
+    ok = exact | (value <= bound * (1 + 1e-4) + 1e-7)
+    assert ok.all(), (f"{(~ok).sum()} of {ok.size} violations, e.g. value {value[~ok][:3]} > "
+                      f"bound {bound[~ok][:3]} at gather nodes {k[~ok][:3]}")
+    inner = ~exact & (bound > 0) & np.isfinite(bound)
+    assert inner.any() and np.max(np.where(inner, value / np.maximum(bound, 1e-30), 0)) > 0.05
+
+
+def glossy_room(res: int, spp: int = 1, **integrator):
+    """A diffuse floor, a rough-plastic ball and a diffuse cube (shadows, a glossy lobe, edges
+    between materials) under a tilted area light and a point light."""
+    content = S.objects_on_floor()
+    content["ball"]["bsdf"] = {"type": "roughplastic", "alpha": 0.15,
+                               "diffuse_reflectance": {"type": "rgb", "value": [0.2, 0.4, 0.7]}}
+    return S.scene({"type": "lightcuts", **integrator},
+                   S.perspective(res, origin=(0.3, 1.6, 2.6), spp=spp),
+                   lamp=S.area_rect(center=(0.2, 1.4, 0.6), size=0.5, radiance=(6, 5, 4)),
+                   bulb=S.point_light(pos=(-0.8, 1.2, 0.9), intensity=(1.0, 1.2, 1.5)),
+                   **content)
+
+
+def linear(scene_dict, spp: int, **params):
+    d = dict(scene_dict, integrator={"type": "linear", **params})
+    return S.render(d, spp=spp)[0]
+
+
+def test_threshold_zero_is_linear_over_the_same_gather_points():
+    """At threshold 0 every pair refines to single (point, light) pairs: the image is
+    ``linear``'s at spp × G to float rounding, so the gather points are exactly the sampler's
+    own samples, weighted 1/G, and every pair of the product is counted once."""
+    G = 8
+    d = glossy_room(10, threshold=0.0, gather_points=G, area_samples=16)
+    img, _ = S.render(d)
+    ref = assert_nontrivial(linear(d, G, area_samples=16))
+    assert np.allclose(img[..., :3], ref[..., :3], rtol=2e-4, atol=1e-6)
+
+
+T, G_ROOM = 0.02, 8
+
+
+@pytest.fixture(scope="module")
+def room():
+    """The room at 16² with 8 gather points a pixel: lightcuts (both representatives, with
+    statistics) and linear over the same gather points (spp 8)."""
+    d = glossy_room(16, threshold=T, gather_points=G_ROOM, area_samples=2048, stats=True)
+    out = {rep: S.render(dict(d, integrator=dict(d["integrator"], representative=rep)))
+           for rep in ("random", "brightest")}
+    out["linear"] = assert_nontrivial(linear(d, G_ROOM, area_samples=2048), min_lit=150)
+    return out
+
+
+@pytest.mark.parametrize("representative", ["random", "brightest"])
+def test_estimate_meets_the_criterion_against_linear(room, representative):
+    """≥ 99% of the lit pixels within 2 × threshold of ``linear`` over the same gather points
+    (the pixel's average of the exact sums), 8 gather points a pixel, area and point light,
+    diffuse and glossy. Of the ~200 lit pixels at most 2 may fail: a defect that biases the
+    pair estimates by a few percent (a representative outside its cluster, a pair counted
+    twice or not at all, a bound that falls short) fails far more (each was tried)."""
+    img, ref = room[representative][0], room["linear"]
+    y, r = img[..., :3] @ LUMINANCE, ref[..., :3] @ LUMINANCE
+    lit = r > 1e-4 * r.max()
+    within = np.abs(y - r)[lit] <= 2 * T * r[lit]
+    assert within.mean() >= 0.99, f"{within.mean():.4f} of {lit.sum()} lit pixels within 2t"
+
+
+def test_statistics_aovs(room):
+    """With ``stats=true`` each pixel reports its cut's pairs, its shadow rays and its gather
+    points: at most G (fewer where some see the background), the shadow rays per pixel
+    average to the integrator's mean, a pair costs at most one ray beyond the two roots, and
+    a sample that shades no point costs nothing."""
+    img, scene = room["random"]
+    assert img.shape[-1] == 6  # RGB, cut_size, shadow_rays, gather_points
+    cut, rays, points = img[..., 3], img[..., 4], img[..., 5]
+    assert points.max() == G_ROOM and points.min() >= 0 and (points == G_ROOM).mean() > 0.5
+    st = scene.integrator().stats
+    assert np.isclose(rays.mean(), st["mean_shadow_rays"], rtol=1e-4)
+    assert np.all(rays <= cut + 2) and rays.mean() > 2
+    assert np.all(rays[points == 0] == 0)
+
+
+def test_gather_points_one_renders_today_bit_for_bit():
+    """``gather_points=1`` is the plain per-sample cut: the same image and statistics as a
+    render that never names the parameter (the render loop's lanes, sampler and shading
+    unchanged; the shipped scenes were compared too, docs)."""
+    d = glossy_room(10, spp=2, stats=True)
+    base = S.render(d)[0]
+    one = S.render(dict(d, integrator=dict(d["integrator"], gather_points=1)))[0]
+    assert base.shape[-1] == 5 and np.array_equal(base, one)
+
+
+@pytest.mark.parametrize("params,needle", [
+    ({"gather_points": 0}, "'gather_points' = 0"),
+    ({"gather_points": 65}, "'gather_points' = 65"),
+    ({"gather_points": 4, "vpls": 100}, "vpls > 0"),
+    ({"gather_points": 4, "reconstruction": True}, "reconstruction=true"),
+])
+def test_bad_gather_points_are_refused(params, needle):
+    with pytest.raises(ValueError, match="lightcuts") as e:
+        lightcuts.load_dict({"type": "lightcuts", **params})
+    assert needle in str(e.value) and "\n" not in str(e.value)
+
+
+def test_non_box_filter_is_refused():
+    d = glossy_room(8, gather_points=4)
+    d["sensor"]["film"]["rfilter"] = {"type": "gaussian"}
+    with pytest.raises(ValueError, match="box reconstruction filter"):
+        S.render(d)
+
+
+def test_benchmark_script_runs():
+    """benchmarks/multidim.py at a tiny size prints one table row per gather-point count."""
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "multidim.py"), "--tiny"],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = [l for l in out.stdout.splitlines() if l.startswith("| cornell_box")]
+    assert len(rows) == 2, out.stdout
