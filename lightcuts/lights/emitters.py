@@ -271,7 +271,10 @@ def _sample_area_lights(areas, n: int, rng, labels) -> PointLights:
     share = allocate(area_light_powers(areas), n)
     ends = np.cumsum(share)
     ends[-1] = n
-    edges = np.ceil(np.concatenate([[0.0], ends]) - rng.random())
+    # n draws, of which the first is the systematic offset: the random stream stays the one
+    # of the area-proportional shares before, so that a scene with one area emitter keeps
+    # its light set bit for bit (the lattice shifts come next)
+    edges = np.ceil(np.concatenate([[0.0], ends]) - rng.random(n)[0])
     counts = np.diff(edges).astype(np.int64)
     scale = np.where(share >= 1, 1.0 / np.maximum(counts, 1), 1.0 / share)
     used = [(index, e, int(c), w) for (index, e, _), c, w in zip(areas, counts, scale) if c > 0]
