@@ -8,8 +8,9 @@ of jumping from frame to frame:
 
 - each candidate is assigned, once for the whole animation, one point light of the direct light
   set (drawn ∝ luminance of its intensity with a fixed random number per candidate);
-- if the candidate's face points towards its light and the light reaches it unoccluded (the
-  thesis' particle "aimed at the candidate"), a VPL is placed at the candidate carrying the
+- if the candidate's face points towards its light and the light reaches it (the thesis'
+  particle "aimed at the candidate"; the engine's shadow rays, which pass through masks and
+  null surfaces weighted by their transmission), a VPL is placed at the candidate carrying the
   flux that the candidate's share of the face area receives, divided by the light's
   probability: ``Φ = I·G·cos θ · A_share / p``, reflected as ``Φ·ρ/π`` (diffuse);
 - if it is occluded, the light along that ray lands on whatever is hit first: static geometry
@@ -38,6 +39,7 @@ import numpy as np
 from lightcuts.arrays import floats, uints, vec3
 from lightcuts.lights.light_set import Kind, LightSet, PointLights
 from lightcuts.lights.evaluate import sample_any
+from lightcuts.lights.visibility import MAX_CROSSINGS, ShadowRays
 from lightcuts.lights.vpl import generate_vpl_groups, path_streams, trace_paths
 
 from .scene import AgentMesh, agent_transforms
@@ -123,7 +125,9 @@ def candidate_vpls(scene, agents_shape, direct: LightSet, cand_p, cand_n, cand_a
     flux = s.intensity * s.g * dr.maximum(cos_face, 0.0) * \
         floats(cand_area / prob)
     lit = (cos_face > 0) & dr.any(flux > 0)
-    lit &= ~scene.ray_test(s.ray, lit)
+    # the engine's shadow rays: through masks and null surfaces, as the cut's own rays go
+    flux = ShadowRays.apply(flux, ShadowRays(scene, MAX_CROSSINGS)(s.ray, lit))
+    lit &= dr.any(flux > 0)
     # The agents' albedo at the candidate, through their own BSDF (textures included).
     eps = 1e-3 * radius
     probe = mi.Ray3f(si.p + mi.Vector3f(normal) * eps, -mi.Vector3f(normal), 2 * eps)

@@ -131,6 +131,30 @@ def test_candidate_flux_matches_particle_tracing():
     assert flux(skip[Kind.VPL]) == pytest.approx(flux(ref[Kind.VPL]), rel=1e-6)
 
 
+def test_candidate_light_passes_through_a_mask():
+    """A mask of opacity 0.4 spanning the room under the ceiling light: every candidate's
+    shadow ray crosses it once, so each candidate VPL keeps exactly 1 − 0.4 of its intensity
+    (the engine's ShadowRays; a plain ray_test would drop them all)."""
+    crowd = CrowdScene(dataclasses.replace(TINY, palette=False))
+    pose = np.array([[-0.5 + 0.1 * i, 0.3 * (i % 3) - 0.3] for i in range(12)]), \
+        np.linspace(0, 3, 12), None
+    crowd.pose(*pose)
+    content = {"type": "scene", **{f"s{i}": s for i, s in enumerate(crowd.scene.shapes())},
+               "mask": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate(
+                   [0, 0.9, 0]).rotate([1, 0, 0], 90),
+                   "bsdf": {"type": "mask", "opacity": 0.4, "bsdf": {"type": "diffuse"}}}}
+    masked = mi.load_dict(content)
+    direct = light_set_from_scene(crowd.scene, 256, 256, 0)
+    cand = Candidates.on(crowd.agent, 4, 0).world(*pose, crowd.radius, crowd.region)
+    agents = next(s for s in masked.shapes() if s.id() == crowd.agents_shape.id())
+    open_, through = (candidate_vpls(scene, shape, direct, *cand, seed=0, max_depth=1,
+                                     radius=crowd.radius)[Kind.VPL_DYNAMIC]
+                      for scene, shape in ((crowd.scene, crowd.agents_shape), (masked, agents)))
+    a, b = np.array(open_.intensity), np.array(through.intensity)
+    assert_nontrivial(a)
+    assert a.shape == b.shape and np.allclose(b, 0.6 * a, rtol=1e-5)
+
+
 def test_stable_vpls_move_rigidly_with_their_agents():
     r = FrameRenderer(dataclasses.replace(TINY, vpls=0, vpl_max_depth=1))
     local = []
