@@ -277,7 +277,7 @@ def instances_timing(r: FrameRenderer, n: int, repeats: int):
     params = mi.traverse(s)
     out = []
     for k in range(repeats):
-        pos, heading, _ = r.pose(k + 1)
+        pos, heading, _, _ = r.pose(k + 1)
         t = time.perf_counter()
         for i in range(n):
             params[f"a{i}.to_world"] = mi.ScalarTransform4f().translate(

@@ -15,8 +15,8 @@ from . import camera
 from .config import CrowdConfig
 
 #: CrowdConfig fields that have an option of their own (``--res`` sets width and height)
-_OPTION_FIELDS = ("scene", "agents", "agent_mesh", "agent_up", "region", "up", "frames", "spp",
-                  "seed", "mlaa", "threshold_map", "stable")
+_OPTION_FIELDS = ("scene", "agents", "agent_mesh", "agent_up", "agent_height", "region", "up",
+                  "frames", "spp", "seed", "mlaa", "threshold_map", "stable")
 _BOOLS = {"true": True, "1": True, "yes": True, "on": True,
           "false": False, "0": False, "no": False, "off": False}
 
@@ -27,8 +27,12 @@ def register(sub) -> None:
                                    "frames.json and animation.mp4 in --out.")
     p.add_argument("scene", nargs="?", help="Mitsuba XML environment (default: a Cornell box)")
     p.add_argument("--agents", type=int, help="number of agents")
-    p.add_argument("--agent-mesh", metavar="FILE", help="OBJ/PLY mesh of one agent (a cube)")
+    p.add_argument("--agent-mesh", metavar="MESH[,MESH...]",
+                   help="agent models, each an OBJ/PLY file or a walk cycle (a folder, or a "
+                        "pattern like walk_%%02d.obj); each agent gets one (default: a cube)")
     p.add_argument("--agent-up", choices=("y", "z"), help="the agent mesh's up axis (y)")
+    p.add_argument("--agent-height", type=float, metavar="H",
+                   help="every agent this tall, in world units (default: automatic radius)")
     p.add_argument("--region", metavar="SHAPE",
                    help="ground shape: id, index or mesh file name (default: id 'floor', else "
                         "the largest upward-facing surface)")

@@ -13,7 +13,7 @@ import os
 from lightcuts.cut.refine import CRITERIA
 from lightcuts.params import Params
 
-from . import camera
+from . import agents, camera
 from .motion import BASES, MotionParams
 
 #: fraction of the region covered by the agents' discs when ``agent_radius`` is automatic:
@@ -41,15 +41,22 @@ class CrowdConfig:
     #: agents avoid what stands on the ground within their height (crowd/walkable.py)
     obstacles: bool = True
     agents: int = 36
-    #: OBJ/PLY mesh of one agent (None: a cube); scaled so that its footprint radius is
-    #: ``agent_radius``, standing on the floor
+    #: the agent models (None: a cube), comma-separated: each an OBJ/PLY file, or a walk
+    #: cycle (a folder of meshes or a pattern like walk_%02d.obj; crowd/agents.py), scaled so
+    #: that the footprint radius is ``agent_radius``, standing on the floor
     agent_mesh: str | None = None
+    #: every agent model this tall, in world units (None: from ``agent_radius``); the radius
+    #: then follows from the widest model
+    agent_height: float | None = None
     #: the agent mesh's up axis as the file stores it, "y" or "z"
     agent_up: str = "y"
     #: each agent one of crowd.scene.PALETTE's albedos (False: one albedo for all)
     palette: bool = True
     #: None: automatic, from the free area of the region and the count (AUTO_COVERAGE)
     agent_radius: float | None = None
+    #: how much of its previous facing an agent keeps per frame, turning towards its direction
+    #: of motion (0: it faces its velocity exactly and jitters with it)
+    turn_smoothing: float = 0.6
     #: None: the scene's camera; else look-at keyframes (frame, ox, oy, oz, tx, ty, tz), two or
     #: more, interpolated (crowd/camera.py)
     camera_path: tuple[tuple[float, ...], ...] | None = None
@@ -113,10 +120,10 @@ class CrowdConfig:
             raise ValueError(f"crowd: parameter '{name}' = {getattr(self, name)!r} is invalid; "
                              f"allowed: {allowed}")
 
-        for name in ("scene", "agent_mesh"):
-            path = getattr(self, name)
-            if path is not None and not os.path.isfile(path):
-                raise FileNotFoundError(f"crowd: {name} not found: {path}")
+        if self.scene is not None and not os.path.isfile(self.scene):
+            raise FileNotFoundError(f"crowd: scene not found: {self.scene}")
+        if self.agent_mesh is not None:
+            agents.specs(self.agent_mesh)
         # One validator and, for the parameters the engine takes too, the engine's limits.
         p = Params(dataclasses.asdict(self), "crowd")
         ints = {"agents": (1, 100_000), "frames": (1, 1_000_000), "width": (1, 16384),
@@ -126,9 +133,13 @@ class CrowdConfig:
             p.int(name, None, lo, hi)
         for name in ("seed", "area_samples", "env_samples", "vpls", "vpl_max_depth", "max_cut"):
             p.int(name, None)
-        for name in ("agent_radius", "feeler_distance"):  # None: automatic
+        for name in ("agent_radius", "agent_height", "feeler_distance"):  # None: automatic
             if getattr(self, name) is not None:
                 p.float(name, None, 0.0, lo_open=True)
+        if self.agent_radius is not None and self.agent_height is not None:
+            raise ValueError("crowd: agent_radius and agent_height are both set; allowed: one "
+                             "of them (the height sets the radius)")
+        p.float("turn_smoothing", None, 0.0, 0.99)
         p.float("fps", None, 0.0, lo_open=True)
         for name in ("threshold", "clamp"):
             p.float(name, None)

@@ -32,9 +32,9 @@ from lightcuts.image.mlaa import mlaa
 from lightcuts.scene import load_dict
 
 from .config import CrowdConfig
-from .motion import bob, simulate, walk_cycle
+from .motion import bob, facing, simulate, walk_cycle
 from .scene import CrowdScene
-from .stable_vpl import Candidates, frame_vpls
+from .stable_vpl import CrowdCandidates, frame_vpls
 from .threshold import ThresholdMap, threshold_map
 
 LAYERS = ("direct", "indirect", "threshold", "cut_size", "shadow_rays")
@@ -99,9 +99,15 @@ class FrameRenderer:
         self.motion = c.motion()
         self.trajectory = simulate(c.agents, self.crowd.region, self.crowd.radius, self.motion,
                                    c.seed, c.frames, self.crowd.walkable)
-        #: (F, N) each agent's height above the floor: the walk cycle's bob
-        self.lift = bob(walk_cycle(self.trajectory.position, self.crowd.radius, c.seed),
-                        c.bob * self.crowd.radius)
+        #: (F, N) each agent's walk-cycle phase: its bob and its cycle's mesh
+        self.phase = walk_cycle(self.trajectory.position, self.crowd.radius, c.seed)
+        layout = self.crowd.layout
+        rigid = np.array([m.cycle is None for m in layout.models])[layout.model]
+        #: (F, N) each agent's height above the floor: the bob of a rigid agent (a walk
+        #: cycle's meshes move on their own)
+        self.lift = bob(self.phase, c.bob * self.crowd.radius) * rigid
+        #: (F, N) the way each agent faces: its direction of motion, smoothed
+        self.facing = facing(self.trajectory.heading, c.turn_smoothing)
         self.direct = _integrator(c, threshold=c.threshold)
         self.direct_lights = light_set_from_scene(self.scene, c.area_samples, c.env_samples,
                                                   c.seed)
@@ -109,8 +115,7 @@ class FrameRenderer:
         self.indirect = indirect_integrator(
             c, threshold=c.t_min if c.threshold_map else c.threshold,
             representative="brightest" if c.stable else "random", criterion=c.criterion)
-        self.candidates = Candidates.on(self.crowd.agent, c.candidates, c.seed) \
-            if c.stable else None
+        self.candidates = CrowdCandidates(layout, c.candidates, c.seed) if c.stable else None
 
     @staticmethod
     def check(config: CrowdConfig) -> list[str]:
@@ -124,8 +129,9 @@ class FrameRenderer:
         return self.crowd.warnings
 
     def pose(self, frame: int):
-        t = self.trajectory
-        return t.position[frame], t.heading[frame], self.lift[frame]
+        """The arguments of crowd.scene.CrowdScene.pose for ``frame``."""
+        return self.trajectory.position[frame], self.facing[frame], self.lift[frame], \
+            self.phase[frame]
 
     def render(self, frame: int) -> FrameResult:
         c = self.config
@@ -175,12 +181,12 @@ class FrameRenderer:
 
     # -- stages ------------------------------------------------------------------------------
     def vpls(self, frame: int) -> dict:
-        """Stage 3: the frame's VPLs by kind (static / on agents)."""
+        """Stage 3: the frame's VPLs by kind (static / on agents; agents posed for ``frame``)."""
         c = self.config
         seed = c.seed if c.stable else frame_seed(c.seed, frame) ^ 0x9E3779B9
         return frame_vpls(self.scene, self.crowd.agents_shape, self.direct_lights,
-                          self.candidates, self.pose(frame), self.crowd.radius,
-                          self.crowd.region, c.vpls, c.vpl_max_depth, seed)
+                          self.candidates, self.crowd.posed, self.crowd.radius, c.vpls,
+                          c.vpl_max_depth, seed)
 
     def threshold_map(self, frame: int) -> ThresholdMap:
         """Stage 4: the per-pixel thresholds of the indirect pass (agents posed for ``frame``)."""
@@ -190,7 +196,7 @@ class FrameRenderer:
             zeros = np.zeros(shape, np.float32)
             return ThresholdMap(np.full(shape, c.threshold, np.float32), zeros, zeros, zeros)
         return threshold_map(self.scene, self.scene.sensors()[0], self.crowd.agents_shape,
-                             self.crowd.faces_per_agent, self.trajectory.velocity[frame],
+                             self.crowd.agent_of, self.trajectory.velocity[frame],
                              self.motion.speed_limits(self.crowd.region, self.crowd.radius)[1],
                              feelers=c.feelers,
                              d_max=c.feeler_reach(self.crowd.radius), w_depth=c.w_depth,

@@ -550,6 +550,19 @@ def bob(phase: np.ndarray, height: float) -> np.ndarray:
     return 0.5 * height * (1.0 - np.cos(4 * np.pi * phase))
 
 
+def facing(heading: np.ndarray, smoothing: float) -> np.ndarray:
+    """(F, N) the way each agent faces: it keeps ``smoothing`` of its previous facing and
+    turns the rest of the way (the shorter way round) towards its heading, so that the body
+    follows its direction of motion without the velocity's frame-to-frame jitter; frame f
+    still depends only on frames up to f."""
+    out = np.empty_like(heading)
+    out[0] = heading[0]
+    for f in range(1, len(heading)):
+        turn = np.remainder(heading[f] - out[f - 1] + np.pi, 2 * np.pi) - np.pi
+        out[f] = out[f - 1] + (1.0 - smoothing) * turn
+    return out
+
+
 def heading(velocity: np.ndarray) -> np.ndarray:
     """atan2(vx, vz): the rotation about +y that takes +z to the direction of ``velocity``."""
     return np.arctan2(velocity[..., 0], velocity[..., 1])

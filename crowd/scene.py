@@ -1,11 +1,11 @@
 """Crowd scenes: N agents in a static Mitsuba scene (thesis ch. 2).
 
 The environment is any Mitsuba XML scene (the built-in one is ``scenes/crowd_box.xml``, the
-thesis' Cornell box), its ground and furniture found by crowd/ground.py; the agent is any
-OBJ/PLY mesh (the built-in one a cube), scaled so that its footprint radius is the motion
-model's agent radius and standing on the region's floor, each agent with its own albedo.
-All agents are one Mitsuba mesh (``crowd_agents``): triangle ``t`` belongs to agent
-``t // faces_per_agent``. A frame moves them by writing that mesh's vertex positions through
+thesis' Cornell box), its ground and furniture found by crowd/ground.py; the agents are one or
+more OBJ/PLY meshes or walk cycles (crowd/agents.py; the built-in one a cube), scaled so that
+their footprint radius is the motion model's agent radius (or to ``agent_height``), standing on
+the region's floor, each agent with its own albedo. All agents are one Mitsuba mesh
+(``crowd_agents``; crowd.agents.Layout says which triangles are whose). A frame moves them by writing that mesh's vertex positions through
 ``mi.traverse`` — one parameter, one acceleration-structure update per frame, never a scene
 reload (``benchmarks/crowd_pipeline.py``'s geometry section measures this against one
 instance per agent).
@@ -22,6 +22,7 @@ import lightcuts
 from lightcuts.scene import load_dict
 
 from . import camera, ground
+from .agents import AgentMesh, Layout, choose_models, specs
 from .config import MIN_AGENT_PIXELS, CrowdConfig
 from .motion import BASES, Region
 
@@ -34,74 +35,6 @@ AGENT_ALBEDO = (0.75, 0.55, 0.3)
 PALETTE = ((0.75, 0.55, 0.3), (0.2, 0.3, 0.6), (0.6, 0.15, 0.12), (0.25, 0.45, 0.2),
            (0.7, 0.7, 0.65), (0.35, 0.25, 0.4))
 _STREAM_PALETTE = 21
-
-
-@dataclasses.dataclass
-class AgentMesh:
-    """One agent in its local frame: footprint centred on the y axis, standing on y = 0,
-    footprint radius 1 (scaled per crowd)."""
-
-    vertices: np.ndarray  # (V, 3) float64
-    faces: np.ndarray  # (F, 3) int64
-
-    @classmethod
-    def cube(cls, height: float = 1.6) -> "AgentMesh":
-        """A box of footprint radius 1 (half-width 1/√2) and ``height`` (times the radius):
-        four vertices per face, so that every face keeps its own flat normal."""
-        verts, faces = [], []
-        for axis in range(3):
-            for sign in (-1.0, 1.0):
-                u, w = [a for a in range(3) if a != axis]
-                for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
-                    p = np.zeros(3)
-                    p[axis], p[u], p[w] = sign, a, b
-                    verts.append(p)
-                base = len(verts) - 4
-                faces += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
-        v, f = np.array(verts), np.array(faces, np.int64)
-        # Wind every triangle so that its normal points away from the centre.
-        n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-        inward = np.einsum("ij,ij->i", n, v[f].mean(1)) < 0
-        f[inward] = f[inward][:, ::-1]
-        v = v * [1 / np.sqrt(2.0), 0.5 * height, 1 / np.sqrt(2.0)] + [0, 0.5 * height, 0]
-        return cls(v, f)
-
-    @classmethod
-    def load(cls, path: str, up: str = "y") -> "AgentMesh":
-        """An OBJ or PLY file through Mitsuba's own loaders, its ``up`` axis ("y" or "z", as
-        the file stores it) turned to the agent's up, normalised (see class doc)."""
-        if not os.path.isfile(path):
-            raise FileNotFoundError(f"crowd: agent mesh not found: {path}")
-        ext = os.path.splitext(path)[1].lower()
-        if ext not in (".obj", ".ply"):
-            raise ValueError(f"crowd: agent mesh {path}: unsupported format {ext!r}; "
-                             "allowed: .obj, .ply")
-        try:
-            mesh = load_dict({"type": ext[1:], "filename": os.path.abspath(path)})
-        except RuntimeError as e:
-            raise ValueError(f"crowd: agent mesh {path} could not be read: {e}") from None
-        p = mi.traverse(mesh)
-        v = np.array(p["vertex_positions"], np.float64).reshape(-1, 3)
-        f = np.array(p["faces"], np.int64).reshape(-1, 3)
-        # the ground frame's basis maps the agent's (x, y, z) to the file's axes
-        return cls(v @ BASES[up], f).normalised(path)
-
-    def normalised(self, name: str = "agent mesh") -> "AgentMesh":
-        v, f = self.vertices, self.faces
-        if len(f) == 0 or len(v) == 0:
-            raise ValueError(f"crowd: {name} has no faces")
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"crowd: {name} has non-finite vertex positions")
-        area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]),
-                                    axis=1)
-        if not area.sum() > 0:
-            raise ValueError(f"crowd: {name} has no faces of non-zero area")
-        centre = 0.5 * (v.min(0) + v.max(0))
-        v = v - [centre[0], v[:, 1].min(), centre[2]]
-        radius = np.sqrt(v[:, 0] ** 2 + v[:, 2] ** 2).max()
-        if not radius > 0:
-            raise ValueError(f"crowd: {name} has no horizontal extent")
-        return AgentMesh(v / radius, f)
 
 
 def agent_transforms(position, heading, radius, region: Region, lift=None):
@@ -127,7 +60,8 @@ class Environment:
 
     scene: object  # mi.Scene, without the agents
     region: Region
-    agent: AgentMesh
+    #: the agent models (crowd.agents), one or more
+    models: list
 
     @classmethod
     def load(cls, config: CrowdConfig) -> "Environment":
@@ -145,9 +79,10 @@ class Environment:
         index = ground.ground_index(base, config.region, up, path)
         shape = base.shapes()[index]
         region = ground.region_of(shape, up, repr(config.region or shape.id() or index))
-        agent = AgentMesh.load(config.agent_mesh, config.agent_up) if config.agent_mesh \
-            else AgentMesh.cube()
-        return cls(base, region, agent)
+        models = [AgentMesh.load_model(spec, config.agent_up)
+                  for spec in specs(config.agent_mesh)] if config.agent_mesh \
+            else [AgentMesh.cube()]
+        return cls(base, region, models)
 
 
 def _one_line(e: Exception) -> str:
@@ -166,10 +101,19 @@ class CrowdScene:
     def __init__(self, config: CrowdConfig):
         self.config = config
         env = Environment.load(config)
-        base, self.region, self.agent = env.scene, env.region, env.agent
+        base, self.region, models = env.scene, env.region, env.models
         w, d = self.region.size
-        height = float(self.agent.vertices[:, 1].max())
-        self.radius = config.radius_for(w * d)
+        if config.agent_height is not None:
+            # every model as tall as asked; the motion model's radius is the widest footprint
+            scale = [config.agent_height / m.height for m in models]
+            self.radius = max(scale)
+            models = [m.scaled(s / self.radius) for m, s in zip(models, scale)]
+        else:
+            self.radius = config.radius_for(w * d)
+        #: each agent's model (an index into ``models``), drawn with the seed
+        self.layout = Layout(models, choose_models(config.agents, len(models), config.seed))
+        self.models, self.agent = models, models[0]
+        height = max(m.height for m in models)
         self.walkable = None
         if config.obstacles:
             grid = ground.occupancy(base, self.region, self.radius, height * self.radius)
@@ -178,17 +122,15 @@ class CrowdScene:
                                  "stands within the agents' height everywhere, or no ground "
                                  "under the region's box); choose another --region or "
                                  "-P obstacles=false")
-            if grid.blocked.any():
+            if grid.blocked.any() and config.agent_height is None:
                 # the radius for the free area; the grid found for the taller agents of the
                 # whole area's radius stays conservative
                 self.radius = config.radius_for(w * d * grid.free_fraction)
                 self.walkable = grid.prepare(self.radius)
-        n, nv, nf = config.agents, len(self.agent.vertices), len(self.agent.faces)
-        self.faces_per_agent = nf
-        mesh = mi.Mesh(AGENTS_ID, n * nv, n * nf)
+        n, layout = config.agents, self.layout
+        mesh = mi.Mesh(AGENTS_ID, layout.vertex_count, len(layout.faces))
         params = mi.traverse(mesh)
-        faces = self.agent.faces[None] + (np.arange(n) * nv)[:, None, None]
-        params["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
+        params["faces"] = mi.UInt32(layout.faces.astype(np.uint32).ravel())
         params.update()
         content = {"type": "scene", "sensor": self._sensor(base.sensors()[0]),
                    AGENTS_ID: mesh}
@@ -201,8 +143,8 @@ class CrowdScene:
             # each agent's diffuse albedo: one of PALETTE's, drawn with the seed
             rng = np.random.default_rng(np.random.SeedSequence([config.seed, _STREAM_PALETTE]))
             self.albedo = np.array(PALETTE)[rng.integers(0, len(PALETTE), n)]
-            mesh.add_attribute("vertex_color", 3, mi.Float(
-                np.repeat(self.albedo, nv, axis=0).astype(np.float32).ravel()))
+            mesh.add_attribute("vertex_color", 3, mi.Float(np.repeat(
+                self.albedo, np.diff(layout.vertex_start), axis=0).astype(np.float32).ravel()))
             reflectance = {"type": "mesh_attribute", "name": "vertex_color"}
         else:
             self.albedo = np.tile(AGENT_ALBEDO, (n, 1))
@@ -241,17 +183,17 @@ class CrowdScene:
                 "film": {"type": "hdrfilm", "width": c.width, "height": c.height,
                          "rfilter": {"type": "box"}, "pixel_format": "rgb"}}
 
-    def vertices(self, position, heading, lift=None) -> np.ndarray:
-        """World vertex positions (N·V, 3) of the agents at these poses."""
+    def vertices(self, position, heading, lift=None, phase=None) -> np.ndarray:
+        """World vertex positions (all agents', (V, 3)) at these poses."""
         rot, offset = agent_transforms(position, heading, self.radius, self.region, lift)
-        v = np.einsum("nij,vj->nvi", rot, self.agent.vertices) + offset[:, None, :]
-        return v.reshape(-1, 3)
+        return self.layout.vertices(rot, offset, phase)
 
-    def pose(self, position, heading, lift=None) -> None:
+    def pose(self, position, heading, lift=None, phase=None) -> None:
         """Moves the agents (one vertex upload, one acceleration-structure update); ``lift``:
-        each agent's height above the floor (the walk cycle's bob), default 0."""
-        v = self.vertices(position, heading, lift).astype(np.float32)
-        self.params[self._key] = mi.Float(v.ravel())
+        each agent's height above the floor (the walk cycle's bob), default 0; ``phase``:
+        the walk-cycle phase that picks a cycle's mesh. ``posed`` keeps the world vertices."""
+        self.posed = self.vertices(position, heading, lift, phase)
+        self.params[self._key] = mi.Float(self.posed.astype(np.float32).ravel())
         self.params.update()
 
     def set_camera(self, frame: int) -> None:
@@ -266,6 +208,6 @@ class CrowdScene:
             up=mi.ScalarVector3f(self._camera_up))
         params.update()
 
-    def agent_of(self, prim_index):
-        """Agent index of a triangle of the agents' mesh."""
-        return prim_index // self.faces_per_agent
+    def agent_of(self, prim_index) -> np.ndarray:
+        """Agent index of triangles of the agents' mesh."""
+        return self.layout.agent_of(prim_index)

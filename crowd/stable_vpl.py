@@ -1,10 +1,11 @@
 """Temporally stable VPLs on moving agents (thesis ch. 2 "VPL generation for animation",
 thesis 2.2.2, 4.2.1).
 
-Each face group of the agent mesh carries a fixed set of *candidate* VPL positions in the
-agent's local frame (:class:`Candidates`). Every frame, direct light that reaches the agents is
-represented by VPLs at those candidates, whose positions move rigidly with their agent instead
-of jumping from frame to frame:
+Each face group of an agent model carries a fixed set of *candidate* VPL positions, points of
+its triangles (:class:`Candidates`). Every frame, direct light that reaches the agents is
+represented by VPLs at those candidates, posed by the agents' mesh itself
+(:class:`CrowdCandidates`), so that they move with their agent (rigidly, or with its walk
+cycle) instead of jumping from frame to frame:
 
 - each candidate is assigned, once for the whole animation, one point light of the direct light
   set (drawn ∝ luminance of its intensity with a fixed random number per candidate);
@@ -42,56 +43,86 @@ from lightcuts.lights.evaluate import sample_any
 from lightcuts.lights.visibility import MAX_CROSSINGS, ShadowRays
 from lightcuts.lights.vpl import generate_vpl_groups, path_streams, trace_paths
 
-from .scene import AgentMesh, agent_transforms
+from .agents import AgentMesh, Layout
 
 _STREAM_CANDIDATES, _STREAM_LIGHTS, _STREAM_PATHS = 11, 12, 13
 
 
 @dataclasses.dataclass
 class Candidates:
-    """Candidate VPL positions of one agent, in its local frame (footprint radius 1)."""
+    """Candidate VPL positions of one agent model, in its local frame (footprint radius 1):
+    each a point of one triangle, by barycentric coordinates."""
 
     position: np.ndarray  # (C, 3)
     normal: np.ndarray  # (C, 3) unit, outwards
     area: np.ndarray  # (C,) share of the face group's area (at radius 1)
+    triangle: np.ndarray  # (C,) the model's face the candidate lies on
+    bary: np.ndarray  # (C, 3) its barycentric coordinates there
 
     @classmethod
-    def on(cls, agent: AgentMesh, per_group: int, seed: int = 0) -> "Candidates":
+    def on(cls, agent: AgentMesh, per_group: int, seed: int = 0,
+           model: int = 0) -> "Candidates":
         v, f = agent.vertices, agent.faces
         a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
         cross = np.cross(b - a, c - a)
         area = 0.5 * np.linalg.norm(cross, axis=1)
-        keep = area > 0
-        a, b, c, cross, area = a[keep], b[keep], c[keep], cross[keep], area[keep]
+        face = np.flatnonzero(area > 0)
+        a, b, c, cross, area = a[face], b[face], c[face], cross[face], area[face]
         normal = cross / np.linalg.norm(cross, axis=1, keepdims=True)
         axis = np.argmax(np.abs(normal), axis=1)
         group = 2 * axis + (normal[np.arange(len(normal)), axis] > 0)
-        rng = np.random.default_rng(np.random.SeedSequence([seed, _STREAM_CANDIDATES]))
-        pos, nrm, share = [], [], []
+        # model 0's stream is the one a single-model crowd always had
+        stream = [seed, _STREAM_CANDIDATES] + ([model] if model else [])
+        rng = np.random.default_rng(np.random.SeedSequence(stream))
+        pos, nrm, share, tri, bary = [], [], [], [], []
         for g in np.unique(group):
             idx = np.flatnonzero(group == g)
             cdf = np.cumsum(area[idx]) / area[idx].sum()
             u = (np.arange(per_group) + rng.random(per_group)) / per_group
             t = idx[np.minimum(np.searchsorted(cdf, u, side="right"), len(idx) - 1)]
             r1, r2 = np.sqrt(rng.random(per_group)), rng.random(per_group)
-            p = (1 - r1)[:, None] * a[t] + (r1 * (1 - r2))[:, None] * b[t] + \
-                (r1 * r2)[:, None] * c[t]
-            pos.append(p)
+            w = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], axis=1)
+            pos.append(w[:, :1] * a[t] + w[:, 1:2] * b[t] + w[:, 2:] * c[t])
             nrm.append(normal[t])
             share.append(np.full(per_group, area[idx].sum() / per_group))
-        return cls(np.concatenate(pos), np.concatenate(nrm), np.concatenate(share))
+            tri.append(face[t])
+            bary.append(w)
+        return cls(*(np.concatenate(x) for x in (pos, nrm, share, tri, bary)))
 
     def __len__(self) -> int:
         return len(self.area)
 
-    def world(self, position, heading, lift, radius, region):
-        """Candidates of every agent at these poses (``lift``: crowd.scene.agent_transforms'):
-        positions, normals (N·C, 3), areas."""
-        rot, offset = agent_transforms(position, heading, radius, region, lift)
-        p = np.einsum("nij,cj->nci", rot, self.position) + offset[:, None, :]
-        n = np.einsum("nij,cj->nci", rot, self.normal) / radius
-        area = np.broadcast_to(self.area * radius ** 2, (len(heading), len(self)))
-        return p.reshape(-1, 3), n.reshape(-1, 3), area.reshape(-1)
+
+class CrowdCandidates:
+    """Every agent's candidates as points of the agents' mesh (triangle corners and
+    barycentric coordinates), so that they are posed by the mesh's own vertices: they move
+    with their agent, a walk cycle's deformation included."""
+
+    def __init__(self, layout: Layout, per_group: int, seed: int):
+        corners, bary, ratio = [], [], []
+        for k, m, idx in layout.groups():
+            c = Candidates.on(m, per_group, seed, k)
+            tri = m.faces[c.triangle]
+            v = m.vertices
+            local = 0.5 * np.linalg.norm(np.cross(v[tri[:, 1]] - v[tri[:, 0]],
+                                                  v[tri[:, 2]] - v[tri[:, 0]]), axis=1)
+            corners.append((layout.vertex_start[idx][:, None, None] + tri[None]).reshape(-1, 3))
+            bary.append(np.tile(c.bary, (len(idx), 1)))
+            # a candidate's area share scales with its triangle's
+            ratio.append(np.tile(c.area / local, len(idx)))
+        self.corners, self.bary, self.ratio = (np.concatenate(x) for x in (corners, bary, ratio))
+
+    def __len__(self) -> int:
+        return len(self.ratio)
+
+    def world(self, vertices: np.ndarray):
+        """Positions, unit normals (M, 3) and areas (M,) on the agents' mesh posed with
+        ``vertices`` (crowd.scene.CrowdScene.posed)."""
+        v = vertices[self.corners]
+        p = np.einsum("mk,mkj->mj", self.bary, v)
+        cross = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        norm = np.linalg.norm(cross, axis=1)
+        return p, cross / norm[:, None], self.ratio * 0.5 * norm
 
 
 def _light_choice(lights: LightSet, count: int, seed: int):
@@ -169,17 +200,18 @@ def _concat(kind, groups):
     return groups[0] if len(groups) == 1 else PointLights.concat(groups)
 
 
-def frame_vpls(scene, agents_shape, direct: LightSet, candidates: Candidates | None,
-               pose, radius, region, n_paths: int, max_depth: int, seed: int):
+def frame_vpls(scene, agents_shape, direct: LightSet, candidates: CrowdCandidates | None,
+               vertices, radius, n_paths: int, max_depth: int, seed: int):
     """The frame's VPLs ``{Kind.VPL: static, Kind.VPL_DYNAMIC: on agents}``.
 
     With ``candidates`` (stable scheme, module doc) the light paths use ``seed`` every frame;
-    without, ordinary particle tracing: pass a per-frame ``seed`` for per-frame random VPLs."""
+    without, ordinary particle tracing: pass a per-frame ``seed`` for per-frame random VPLs.
+    ``vertices``: the agents' mesh as posed (crowd.scene.CrowdScene.posed)."""
     dyn = (agents_shape,)
     if candidates is None:
         return generate_vpl_groups(scene, n_paths, max_depth, seed, dyn) if n_paths else \
             {kind: PointLights.empty(kind) for kind in (Kind.VPL, Kind.VPL_DYNAMIC)}
-    cand = candidates.world(*pose, radius, region)
+    cand = candidates.world(vertices)
     out = candidate_vpls(scene, agents_shape, direct, *cand, seed, max_depth, radius)
     if n_paths:
         paths = generate_vpl_groups(scene, n_paths, max_depth, seed, dyn,

@@ -56,17 +56,18 @@ def primary_hits(scene, sensor):
     return scene.ray_intersect(ray), (h, w)
 
 
-def threshold_map(scene, sensor, agents_shape, faces_per_agent: int, velocity: np.ndarray,
+def threshold_map(scene, sensor, agents_shape, agent_of, velocity: np.ndarray,
                   max_speed: float, *, feelers: int = 13, d_max: float = 0.5,
                   w_depth: float = 1.0, w_motion: float = 1.0, t_min: float = 0.01,
                   t_max: float = 0.06) -> ThresholdMap:
     """The map for the crowd as posed in ``scene`` now (see module doc); ``velocity`` is the
-    agents' (N, 2) velocity in the floor plane (x, z)."""
+    agents' (N, 2) velocity in the floor plane (x, z); ``agent_of`` maps triangles of the
+    agents' mesh to agents (crowd.agents.Layout.agent_of)."""
     si, (h, w) = primary_hits(scene, sensor)
     agent_ptr = mi.ShapePtr(agents_shape)
     valid = si.is_valid()
     own = np.where(np.array(valid & (si.shape == agent_ptr)),
-                   np.array(si.prim_index, np.int64) // faces_per_agent, -1)
+                   agent_of(np.array(si.prim_index, np.int64)), -1)
     # All feelers of all pixels in one launch: lane i is feeler i % K of pixel i // K.
     lane = dr.arange(mi.UInt32, h * w * feelers)
     pixel = lane // feelers
@@ -80,8 +81,8 @@ def threshold_map(scene, sensor, agents_shape, faces_per_agent: int, velocity: n
     live = dr.gather(mi.Bool, valid, pixel)
     pi = scene.ray_intersect_preliminary(ray, active=live)
     hit = np.array(live & pi.is_valid() & (pi.shape == agent_ptr)).reshape(-1, feelers)
-    agents = np.where(hit, np.array(pi.prim_index, np.int64).reshape(-1, feelers)
-                      // faces_per_agent, -1)
+    agents = np.where(hit, agent_of(np.array(pi.prim_index, np.int64)).reshape(-1, feelers),
+                      -1)
     dist = np.where(hit, np.array(pi.t).reshape(-1, feelers), np.inf)
     return reduce_feelers(agents, dist, own, velocity, max_speed, d_max, w_depth, w_motion,
                           t_min, t_max, np.array(valid), (h, w))

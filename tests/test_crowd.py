@@ -9,7 +9,7 @@ import pytest
 from crowd.config import CrowdConfig
 from crowd.frame import FrameRenderer, indirect_integrator, pixel_seed
 from crowd.scene import AgentMesh, CrowdScene
-from crowd.stable_vpl import Candidates, candidate_vpls
+from crowd.stable_vpl import Candidates, CrowdCandidates, candidate_vpls
 from crowd.threshold import feeler_directions, reduce_feelers
 from lightcuts.lights.emitters import light_set_from_scene
 from lightcuts.lights.light_set import Kind
@@ -71,7 +71,7 @@ def test_user_mesh_agent(tmp_path):
     path.write_text("v 0 0 0\nv 2 0 0\nv 0 0 2\nv 0 3 0\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n")
     config = dataclasses.replace(TINY, agent_mesh=str(path))
     crowd = CrowdScene(config)
-    assert crowd.faces_per_agent == 4
+    assert len(crowd.layout.faces) == 12 * 4
     v = crowd.agent.vertices
     assert np.isclose(np.sqrt(v[:, 0] ** 2 + v[:, 2] ** 2).max(), 1.0)
     # stored z-up (3 high along z over a 2 × 2 footprint): --agent-up z stands it up
@@ -81,6 +81,64 @@ def test_user_mesh_agent(tmp_path):
     standing = AgentMesh.load(str(z_up), up="z").vertices
     assert np.isclose(standing[:, 1].max(), 3 / np.sqrt(2)) and np.isclose(standing[:, 1].min(), 0)
     assert np.allclose(np.sort(standing, 0), np.sort(v, 0))
+
+
+def write_prism(path, sides: int, height: float):
+    """An OBJ of a regular prism: ring radius 1, flat top at ``height``."""
+    a = 2 * np.pi * np.arange(sides) / sides
+    ring = np.stack([np.cos(a), np.zeros(sides), np.sin(a)], 1)
+    v = np.vstack([ring, ring + [0, height, 0]])
+    f = [(i, (i + 1) % sides, sides + i) for i in range(sides)] + \
+        [((i + 1) % sides, sides + (i + 1) % sides, sides + i) for i in range(sides)] + \
+        [(0, i + 1, i) for i in range(1, sides - 1)] + \
+        [(sides, sides + i, sides + i + 1) for i in range(1, sides - 1)]
+    path.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in v) +
+                    "".join(f"f {i + 1} {j + 1} {k + 1}\n" for i, j, k in f))
+    return str(path)
+
+
+def tops(crowd, pos):
+    """The height of each agent's top, by a ray down onto its centre, and whose it is."""
+    o = mi.Point3f(mi.Float(pos[:, 0]), mi.Float(np.full(len(pos), 0.9)), mi.Float(pos[:, 1]))
+    si = crowd.scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(0, -1, 0)))
+    assert np.all(np.array(si.shape == mi.ShapePtr(crowd.agents_shape)))
+    return np.array(si.p.y) - crowd.region.y, crowd.agent_of(si.prim_index)
+
+
+def test_mixed_animated_agents_of_a_given_height(tmp_path):
+    """Two models, a hexagonal prism (20 triangles) and a 4-mesh walk cycle of square prisms
+    1.0-1.6 radii tall (12 triangles): each agent is one of them as the seed drew (both used;
+    another seed draws another split), a ray down onto each agent meets its own model's top
+    — the cycle's mesh chosen by the phase — and ``agent_height`` makes every model that
+    tall (a cycle at its tallest)."""
+    hexagon = write_prism(tmp_path / "hex.obj", 6, 2.0)
+    (tmp_path / "walk").mkdir()
+    for k in range(4):
+        write_prism(tmp_path / "walk" / f"sq_{k:02d}.obj", 4, 1.0 + 0.2 * k)
+    config = dataclasses.replace(TINY, agent_mesh=f"{hexagon},{tmp_path / 'walk'}")
+    crowd = CrowdScene(config)
+    model = crowd.layout.model
+    assert set(model) == {0, 1}
+    other = CrowdScene(dataclasses.replace(config, seed=1)).layout.model
+    assert not np.array_equal(other, model) and set(other) == {0, 1}
+    assert len(crowd.layout.faces) == np.where(model == 0, 20, 12).sum()
+    pos = np.array([[-0.55 + 0.1 * i, 0.3 * (i % 3) - 0.3] for i in range(12)])
+    phase = np.arange(12) * 0.25 + 0.1  # cycle meshes 0, 1, 2, 3, 0, ...
+    crowd.pose(pos, np.zeros(12), None, phase)
+    top, whose = tops(crowd, pos)
+    assert np.array_equal(whose, np.arange(12))
+    # the square prism's footprint radius is its ring's: 1.0 + 0.2 k radii tall
+    want = np.where(model == 0, 2.0, 1.0 + 0.2 * (np.arange(12) % 4)) * crowd.radius
+    assert np.allclose(top, want, atol=1e-5)
+    tall = CrowdScene(dataclasses.replace(config, agent_height=0.3))
+    tall.pose(pos, np.zeros(12), None, np.full(12, 0.8))  # the cycle's tallest mesh
+    top, _ = tops(tall, pos)
+    assert np.allclose(top, 0.3, atol=1e-5)
+    assert tall.radius == pytest.approx(0.3 / 1.6)  # the square prisms are the widest
+    with pytest.raises(ValueError, match="agent_height"):
+        dataclasses.replace(config, agent_height=0.3, agent_radius=0.1).validate()
+    with pytest.raises(FileNotFoundError, match="agent_mesh"):
+        dataclasses.replace(config, agent_mesh=f"{hexagon},{tmp_path}/none_%02d.obj").validate()
 
 
 @pytest.mark.parametrize("change, match", [
@@ -117,8 +175,7 @@ def test_candidate_flux_matches_particle_tracing():
     r = FrameRenderer(config)
     r.crowd.pose(*r.pose(0))
     direct = light_set_from_scene(r.scene, 4096, 4096, 0)
-    cand = Candidates.on(r.crowd.agent, 16, 0).world(*r.pose(0), r.crowd.radius,
-                                                     r.crowd.region)
+    cand = CrowdCandidates(r.crowd.layout, 16, 0).world(r.crowd.posed)
     ours = candidate_vpls(r.scene, r.crowd.agents_shape, direct, *cand, seed=0, max_depth=1,
                           radius=r.crowd.radius)
     ref = generate_vpl_groups(r.scene, 400_000, 1, 7, (r.crowd.agents_shape,))
@@ -139,13 +196,13 @@ def test_candidate_light_passes_through_a_mask():
     pose = np.array([[-0.5 + 0.1 * i, 0.3 * (i % 3) - 0.3] for i in range(12)]), \
         np.linspace(0, 3, 12), None
     crowd.pose(*pose)
+    cand = CrowdCandidates(crowd.layout, 4, 0).world(crowd.posed)
     content = {"type": "scene", **{f"s{i}": s for i, s in enumerate(crowd.scene.shapes())},
                "mask": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate(
                    [0, 0.9, 0]).rotate([1, 0, 0], 90),
                    "bsdf": {"type": "mask", "opacity": 0.4, "bsdf": {"type": "diffuse"}}}}
     masked = mi.load_dict(content)
     direct = light_set_from_scene(crowd.scene, 256, 256, 0)
-    cand = Candidates.on(crowd.agent, 4, 0).world(*pose, crowd.radius, crowd.region)
     agents = next(s for s in masked.shapes() if s.id() == crowd.agents_shape.id())
     open_, through = (candidate_vpls(scene, shape, direct, *cand, seed=0, max_depth=1,
                                      radius=crowd.radius)[Kind.VPL_DYNAMIC]
@@ -161,7 +218,7 @@ def test_stable_vpls_move_rigidly_with_their_agents():
     for frame in (0, 1):
         r.crowd.pose(*r.pose(frame))
         v = r.vpls(frame)[Kind.VPL_DYNAMIC].numpy()
-        cand, _, _ = r.candidates.world(*r.pose(frame), r.crowd.radius, r.crowd.region)
+        cand, _, _ = r.candidates.world(r.crowd.posed)
         # Every VPL sits exactly on a candidate of this frame.
         d = np.linalg.norm(v["position"][:, None] - cand[None], axis=2).min(1)
         assert d.max() < 1e-5

@@ -79,7 +79,7 @@ def test_z_up_scene(tmp_path):
     r = FrameRenderer(dataclasses.replace(CONFIG, scene=room(tmp_path, "z")))
     region = r.crowd.region
     assert region.up == "z" and region.y == pytest.approx(0.0, abs=1e-6)
-    pos, heading, lift = r.pose(0)
+    pos, heading, _, _ = r.pose(0)
     r.crowd.pose(pos, heading)
     # ground frame (x, z) -> world (x, -z) in a z-up scene
     o = mi.Point3f(mi.Float(pos[:, 0]), mi.Float(-pos[:, 1]), mi.Float(np.full(len(pos), 1.5)))

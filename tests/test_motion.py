@@ -288,3 +288,36 @@ def test_walk_cycle_runs_at_each_agents_speed():
     assert np.array_equal(walk_cycle(pos[:4], 0.5, seed=3), phase[:4])  # prefix property
     assert not np.allclose(phase[0, 0], phase[0, 1])  # each agent starts its own cycle
     assert np.allclose(bob(np.array([0.0, 0.25, 0.5, 0.75]), 0.2), [0, 0.2, 0, 0.2])
+    # A 4-mesh walk cycle over 30 frames: the agents walk 3 and 6 units, one and two strides
+    # of 6 radii, so their meshes change 4 and 8 times, one mesh forward each time.
+    from crowd.agents import cycle_index
+    t = np.arange(31)[:, None] * 0.1
+    shown = cycle_index(walk_cycle(np.stack([np.hstack([t, 2 * t]), np.zeros((31, 2))], -1),
+                                   0.5, seed=3), 4)
+    step = np.diff(shown, axis=0) % 4
+    assert set(np.unique(step)) == {0, 1}
+    assert list(step.sum(0)) == [4, 8]
+
+
+def test_facing_follows_the_direction_of_motion():
+    """Facing = a causal smoothing of the heading: a straight walk faces its heading exactly,
+    a 90° turn is followed geometrically (0.6^k of it left after k frames), the turn across
+    ±180° takes the short way, and on a simulated crowd the facing changes less per frame than
+    the raw heading while staying close to it (jitter: the mean change of the turn per frame;
+    measured 0.32 of the raw heading's, lag 7.8° on average)."""
+    from crowd.motion import facing
+
+    h = np.concatenate([np.zeros(5), np.full(10, np.pi / 2)])[:, None]
+    f = facing(h, 0.6)
+    assert np.allclose(f[:5], 0)
+    assert np.allclose(np.pi / 2 - f[5:, 0], np.pi / 2 * 0.6 ** np.arange(1, 11))
+    across = facing(np.array([[np.radians(179)], [np.radians(-179)]]), 0.5)
+    assert np.isclose(np.degrees(across[1, 0]), 180.0)
+    traj = simulate(30, Region(-1, 1, -1, 1), 0.05, MotionParams(), 4, 40)
+    raw = traj.heading
+    smooth = facing(raw, 0.6)
+    wrap = lambda a: np.remainder(a + np.pi, 2 * np.pi) - np.pi
+    jitter = lambda a: np.abs(np.diff(wrap(np.diff(a, axis=0)), axis=0)).mean()
+    assert jitter(smooth) < 0.5 * jitter(raw)
+    assert np.degrees(np.abs(wrap(smooth - raw)).mean()) < 15
+    assert np.array_equal(facing(raw[:7], 0.6), smooth[:7])  # prefix property
