@@ -78,7 +78,11 @@ def frozen_path(integ):
     """``mi.render`` with ``integ`` in ``dr.freeze`` (the seed opaque): a user's frozen path."""
     @dr.freeze
     def render(scene, spp, seed):
-        return mi.render(scene, integrator=integ, spp=spp, seed=seed)
+        img = mi.render(scene, integrator=integ, spp=spp, seed=seed)
+        # as light_tree_path does: the sampler's state left behind is a fresh one, not a
+        # lazy function of the path loop that the frozen function would evaluate again
+        scene.sensors()[0].sampler().seed(0, 1)
+        return img
     return lambda scene, spp, seed: render(scene, spp, dr.opaque(mi.UInt32, seed))
 
 

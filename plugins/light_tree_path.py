@@ -117,9 +117,15 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
     def _render_frame(self, scene, sensor, seed, spp, tree_state):
         self._in_frame = True
         try:
-            return super().render(scene, sensor, seed, spp, True, True)
+            img = super().render(scene, sensor, seed, spp, True, True)
         finally:
             self._in_frame = False
+        # The sampler's state after the frame is a lazy function of the whole path loop; a
+        # frozen function evaluates the state it leaves, which would run the loop a second
+        # time. Every frame seeds the sampler anew, so the state left is a fresh one.
+        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        sensor.sampler().seed(0, 1)
+        return img
 
     def to_string(self) -> str:
         return (f"LightTreePathIntegrator[max_depth={self.max_depth}, "
