@@ -147,7 +147,7 @@ def light_set_from_scene(scene: mi.Scene, area_samples: int = 16384, env_samples
                 Kind.SPOT, _to_world_point(params)[None], i[None],
                 _to_world_vector(params, [0, 0, 1])[None], [index],
                 cos_beam=[math.cos(beam)], cutoff=[cutoff], profiles=(e,) if textured else (),
-                profile=[1]))
+                profile=[1] if textured else None))
         elif cls == "Projector":
             parts.setdefault(Kind.SPOT, []).append(_projector(e, params, index, label))
         elif cls == "DirectionalEmitter":
@@ -178,6 +178,9 @@ def _texture_max(params, name: str, label: str) -> np.ndarray:
     if f"{name}.data" in params:
         data = np.array(params[f"{name}.data"], np.float64)
         return data.reshape(-1, data.shape[-1]).max(0)[:3] * np.ones(3)
+    if f"{name}.value" not in params:
+        raise ValueError(f"emitter {label}: its '{name}' must be a bitmap or a constant "
+                         "(lightcuts bounds the light by the largest value it takes)")
     return _uniform_value(params, f"{name}.value", label)
 
 
@@ -227,7 +230,9 @@ def area_light_powers(areas) -> np.ndarray:
     its texels: an estimate good enough to share samples by, the weights stay exact)."""
     def mean(e):
         tex = next(c for c in children(e) if isinstance(c, mi.Texture))
-        return max(float(tex.mean()[0]), 0.0)  # one value (np.mean on it: 15 µs)
+        value = float(tex.mean()[0])  # one value (np.mean on it: 15 µs)
+        # a NaN or infinite radiance gets the floor: its samples then name the emitter
+        return value if math.isfinite(value) and value > 0 else 0.0
     return np.array([math.pi * area * mean(e) for _, e, area in areas])
 
 
