@@ -6,7 +6,7 @@ puts the origins off that disk; the VPLs it gave were 1.41× too bright on the s
 (measured before the fix; the untransformed map 0.98×).
 
 The maps are generated here (a sky with a sun-like blob, so that a rotation moves the light)
-and handed to Mitsuba as a ``Bitmap``.
+and written with Mitsuba's ``Bitmap`` into the test's temporary folder.
 """
 from __future__ import annotations
 
@@ -38,8 +38,15 @@ def sky(h=32, w=64):
         .astype(np.float32)
 
 
-def envmap(xf):
-    env = {"type": "envmap", "bitmap": mi.Bitmap(sky())}
+def envmap(xf, directory=None):
+    """The sky as an ``envmap``: written to an EXR in ``directory`` (synchronously: an
+    asynchronous write followed by a load hangs in Mitsuba 3.9.1) or handed over in memory."""
+    if directory is None:
+        env = {"type": "envmap", "bitmap": mi.Bitmap(sky())}
+    else:
+        path = directory / "sky.exr"
+        mi.Bitmap(sky()).write(str(path))
+        env = {"type": "envmap", "filename": str(path)}
     if xf is not None:
         env["to_world"] = xf
     return env
@@ -67,7 +74,7 @@ def quadrants(img):
 
 
 @pytest.mark.parametrize("xf", list(TRANSFORMS), ids=list(TRANSFORMS))
-def test_envmap_vpl_indirect_light_matches_path(xf):
+def test_envmap_vpl_indirect_light_matches_path(xf, tmp_path):
     """One bounce of indirect light from VPLs (``vpl_max_depth`` 1, indirect only, no clamp)
     against Mitsuba's ``path``: max_depth 3 minus max_depth 2 with the same seed, which is
     the second bounce alone (the two share every random number up to it). Statistical
@@ -75,7 +82,7 @@ def test_envmap_vpl_indirect_light_matches_path(xf):
     below 1%), 20,000 light paths; the VPLs' frame mean within 5%, each quadrant within 15%
     (the lower ones, the floor around the ball's contact, are 5–11% dark for VPLs at any
     path count: 100,000 paths measured, transformed or not), where the bug gave +41%."""
-    light = envmap(TRANSFORMS[xf])
+    light = envmap(TRANSFORMS[xf], tmp_path)
     ref = render(room({"type": "path", "max_depth": 3}, 256, light)) - \
         render(room({"type": "path", "max_depth": 2}, 256, light))
     assert_nontrivial(ref, "path's second bounce", min_lit=200)
