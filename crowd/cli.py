@@ -11,7 +11,7 @@ import sys
 import typing
 import warnings
 
-from . import camera
+from . import camera, lights
 from .config import CrowdConfig
 
 #: CrowdConfig fields that have an option of their own (``--res`` sets width and height)
@@ -39,6 +39,9 @@ def register(sub) -> None:
     p.add_argument("--up", choices=("y", "z"), help="the scene's up axis (default: the camera's)")
     p.add_argument("--camera-path", metavar="F,OX,OY,OZ,TX,TY,TZ;...",
                    help="look-at keyframes at frames F, interpolated (default: the scene's)")
+    p.add_argument("--light-path", dest="light_paths", action="append", metavar="E:F,X,Y,Z;...",
+                   help="emitter E (id or index) moved to centre (X, Y, Z) at frame F, "
+                        "interpolated; repeatable (default: lights stand still)")
     p.add_argument("--frames", type=int, help="number of frames")
     p.add_argument("--res", metavar="WxH", help="image size, e.g. 256x256")
     p.add_argument("--spp", type=int, help="samples per pixel")
@@ -87,6 +90,8 @@ def config_from_args(args) -> CrowdConfig:
         values["width"], values["height"] = _parse_res(args.res)
     if args.camera_path is not None:
         values["camera_path"] = camera.parse(args.camera_path)
+    if args.light_paths:
+        values["light_paths"] = lights.check([lights.parse(t) for t in args.light_paths])
     for item in args.params:
         key, value = _parse_param(item)
         if key in values:

@@ -13,7 +13,7 @@ import os
 from lightcuts.cut.refine import CRITERIA
 from lightcuts.params import Params
 
-from . import agents, camera
+from . import agents, camera, lights
 from .motion import BASES, MotionParams
 
 #: fraction of the region covered by the agents' discs when ``agent_radius`` is automatic:
@@ -60,6 +60,9 @@ class CrowdConfig:
     #: None: the scene's camera; else look-at keyframes (frame, ox, oy, oz, tx, ty, tz), two or
     #: more, interpolated (crowd/camera.py)
     camera_path: tuple[tuple[float, ...], ...] | None = None
+    #: None: the scene's lights stand still; else (emitter id or index, keyframes (frame, x,
+    #: y, z) of its centre) pairs (crowd/lights.py)
+    light_paths: tuple[tuple[str, tuple[tuple[float, ...], ...]], ...] | None = None
     frames: int = 24
     fps: float = 24.0
     width: int = 256
@@ -161,6 +164,8 @@ class CrowdConfig:
                            "1/(1 + a + b·d + c·d²))")
         if self.camera_path is not None:
             camera.check(self.camera_path)
+        if self.light_paths is not None:
+            lights.check(self.light_paths)
         try:
             self.motion()
         except ValueError as e:

@@ -2,8 +2,9 @@
 :class:`FrameRenderer`.
 
 1. ``geometry``: the agents are posed for the frame (crowd.motion → crowd.scene);
-2. ``direct``: Lightcuts over the point lights of the scene's emitters (built once: the emitters
-   do not move), uniform ``threshold``;
+2. ``direct``: Lightcuts over the point lights of the scene's emitters, uniform ``threshold``
+   (the light set and its tree built once, and again only for a frame whose moving lights,
+   crowd/lights.py, stand elsewhere than at the last build: in the ``geometry`` stage);
 3. ``vpls``: VPLs for indirect light — on static geometry and on the agents, with the stable
    candidate scheme (crowd.stable_vpl) or per-frame random particle tracing;
 4. ``map``: the feeler-ray threshold map (crowd.threshold);
@@ -109,13 +110,19 @@ class FrameRenderer:
         #: (F, N) the way each agent faces: its direction of motion, smoothed
         self.facing = facing(self.trajectory.heading, c.turn_smoothing)
         self.direct = _integrator(c, threshold=c.threshold)
-        self.direct_lights = light_set_from_scene(self.scene, c.area_samples, c.env_samples,
-                                                  c.seed)
-        self.direct.use_lights(self.scene, self.direct_lights)
+        self._build_direct_lights()
         self.indirect = indirect_integrator(
             c, threshold=c.t_min if c.threshold_map else c.threshold,
             representative="brightest" if c.stable else "random", criterion=c.criterion)
         self.candidates = CrowdCandidates(layout, c.candidates, c.seed) if c.stable else None
+
+    def _build_direct_lights(self) -> None:
+        """The direct light set and its tree, for the emitters where they stand now (built
+        once, and again only for a frame whose moving lights stand elsewhere)."""
+        c = self.config
+        self.direct_lights = light_set_from_scene(self.scene, c.area_samples, c.env_samples,
+                                                  c.seed)
+        self.direct.use_lights(self.scene, self.direct_lights)
 
     @staticmethod
     def check(config: CrowdConfig) -> list[str]:
@@ -143,6 +150,8 @@ class FrameRenderer:
         t = clock()
         self.crowd.pose(*self.pose(frame))
         self.crowd.set_camera(frame)
+        if self.crowd.lights.place(frame):
+            self._build_direct_lights()
         seconds["geometry"] = clock() - t
 
         t = clock()

@@ -21,7 +21,7 @@ import numpy as np
 import lightcuts
 from lightcuts.scene import load_dict
 
-from . import camera, ground
+from . import camera, ground, lights
 from .agents import AgentMesh, Layout, choose_models, specs
 from .config import MIN_AGENT_PIXELS, CrowdConfig
 from .motion import BASES, Region
@@ -132,6 +132,7 @@ class CrowdScene:
         params = mi.traverse(mesh)
         params["faces"] = mi.UInt32(layout.faces.astype(np.uint32).ravel())
         params.update()
+        moving = self._moving_lights(base, config)  # names first: loading renames the shapes
         content = {"type": "scene", "sensor": self._sensor(base.sensors()[0]),
                    AGENTS_ID: mesh}
         for i, shape in enumerate(base.shapes()):
@@ -154,12 +155,27 @@ class CrowdScene:
         self.agents_shape = next(s for s in self.scene.shapes() if s.id() == AGENTS_ID)
         self.params = mi.traverse(self.scene)
         self._key = f"{AGENTS_ID}.vertex_positions"
+        self.lights = lights.MovingLights(self.params, moving)
         px = self.agent_pixels()
         #: one-line warnings about the crowd as configured (crowd/animate.py shows them)
         self.warnings = [] if px >= MIN_AGENT_PIXELS else [
             f"crowd: agents are {px:.1f} pixels wide at the region's centre (radius "
             f"{self.radius:.3g}, {n} agents, {config.width}x{config.height}), under "
             f"{MIN_AGENT_PIXELS:g}: raise --res, lower --agents or set -P agent_radius"]
+
+    @staticmethod
+    def _moving_lights(base, config) -> list:
+        """(emitter, its object id in the crowd scene, keyframes) of ``config.light_paths``."""
+        moved = []
+        shapes = base.shapes()
+        for name, path in config.light_paths or ():
+            i = lights.emitter_index(base.emitters(), name, config.scene or BUILTIN_SCENE)
+            emitter = base.emitters()[i]
+            shape = emitter.get_shape()
+            key = f"emitter_{i}" if shape is None else \
+                f"shape_{next(j for j, s in enumerate(shapes) if s == shape)}"
+            moved.append((emitter, key, path))
+        return moved
 
     def agent_pixels(self) -> float:
         """An agent's width (2 radii) in pixels at the region's centre (inf behind the camera)."""

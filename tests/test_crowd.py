@@ -419,3 +419,39 @@ def test_camera_follows_its_keyframes():
     assert not np.array_equal(r.render(2).rgb, r.render(0).rgb)
     with pytest.raises(ValueError, match="camera_path"):
         CrowdConfig(camera_path=((0, *a, *target),)).validate()
+
+
+# -- moving lights --------------------------------------------------------------------------
+def test_light_moves_along_its_keyframes():
+    """The ceiling light (named by its shape's id) from x = -0.6 at frame 0 to 0.2 at frame 2:
+    at frame 1 the direct layer matches Mitsuba's direct lighting (path, max_depth 2, 128 spp)
+    of the scene as the crowd placed it — mean and left/right balance, which differs from the
+    balance with the light at frame 0's place — and the light's shape stands at x = -0.2. The
+    direct light set is rebuilt when the light moved (frame 2) and not for frame 3 (held after
+    the last keyframe), and frame 1 rendered again is the same bit for bit."""
+    keys = ((0, -0.6, 0.998, 0.0), (2, 0.2, 0.998, 0.0))
+    config = dataclasses.replace(TINY, frames=4, width=24, height=24, vpls=0, candidates=1,
+                                 threshold_map=False, light_paths=(("light", keys),))
+    r = FrameRenderer(config)
+    lum = lambda img: img @ [0.2126, 0.7152, 0.0722]
+    balance = lambda img: lum(img[:, :12]).mean() / lum(img[:, 12:]).mean()
+    first = r.render(1)
+    light = r.scene.emitters()[0].get_shape()
+    assert np.allclose(np.array(light.bbox().center()).ravel(), [-0.2, 0.998, 0], atol=1e-5)
+    ref = assert_nontrivial(_path(r.scene, 2, 128))
+    ours = first.layers["direct"]
+    assert lum(ours).mean() == pytest.approx(lum(ref).mean(), rel=0.04)
+    assert balance(ours) == pytest.approx(balance(ref), rel=0.05)
+    moves, built = r.crowd.lights.moves, r.direct_lights
+    r.render(2)
+    assert r.crowd.lights.moves == moves + 1 and r.direct_lights is not built
+    built = r.direct_lights
+    r.render(3)
+    assert r.crowd.lights.moves == moves + 1 and r.direct_lights is built
+    assert np.array_equal(r.render(1).rgb, first.rgb)
+    r.crowd.lights.place(0)
+    assert abs(balance(_path(r.scene, 2, 128)) - balance(ref)) > 0.15 * balance(ref)
+    with pytest.raises(ValueError, match="no emitter 'lamp'"):
+        FrameRenderer(dataclasses.replace(config, light_paths=(("lamp", keys),)))
+    with pytest.raises(ValueError, match="light_paths"):
+        dataclasses.replace(config, light_paths=(("light", ((0, 1.0),)),)).validate()
