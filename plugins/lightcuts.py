@@ -62,9 +62,14 @@ traced together.
  * - gather_points
    - |int|
    - Multidimensional lightcuts (Walter et al. 2006): each camera sample becomes this many
-     gather points over the pixel (and the lens), in [1, 64], that share one cut in the
-     product of their gather tree and the light trees; 1: one cut per sample (default: 1).
-     Needs a box reconstruction filter; not with ``vpls`` or ``reconstruction``.
+     gather points over the pixel (and the lens), in [1, 64], each a sample of the sampler,
+     that share one cut in the product of their gather tree and the light trees
+     (``lightcuts/cut/multidim.py``); 1: one cut per sample (default: 1). A cut then holds
+     up to ``max_cut`` pairs per gather point (at most 16384), or ``max_cut`` while it has
+     found no light; ``rms`` counts every pair of a gather cluster (their errors are often
+     most of their bounds), ``max`` is the per-pair rule alone (fewer rays, the criterion
+     against ``linear`` not held: docs). Needs a box reconstruction filter; not with
+     ``vpls`` or ``reconstruction``. ``stats`` adds the AOV ``gather_points``.
  * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, atten_a, atten_b,
      atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, emission_spp, batch_size, progress,
      samples_per_pass, timeout
@@ -226,8 +231,10 @@ class LightcutsIntegrator(ManyLightIntegrator):
     def shade_into(self, scene, si, active, pixel, L, throughput):
         """With gather points: every group of ``gather_points`` lanes refines one cut in the
         product graph (:mod:`lightcuts.cut.multidim`), each point weighted by its path
-        throughput over G; every lane of the group gets the group's estimate and statistics
-        (the film averages the G lanes back to the group's value)."""
+        throughput over G (so points reached through delta chains or out of mixed BSDFs
+        count as they would alone); every lane of the group gets the group's estimate and
+        statistics (the film averages the G lanes back to the group's value; Mitsuba's
+        cameras give every ray the weight 1)."""
         G = self.gather_points
         if G == 1:
             return super().shade_into(scene, si, active, pixel, L, throughput)

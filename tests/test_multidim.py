@@ -147,12 +147,12 @@ T, G_ROOM = 0.02, 8
 
 @pytest.fixture(scope="module")
 def room():
-    """The room at 16² with 8 gather points a pixel: lightcuts (both representatives, with
+    """The room at 20² with 8 gather points a pixel: lightcuts (both representatives, with
     statistics) and linear over the same gather points (spp 8)."""
-    d = glossy_room(16, threshold=T, gather_points=G_ROOM, area_samples=2048, stats=True)
+    d = glossy_room(20, threshold=T, gather_points=G_ROOM, area_samples=2048, stats=True)
     out = {rep: S.render(dict(d, integrator=dict(d["integrator"], representative=rep)))
            for rep in ("random", "brightest")}
-    out["linear"] = assert_nontrivial(linear(d, G_ROOM, area_samples=2048), min_lit=150)
+    out["linear"] = assert_nontrivial(linear(d, G_ROOM, area_samples=2048), min_lit=250)
     return out
 
 
@@ -160,9 +160,10 @@ def room():
 def test_estimate_meets_the_criterion_against_linear(room, representative):
     """≥ 99% of the lit pixels within 2 × threshold of ``linear`` over the same gather points
     (the pixel's average of the exact sums), 8 gather points a pixel, area and point light,
-    diffuse and glossy. Of the ~200 lit pixels at most 2 may fail: a defect that biases the
-    pair estimates by a few percent (a representative outside its cluster, a pair counted
-    twice or not at all, a bound that falls short) fails far more (each was tried)."""
+    diffuse and glossy. Of the 310 lit pixels at most 3 may fail (2 do): defects fail many
+    more (measured at 16², 204 lit pixels, 2 failing: representatives drawn from the whole
+    gather tree instead of the pair's cluster 25, every bound × 0.3 42, the neighbouring
+    point evaluated instead of the representative 10)."""
     img, ref = room[representative][0], room["linear"]
     y, r = img[..., :3] @ LUMINANCE, ref[..., :3] @ LUMINANCE
     lit = r > 1e-4 * r.max()

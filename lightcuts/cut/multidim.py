@@ -1,12 +1,12 @@
-"""Multidimensional lightcuts (Walter, Arbree, Bala and Greenberg 2006, §3–5): the G gather
-points of a camera sample (its sub-samples over the pixel and the lens) share one cut through
+"""Multidimensional lightcuts (Walter, Arbree, Bala and Greenberg, SIGGRAPH 2006: gather
+points, the gather tree, the product graph and its refinement): the G gather points of a camera sample (its sub-samples over the pixel and the lens) share one cut through
 the product of a small *gather tree* over them and the light trees. A cut node is a pair
 (gather cluster, light cluster); its estimate is the gather cluster's weight × the light
 cluster's intensity × M·G·V of the representative pair, its error bound the weight × the
 material bound over the gather cluster (the largest BSDF term of its points, cones of their
 normals, mirror and view directions) × G^bound between the two boxes × the intensity, V ≤ 1.
 Refinement pops the worst pair and splits its gather or its light side (the paper's rule: the
-side that is larger against their distance, §4.2), in the lock-step batches and per-lane heaps
+side that is larger against their distance), in the lock-step batches and per-lane heaps
 of :mod:`lightcuts.cut.refine` (one lane per camera sample, pairs packed into heap words), with
 the same stopping rules over pairs. A gather cluster whose points differ in BSDF (or, with a
 transmission lobe, hold more than one point) has no bound here: it is split first, so those
@@ -34,6 +34,9 @@ from lightcuts.tree.geometric_bound import widen
 #: most gather points per camera sample (leaves of a gather tree: node ids in 7 bits)
 MAX_GATHER = 64
 
+#: most pairs in one cut: the per-lane heap's local memory (as refine's largest max_cut)
+MAX_PAIRS = 16384
+
 #: floats per gather-node record and the offsets of its fields
 G_RECORD = 32
 G_BMIN, G_BMAX, G_W, G_N, G_NCOS, G_R, G_RCOS, G_B, G_BCOS, G_KD, G_COSI, G_REP, G_FLAGS = \
@@ -42,13 +45,6 @@ G_BMIN, G_BMAX, G_W, G_N, G_NCOS, G_R, G_RCOS, G_B, G_BCOS, G_KD, G_COSI, G_REP,
 MIXED, EMPTY = 1, 2
 #: transmission bit of a lobe code (materials.bounds: kind + 16·transmit + 32·fresnel)
 TRANSMIT_CODE = 16
-
-
-def check_gather_points(g: int, plugin: str = "lightcuts") -> int:
-    if isinstance(g, bool) or not isinstance(g, int) or not 1 <= g <= MAX_GATHER:
-        raise ValueError(f"{plugin}: parameter 'gather_points' = {g!r} is invalid; allowed: "
-                         f"[1, {MAX_GATHER}]")
-    return g
 
 
 def _host3(v) -> np.ndarray:
@@ -338,8 +334,8 @@ class ProductGraph:
         return dr.select(inner & ~exact & (c.g > 0) & (no_bound | (y > 0)), value, 0.0)
 
     def split_gather(self, grec: GatherRecord, lrec, lnode, leaf_g, leaf_l):
-        """Whether to split the gather side (the paper's rule, §4.2: the side whose box is
-        larger against the distance between them; angular spread counts for the gather
+        """Whether to split the gather side (the paper's rule: the side whose box is larger
+        against the distance between them; angular spread counts for the gather
         side, whose normals turn the material term; a gather cluster without a bound first)."""
         f = self.forest
         gd = dr.norm(grec.bmax - grec.bmin)
@@ -365,6 +361,12 @@ class _PairRule(StoppingRule):
         # cluster from across its box): those pairs count everywhere, as glossy lobes do.
         self.rms = criterion == "rms"
 
+    def should_refine(self, s: _State, active):
+        # A cut that found no light in ``dark_cut`` pairs stops there, as a single point's
+        # cut stops at max_cut (else a fully shadowed sample would cost G of those).
+        lit = (mi.luminance(s.L) + self.base_y > 0) | (s.cut < self.dark_cut)
+        return super().should_refine(s, active) & lit
+
     def counts(self, pid, m):
         lnode, k = self.graph.split_id(pid)
         return m & ((k < self.graph.tree.P) | super().counts(lnode, m))
@@ -379,13 +381,17 @@ class _PairState(_State):
 
 def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None,
                  criterion: str = "rms", seed: int = 0) -> CutResult:
-    """Refines each active group's cut in the product graph (one lane per group); ``base``:
-    the group's weighted emission, which counts in the stopping criterion."""
+    """Refines each active group's cut in the product graph (one lane per group) up to
+    ``max_cut`` pairs per gather point (at most :data:`MAX_PAIRS`), or ``max_cut`` while it
+    has found no light; ``base``: the group's weighted emission, which counts in the stopping
+    criterion."""
     f, tree = graph.forest, graph.tree
     n = tree.n_groups
-    store = CutStore(f, max(max_cut, len(f.roots)), n_ids=f.n_nodes << graph.shift)
+    cap = max(min(max_cut * tree.G, MAX_PAIRS), max_cut, len(f.roots))
+    store = CutStore(f, cap, n_ids=f.n_nodes << graph.shift)
     clamping = VplClamp(f, 0.0)
-    rule = _PairRule(graph, f, tree.mat, criterion, clamping, threshold, max_cut, base)
+    rule = _PairRule(graph, f, tree.mat, criterion, clamping, threshold, cap, base)
+    rule.dark_cut = max_cut
     s = _PairState(**vars(_State.start(store, rule, n)),
                    leaf_of=dr.alloc_local(mi.UInt32, store.cap))
     seed = dr.opaque(mi.UInt32, seed * 65536)
