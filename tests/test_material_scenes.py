@@ -76,10 +76,25 @@ def preview_params(bsdf: str, reference: bool = False) -> dict:
     return params
 
 
+_SCENES: dict = {}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _scenes_of_this_module():
+    """:func:`render` loads each configuration once for the module (loading matpreview, its
+    sky and tessellated ball, cost as much as one of these small renders, and most tests render
+    one configuration with several integrators or sample counts); freed after the module."""
+    yield
+    _SCENES.clear()
+
+
 def render(path: pathlib.Path, integrator: dict, res: int, spp: int, seed: int = 0,
            **params) -> np.ndarray:
-    scene = lightcuts.load_file(str(path), res=res, spp=spp, **params)
-    img = lightcuts.render(scene, integrator=lightcuts.load_dict(integrator), seed=seed)
+    key = (path, res, tuple(sorted(params.items())))
+    if key not in _SCENES:
+        _SCENES[key] = lightcuts.load_file(str(path), res=res, spp=spp, **params)
+    img = lightcuts.render(_SCENES[key], integrator=lightcuts.load_dict(integrator), spp=spp,
+                           seed=seed)
     return np.array(img)[..., :3]
 
 
@@ -252,9 +267,12 @@ def test_a_blend_of_a_mirror_and_a_diffuse_is_linear_in_its_weight():
     diffuse — an answer independent of how the delta part is sampled (one child per sample,
     by weight). Mitsuba's own path tracer is not the reference here: on a convex ball under
     the soft sky, a 50/50 blend of a mirror and a diffuse rendered with it came out 3.8% darker
-    than the mean of its renders of the two children (2,048 spp; linear: +0.02%). Measured:
-    relMSE 7.7e-5; against the wrong weights (0.5 / 0.5) 1.2e-3."""
-    mirror, diffuse, blend = (blocks(_linear_preview(b, spp=64))
+    than the mean of its renders of the two children (2,048 spp; linear: +0.02%). The identity
+    holds for any light set shared by the three renders, so the sky is 64 directional lights
+    (the noise is the camera samples' and the blend's choice of a child: 64 spp). Measured:
+    relMSE 8.0e-5 (7.7e-5 with 1,024 lights); against the wrong weights 0.5 / 0.5 1.2e-3,
+    0.45 / 0.55 3.6e-4."""
+    mirror, diffuse, blend = (blocks(_linear_preview(b, env_samples=64, spp=64))
                               for b in ("blend_mirror", "blend_diffuse", "blendbsdf"))
     assert_nontrivial(mirror, "the mirror alone")
     assert_nontrivial(diffuse, "the diffuse alone")
