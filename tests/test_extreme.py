@@ -149,12 +149,14 @@ def test_cone_extremes(normals):
 def test_two_million_lights():
     """2M area lights on the Cornell box (tiny image): builds, renders, agrees with linear.
     4² pixels: the tree build is the point (about 85% of the time at 4², 13 s on the 2-core
-    machine under load); linear's 2M shadow rays a pixel are the rest (8² cost 8 s more)."""
+    machine under load); linear's 2M shadow rays a pixel are the rest (8² cost 8 s more).
+    Lightcuts gets linear's light set (the same lights; sampling 2M of them costs 1.4 s)."""
     s = lightcuts.load_file(str(ROOT / "scenes" / "cornell_box.xml"), res=4, spp=1)
     params = {"area_samples": 2_000_000}
     lin = lightcuts.load_dict({"type": "linear", **params})
     lc = lightcuts.load_dict({"type": "lightcuts", "stats": True, **params})
     ref = np.array(lightcuts.render(s, integrator=lin))
+    lc.use_lights(s, lin.light_set(s))
     img = np.array(lightcuts.render(s, integrator=lc))
     assert np.isfinite(img).all()
     assert lc.stats["total_lights"] == 2_000_000

@@ -34,10 +34,18 @@ def relative_errors(img, ref, min_lit=0.0):
     return np.abs(a - b)[lit] / b[lit]
 
 
+#: The shipped scenes' test resolution: 32² (linear's reference is most of the cost; measured
+#: at 32² as at 48²: every scene ≥ 99.7 % within 2·t, means 0–0.7 %), but the room at 48²,
+#: whose reference test_reconstruction shares (its reconstruction grid needs the 48² pixels).
+SHIPPED_RES = {name: 48 if name == "room.xml" else 32 for name in SCENES}
+
+
 @pytest.mark.parametrize("name", SCENES)
 def test_error_criterion_on_shipped_scenes(name, linear_reference):
-    ref = linear_reference(name, 48)  # shared with test_reconstruction (room.xml)
-    img, integ = render_file(name, {"type": "lightcuts", "threshold": 0.02, "stats": True})
+    res = SHIPPED_RES[name]
+    ref = linear_reference(name, res)
+    img, integ = render_file(name, {"type": "lightcuts", "threshold": 0.02, "stats": True},
+                             res=res)
     assert np.isfinite(img).all()
     rel = relative_errors(img, ref, min_lit=0.2)
     assert (rel < 2 * 0.02).mean() >= 0.99, f"p99 = {np.percentile(rel, 99):.4f}"
@@ -112,9 +120,10 @@ def test_max_cut_is_respected():
 
 
 def test_brightest_representative_meets_the_criterion(linear_reference):
-    ref = linear_reference("many_lights.xml", 48)  # the shipped-scenes test's reference
+    res = SHIPPED_RES["many_lights.xml"]
+    ref = linear_reference("many_lights.xml", res)  # the shipped-scenes test's reference
     img, _ = render_file("many_lights.xml", {"type": "lightcuts", "representative": "brightest"},
-                         res=48)
+                         res=res)
     rel = relative_errors(img, ref, min_lit=0.5)
     assert rel.mean() < 0.02
 
@@ -136,14 +145,15 @@ def test_unbounded_bsdf_is_refused_by_name():
 
 def test_fast_tree_cuts_are_as_small_as_the_exact_greedy_trees():
     """The issue's tree-quality criterion on real cuts: PLOC trees give mean cut sizes within
-    10% of the exact greedy build's (2000 area lights, Cornell box)."""
+    10% of the exact greedy build's (1,000 area lights, Cornell box: the greedy build is
+    quadratic; measured +0.1 %, and +0.8 % at 2,000 lights)."""
     from lightcuts.tree.forest import LightForest
 
     s = lightcuts.load_file(str(pathlib.Path(__file__).parents[1] / "scenes" / "cornell_box.xml"),
                             res=32, spp=1)
     sizes = {}
     for method, clustering in (("ploc", None), ("greedy", greedy)):
-        integ = lightcuts.load_dict({"type": "lightcuts", "area_samples": 2000, "stats": True})
+        integ = lightcuts.load_dict({"type": "lightcuts", "area_samples": 1000, "stats": True})
         integ.forest = LightForest(integ.light_set(s), clustering=clustering)
         lightcuts.render(s, integrator=integ)
         sizes[method] = integ.stats["mean_cut_size"]
