@@ -17,8 +17,8 @@ box, and relMSE at equal time on the many-lamps street (issue 18, part 4).
     ``--seeds`` for each integrator (interleaved), frame time measured around ``mi.render``
     (the traced kernels' launch, so the per-frame tracing of the emitters' code counts too).
     Each (integrator, spp) first renders ``--warm`` frames untimed (default 2): the kernels compiled and, for
-    light_tree_path, its frames recorded (dr.freeze records a new configuration's first two
-    frames and replays later ones), as for a user rendering a loaded scene again; ``path``
+    light_tree_path, its frame recorded (it traces a configuration's first frame, records the
+    second with dr.freeze and replays the later ones), as for a user rendering a loaded scene again; ``path``
     re-traces every frame (``--freeze-path`` wraps its ``mi.render`` in ``dr.freeze`` too, as
     a user could). Frame times are the process's CPU time (``--clock cpu``, all threads: on
     a loaded machine wall time measures the neighbours) or wall time (``--clock wall``).

@@ -12,10 +12,10 @@ Mitsuba's uniform (or ``sampling_weight``) choice — and sampled continuously b
 probability the tree would have chosen that emitter from the previous vertex. The sampler's
 dimensions go as in ``path`` (per vertex: one 2D sample for the emitter choice — the tree
 rescales its x — and the point on the emitter, the BSDF's 1D and 2D, Russian roulette's 1D), so
-stratified and low-discrepancy samplers pay as they do there (tests/test_stratified.py). A
-frame's kernels are recorded once with ``dr.freeze`` and replayed for later frames of the same
-scene, spp and film (any seed): tracing the loop, every emitter's code in it, is the larger
-part of a small frame's time. The expected image is the same as ``path``'s
+stratified and low-discrepancy samplers pay as they do there (tests/test_stratified.py). From
+the second frame of the same scene, spp and film on, a frame's kernels are recorded once with
+``dr.freeze`` and replayed (any seed): tracing the loop, every emitter's code in it, is the
+larger part of a small frame's time. The expected image is the same as ``path``'s
 (tests/test_light_tree_path.py).
 
 .. pluginparameters::
@@ -73,6 +73,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         self._trees = SceneCache()
         # A few recordings (LRU): a user alternating sensors, spp or scenes keeps them warm.
         self._in_frame = False
+        self._configurations = set()
         self._frozen = dr.freeze(self._render_frame, limit=4, warn_after=1 << 30)
 
     def light_tree(self, scene) -> LightTreeSampler:
@@ -105,14 +106,25 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
             # inside the frozen frame it goes straight to Mitsuba's.
             if not (develop and tree.n_emitters) or self._in_frame:
                 return super().render(scene, sensor, seed, spp, develop, evaluate)
-            # A frame's kernels are recorded once and replayed (dr.freeze): tracing the
+            # A frame's kernels are recorded and then replayed (dr.freeze): tracing the
             # path loop, with every emitter's code in it, is most of a small frame's time
             # (1,000 lamps at 64²: ~0.7 s of CPU a frame). The tree's state is an input, the
             # seed opaque, so a replay reads this scene's tree and this seed; a new spp,
-            # film size or tree layout records anew.
+            # film size or tree layout records anew. A recording costs ~1.3 traces, so the
+            # first frame of a configuration is traced plainly: a single render (a fresh
+            # integrator per frame, as `lightcuts compare` times them) pays nothing extra.
             seed = mi.UInt32(seed)  # an int, or mi.render's UInt32
             dr.make_opaque(seed)
-            return self._frozen(scene, sensor, seed, spp, tree.device_state())
+            film = (scene.sensors()[sensor] if isinstance(sensor, int) else sensor).film()
+            key = (id(tree), spp, id(film), tuple(film.size()))
+            first = key not in self._configurations
+            if first:
+                if len(self._configurations) > 16:
+                    self._configurations.clear()
+                self._configurations.add(key)
+            freeze = dr.flag(dr.JitFlag.KernelFreezing) and not first
+            with dr.scoped_set_flag(dr.JitFlag.KernelFreezing, freeze):
+                return self._frozen(scene, sensor, seed, spp, tree.device_state())
 
     def _render_frame(self, scene, sensor, seed, spp, tree_state):
         self._in_frame = True
