@@ -109,6 +109,8 @@ def test_box_cos_bound_is_the_same_with_and_without_flush_to_zero(runs):
 
 def test_crowd_frame_is_bit_identical_for_1_and_2_threads(runs):
     a, b = runs[1], runs[2]
+    from scenes import assert_nontrivial  # here: the workers import this module before lightcuts
+    assert_nontrivial(a["rgb"], "the 1-thread frame")
     images = [k for k in a if k == "rgb" or k.startswith("layer_")]
     differing = {k: int(np.sum(a[k] != b[k])) for k in images}
     assert not any(differing.values()), f"values that differ, by layer: {differing}"

@@ -150,6 +150,7 @@ def test_direct_light_is_unchanged_and_threshold_zero_is_exact_with_vpls():
         lc = lightcuts.load_dict({"type": "lightcuts", "stats": True, "area_samples": 4096,
                                   "criterion": c})
         runs.append((np.array(lightcuts.render(s, integrator=lc)), lc.stats["shadow_rays"]))
+    assert_nontrivial(runs[1][0], "the rms criterion's image")
     assert np.array_equal(runs[0][0], runs[1][0]) and runs[0][1] == runs[1][1]
     # No clamping: linear's clamping pass traces rays of its own.
     common = {"area_samples": 1024, "vpls": 300, "clamp": 0.0, "stats": True}
@@ -258,6 +259,7 @@ def test_cut_sizes_match_a_direct_implementation_of_the_rule(cornell, criterion,
                                   1000)[0] for b, unit in zip(bounds, mgv)])
     valid = np.array(active)
     assert valid.sum() >= n - 2
+    assert want[valid].max() > 1, "every cut is the root: nothing to compare"
     # float32 against float64 sums could move a stop by a step where a bound sits on the
     # limit (measured: every cut identical).
     assert (got == want)[valid].mean() >= 0.9, (got, want)

@@ -157,6 +157,7 @@ def test_fast_tree_cuts_are_as_small_as_the_exact_greedy_trees():
         integ.forest = LightForest(integ.light_set(s), clustering=clustering)
         lightcuts.render(s, integrator=integ)
         sizes[method] = integ.stats["mean_cut_size"]
+    assert sizes["greedy"] > 10, sizes  # real cuts, not the root alone
     assert abs(sizes["ploc"] / sizes["greedy"] - 1) < 0.10, sizes
 
 

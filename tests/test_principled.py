@@ -136,6 +136,7 @@ def directions(rng, n, alpha, eta, back=False):
 
 
 def check_bound(bound, value):
+    assert value.max() > 0, "Mitsuba's values are all zero: nothing to bound"
     slack = bound * (1.0 + RTOL) + ATOL - value
     worst = np.unravel_index(np.argmin(slack), slack.shape)
     assert slack.min() >= 0, (f"eval {value[worst]:.6g} above bound {bound[worst]:.6g} "

@@ -13,7 +13,8 @@ import pytest
 
 import lightcuts
 from lightcuts.integrators import base, scene_cache
-from scenes import T, diffuse, objects_on_floor, ortho_down, perspective, point_light, scene
+from scenes import (T, assert_nontrivial, diffuse, objects_on_floor, ortho_down, perspective,
+                    point_light, scene)
 
 
 def sensor(res=16, spp=4, rfilter="box", border=False, fmt="rgb", origin=(0, 1.5, 2.5)):
@@ -76,6 +77,7 @@ def test_alpha_sees_through_null_surfaces():
     sens = sensor(fmt="rgba", origin=(0, 1.0, 3.0))
     ref, _ = render({"type": "path"}, sens, **content)
     img, _ = render({"type": "linear"}, sens, **content)
+    assert_nontrivial(ref[..., 3], "path's alpha")
     np.testing.assert_allclose(img[..., 3], ref[..., 3], atol=1e-6)
     assert ref[..., 3].min() == 0.0
 
@@ -93,6 +95,7 @@ def test_sample_border_is_mitsubas(integrator):
     for border in (False, True):
         sens = sensor(rfilter="gaussian", border=border)
         refs[border], _ = render({"type": "direct"}, sens, **lit_objects())
+        assert_nontrivial(refs[border], "Mitsuba's direct")
         img, _ = render(integrator, sens, **lit_objects())
         np.testing.assert_allclose(img, refs[border], rtol=1e-5, atol=1e-6)
     assert np.abs(refs[True] - refs[False]).max() > 0.01
@@ -142,6 +145,7 @@ def test_reconstruction_with_a_sample_border():
     ``direct``."""
     sens = sensor(rfilter="gaussian", border=True)
     ref, _ = render({"type": "direct"}, sens, **lit_objects())
+    assert_nontrivial(ref, "Mitsuba's direct")
     img, s = render({"type": "lightcuts", "reconstruction": True, "stats": True}, sens,
                     **lit_objects())
     assert abs(img[..., :3].mean() / ref.mean() - 1) < 0.02
@@ -155,6 +159,7 @@ def test_samples_per_pass_accumulates_every_pass():
     count), four passes, and the image is ``direct``'s at 8 spp within noise."""
     sens = sensor(spp=8)
     ref, _ = render({"type": "direct"}, sens, **lit_objects())
+    assert_nontrivial(ref, "Mitsuba's direct")
     img, s = render({"type": "linear", "samples_per_pass": 2}, sens, **lit_objects())
     np.testing.assert_array_equal(raw_weights(s), 8.0)
     assert s.integrator().stats["passes"] == 4 and s.integrator().stats["spp"] == 8
@@ -196,6 +201,7 @@ def test_timeout_stops_after_the_pass_that_exceeds_it():
     within noise. A non-positive timeout is none (Mitsuba's default is -1)."""
     sens = sensor(spp=8)
     ref, _ = render({"type": "direct"}, sens, **lit_objects())
+    assert_nontrivial(ref, "Mitsuba's direct")
     img, s = render({"type": "linear", "samples_per_pass": 2, "timeout": 1e-9}, sens,
                     **lit_objects())
     np.testing.assert_array_equal(raw_weights(s), 2.0)
@@ -246,6 +252,7 @@ def test_a_scene_at_a_recycled_address_gets_its_own_lights(monkeypatch):
     monkeypatch.undo()
     fresh = np.array(mi.render(make(*b_light), integrator=lightcuts.load_dict(
         {"type": "linear"})))
+    assert_nontrivial(fresh, "a fresh integrator's image")
     np.testing.assert_array_equal(img, fresh)
     # A's light would light B differently (the test can fail).
     stale = lightcuts.load_dict({"type": "linear"})
@@ -273,6 +280,7 @@ def test_a_real_recycled_address():
     img = np.array(mi.render(b, integrator=integ))
     fresh = np.array(mi.render(make(*b_light), integrator=lightcuts.load_dict(
         {"type": "linear"})))
+    assert_nontrivial(fresh, "a fresh integrator's image")
     np.testing.assert_array_equal(img, fresh)
 
 
