@@ -77,17 +77,24 @@ def test_lightcuts_renders_finite():
     assert integ.stats["mean_shadow_rays"] < 0.1 * integ.stats["total_lights"]
 
 
-def test_threshold_zero_equals_linear():
-    common = {"area_samples": 2048, "seed": 5}
-    ref, lin = render({"type": "linear", "stats": True, **common}, res=10)
-    img, lc = render({"type": "lightcuts", "threshold": 0.0, "max_cut": 4096, "stats": True,
-                      **common}, res=10)
-    assert_nontrivial(ref, min_lit=10)
+@pytest.fixture(scope="module")
+def linear_16():
+    """Linear's image (and statistics) of the street at 16², 4,096 lights, seed 5: the
+    reference of both tests below, rendered once."""
+    img, lin = render({"type": "linear", "stats": True, "area_samples": 4096, "seed": 5},
+                      res=16)
+    return assert_nontrivial(img, min_lit=10), lin.stats
+
+
+def test_threshold_zero_equals_linear(linear_16):
+    ref, lin_stats = linear_16
+    img, lc = render({"type": "lightcuts", "threshold": 0.0, "max_cut": 8192, "stats": True,
+                      "area_samples": 4096, "seed": 5}, res=16)
     np.testing.assert_allclose(img[..., :3], ref[..., :3], rtol=1e-4, atol=1e-5 * ref.max())
-    assert lc.stats["shadow_rays"] == lin.stats["shadow_rays"]
+    assert lc.stats["shadow_rays"] == lin_stats["shadow_rays"]
 
 
-def test_error_criterion_against_linear():
+def test_error_criterion_against_linear(linear_16):
     """The Lightcuts error criterion (>= 99 % of the lit pixels within 2·t of linear, mean
     below t), met since the ``rms`` rule sums every cluster of a scene with sphere emitters
     (lights facing more than 90° apart in one cluster: lightcuts/cut/refine.py). Measured at 2 %:
@@ -96,8 +103,7 @@ def test_error_criterion_against_linear():
     per-cluster rule alone it was 97 % (48²: 88 %), worst 7.8 %: many occluded clusters sit
     near their bound and their errors add up."""
     common = {"area_samples": 4096, "seed": 5}
-    ref, _ = render({"type": "linear", **common}, res=16)
-    assert_nontrivial(ref)
+    ref, _ = linear_16
     for rep in ("random", "brightest"):
         img, lc = render({"type": "lightcuts", "threshold": 0.02, "stats": True,
                           "representative": rep, **common}, res=16)
