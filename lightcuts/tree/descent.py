@@ -4,9 +4,11 @@ by stochastic lightcuts (a light drawn below each cut node, Yuksel 2019 §3) and
 child is taken with probability :func:`choice_probabilities` of the two children's importances,
 with *one* uniform number rescaled at every level (as pbrt-v4's light samplers do), so that a
 stratified or low-discrepancy sample stays stratified across the choice and, rescaled once more,
-can serve the chosen light's own position sample. Float32 carries 24 bits and each level spends
-log2(1/p) of them: the trees here stay far shallower than that would matter for (a balanced tree
-of 10,000 lamps is 14 levels). The two users differ only by parameters: the importance (read
+can serve the chosen light's own position sample. Float32 carries 24 bits and the whole descent
+spends log2(1/p) of them for a light chosen with probability p, whatever the depth (the emitter
+trees of the 1,000- and 10,000-lamp streets are 15 and 19 levels deep): what is left is what
+Mitsuba's own emitter choice leaves (a uniform choice among N spends log2 N). The two users
+differ only by parameters: the importance (read
 by their ``step`` from their child-pair records) and the floor policy — the share of every
 choice that does not follow the importance (``floor``, given as ``shares``):
 

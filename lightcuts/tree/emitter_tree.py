@@ -179,10 +179,6 @@ class LightTreeSampler:
                                      self.mix, [share, 1.0 - share])
         return pl
 
-    def p_left(self, node, x, n, active=True, one_sided=False):
-        """Probability of going to inner ``node``'s left child at x (see module doc)."""
-        return self._p_left(self._pair(node, active), x, _receiver(n, one_sided))
-
     # -- selection ---------------------------------------------------------------------------
     def _splits(self, pl):
         """Whether a node whose left-child probability is pl splits (see :meth:`sample_split`)."""
