@@ -19,6 +19,9 @@
 - ``geometry``: seconds per frame to move N agents: one mesh's vertex positions against one
   instance per agent (``to_world`` of each), both through ``mi.traverse``;
 - ``scale``: seconds per stage and peak memory per frame for several crowd sizes;
+- ``thesis_scale``: one row at the thesis' scale: 1,000 agents of a 10k-triangle capsule,
+  50k area-light points, ``--vpls`` light paths, 512², threshold 2%: seconds, peak memory,
+  cut size and shadow rays per pixel of frame 0 (kernels compiled) and frame 1;
 - ``parallel``: wall seconds of a whole animation (crowd.animate: scene load, frames, files,
   video) serial against a local Dask cluster of 2 and of one-per-core worker processes,
   alternating, median of ``--repeats`` (what the default worker count is chosen from).
@@ -308,6 +311,67 @@ def section_scale(agents_list, res: int, frames: int, vpls: int):
               f"{med['shadow_rays_per_pixel']:.0f} | {rss:.0f} |")
 
 
+def capsule_ply(path: str, rings: int = 50, segments: int = 100, z_up: bool = False) -> int:
+    """Writes a capsule (a sphere stretched to 2.5 radii tall) of 2·(rings − 1)·segments
+    triangles as ASCII PLY, y-up (or z-up); returns the triangle count."""
+    theta = np.pi * np.arange(1, rings) / rings
+    phi = 2 * np.pi * np.arange(segments) / segments
+    y = np.cos(theta)[:, None]
+    ring = np.stack([np.sin(theta)[:, None] * np.cos(phi), np.broadcast_to(y, (rings - 1,
+                     segments)) * 0.75 + np.sign(y) * 0.5, np.sin(theta)[:, None] * np.sin(phi)],
+                    -1).reshape(-1, 3)
+    v = np.vstack([[0, 1.25, 0], ring, [0, -1.25, 0]])
+    idx = lambda r, s: 1 + r * segments + s % segments
+    faces = [(0, idx(0, s + 1), idx(0, s)) for s in range(segments)]
+    for r in range(rings - 2):
+        for s in range(segments):
+            a, b, c, d = idx(r, s), idx(r, s + 1), idx(r + 1, s + 1), idx(r + 1, s)
+            faces += [(a, b, c), (a, c, d)]
+    if z_up:
+        v = np.stack([v[:, 0], -v[:, 2], v[:, 1]], -1)
+    last = len(v) - 1
+    faces += [(last, idx(rings - 2, s), idx(rings - 2, s + 1)) for s in range(segments)]
+    with open(path, "w") as f:
+        f.write(f"ply\nformat ascii 1.0\nelement vertex {len(v)}\nproperty float x\n"
+                f"property float y\nproperty float z\nelement face {len(faces)}\n"
+                "property list uchar int vertex_indices\nend_header\n")
+        f.writelines(f"{x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in v)
+        f.writelines(f"3 {a} {b} {c}\n" for a, b, c in faces)
+    return len(faces)
+
+
+def section_thesis_scale(agents: int, res: int, vpls: int, area_samples: int,
+                         rings: int = 50, segments: int = 100):
+    """The thesis' scale (§5: Animals, 951k polygons, 61k lights): ``agents`` capsules of
+    ~10k triangles, ``area_samples`` area-light points, threshold 2%; frame 0 (with kernel
+    compilation) and frame 1."""
+    import os
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        mesh = os.path.join(folder, "capsule.ply")
+        tris = capsule_ply(mesh, rings, segments)
+        config = CrowdConfig(agents=agents, agent_mesh=mesh, width=res, height=res, frames=2,
+                             vpls=vpls, area_samples=area_samples, threshold=0.02)
+        t = time.perf_counter()
+        r = FrameRenderer(config)
+        print(f"\n## thesis scale ({agents:,} agents × {tris:,} triangles = "
+              f"{agents * tris / 1e6:.1f}M triangles, {len(r.direct_lights):,} direct lights, "
+              f"{res}², threshold 2%; set-up {time.perf_counter() - t:.1f} s wall, load "
+              f"{os.getloadavg()[0]:.1f})")
+        print("| frame | wall s | CPU s | VPLs static / dynamic | mean cut size | "
+              "shadow rays/px | peak RSS MB |")
+        print("|---:|---:|---:|---:|---:|---:|---:|", flush=True)
+        for f in (0, 1):
+            c0, w0 = time.process_time(), time.perf_counter()
+            st = r.render(f).stats
+            wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+            rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            print(f"| {f} | {wall:.1f} | {cpu:.1f} | {int(st['vpls_static']):,} / "
+                  f"{int(st['vpls_dynamic']):,} | {st['mean_cut_size']:.1f} | "
+                  f"{st['shadow_rays_per_pixel']:.0f} | {rss:.0f} |", flush=True)
+
+
 def section_parallel(base: CrowdConfig, frames: int, repeats: int):
     import os
     import tempfile
@@ -348,6 +412,9 @@ def main(argv=None):
     ap.add_argument("--geometry-agents", default="100,1000")
     ap.add_argument("--path-spp", type=int, default=4096, help="the accuracy section's path")
     ap.add_argument("--repeats", type=int, default=3, help="the parallel section's runs")
+    ap.add_argument("--thesis-agents", type=int, default=1000)
+    ap.add_argument("--thesis-res", type=int, default=512)
+    ap.add_argument("--thesis-lights", type=int, default=50_000, help="area-light points")
     a = ap.parse_args(argv)
     base = CrowdConfig(agents=a.agents, width=a.res, height=a.res, frames=a.frames + 1,
                        vpls=a.vpls, area_samples=4096)
@@ -364,6 +431,8 @@ def main(argv=None):
         section_geometry([int(v) for v in a.geometry_agents.split(",")], max(a.frames, 3))
     if "parallel" in sections:
         section_parallel(base, a.frames, a.repeats)
+    if "thesis_scale" in sections:
+        section_thesis_scale(a.thesis_agents, a.thesis_res, a.vpls, a.thesis_lights)
     if "scale" in sections:
         section_scale([int(v) for v in a.scale_agents.split(",")], a.scale_res, a.frames,
                       a.vpls)

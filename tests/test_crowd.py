@@ -408,7 +408,9 @@ def test_camera_follows_its_keyframes():
     sensor.sample_ray, not our interpolation), and the frame differs from frame 0's view."""
     a, b, target = np.array([-0.8, 0.6, 2.4]), np.array([0.8, 0.2, 2.0]), np.zeros(3) - 0.5
     path = ((0, *a, *target), (4, *b, *target))
-    r = FrameRenderer(dataclasses.replace(TINY, frames=3, camera_path=path))
+    # direct light only, 16²: enough to tell two views apart
+    r = FrameRenderer(dataclasses.replace(TINY, frames=3, camera_path=path, width=16, height=16,
+                                          vpls=0, candidates=1, threshold_map=False))
     r.crowd.set_camera(2)
     ray, _ = r.scene.sensors()[0].sample_ray(0.0, 0.5, mi.Point2f(0.5, 0.5), mi.Point2f(0.5))
     o, d = np.array(ray.o).ravel(), np.array(ray.d).ravel()
@@ -424,17 +426,17 @@ def test_camera_follows_its_keyframes():
 # -- moving lights --------------------------------------------------------------------------
 def test_light_moves_along_its_keyframes():
     """The ceiling light (named by its shape's id) from x = -0.6 at frame 0 to 0.2 at frame 2:
-    at frame 1 the direct layer matches Mitsuba's direct lighting (path, max_depth 2, 128 spp)
+    at frame 1 the direct layer (16²) matches Mitsuba's direct lighting (path, max_depth 2, 128 spp)
     of the scene as the crowd placed it — mean and left/right balance, which differs from the
     balance with the light at frame 0's place — and the light's shape stands at x = -0.2. The
     direct light set is rebuilt when the light moved (frame 2) and not for frame 3 (held after
     the last keyframe), and frame 1 rendered again is the same bit for bit."""
     keys = ((0, -0.6, 0.998, 0.0), (2, 0.2, 0.998, 0.0))
-    config = dataclasses.replace(TINY, frames=4, width=24, height=24, vpls=0, candidates=1,
+    config = dataclasses.replace(TINY, frames=4, width=16, height=16, vpls=0, candidates=1,
                                  threshold_map=False, light_paths=(("light", keys),))
     r = FrameRenderer(config)
     lum = lambda img: img @ [0.2126, 0.7152, 0.0722]
-    balance = lambda img: lum(img[:, :12]).mean() / lum(img[:, 12:]).mean()
+    balance = lambda img: lum(img[:, :8]).mean() / lum(img[:, 8:]).mean()
     first = r.render(1)
     light = r.scene.emitters()[0].get_shape()
     assert np.allclose(np.array(light.bbox().center()).ravel(), [-0.2, 0.998, 0], atol=1e-5)
