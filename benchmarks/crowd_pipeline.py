@@ -341,7 +341,7 @@ def capsule_ply(path: str, rings: int = 50, segments: int = 100, z_up: bool = Fa
 
 
 def section_thesis_scale(agents: int, res: int, vpls: int, area_samples: int,
-                         rings: int = 50, segments: int = 100):
+                         candidates: int = 4, rings: int = 50, segments: int = 100):
     """The thesis' scale (§5: Animals, 951k polygons, 61k lights): ``agents`` capsules of
     ~10k triangles, ``area_samples`` area-light points, threshold 2%; frame 0 (with kernel
     compilation) and frame 1."""
@@ -352,12 +352,13 @@ def section_thesis_scale(agents: int, res: int, vpls: int, area_samples: int,
         mesh = os.path.join(folder, "capsule.ply")
         tris = capsule_ply(mesh, rings, segments)
         config = CrowdConfig(agents=agents, agent_mesh=mesh, width=res, height=res, frames=2,
-                             vpls=vpls, area_samples=area_samples, threshold=0.02)
+                             vpls=vpls, area_samples=area_samples, threshold=0.02,
+                             candidates=candidates)
         t = time.perf_counter()
         r = FrameRenderer(config)
         print(f"\n## thesis scale ({agents:,} agents × {tris:,} triangles = "
               f"{agents * tris / 1e6:.1f}M triangles, {len(r.direct_lights):,} direct lights, "
-              f"{res}², threshold 2%; set-up {time.perf_counter() - t:.1f} s wall, load "
+              f"{res}², threshold 2%, {candidates} candidates per face group; set-up {time.perf_counter() - t:.1f} s wall, load "
               f"{os.getloadavg()[0]:.1f})")
         print("| frame | wall s | CPU s | VPLs static / dynamic | mean cut size | "
               "shadow rays/px | peak RSS MB |")
@@ -415,6 +416,8 @@ def main(argv=None):
     ap.add_argument("--thesis-agents", type=int, default=1000)
     ap.add_argument("--thesis-res", type=int, default=512)
     ap.add_argument("--thesis-lights", type=int, default=50_000, help="area-light points")
+    ap.add_argument("--thesis-candidates", type=int, default=4,
+                    help="candidate VPLs per face group of an agent")
     a = ap.parse_args(argv)
     base = CrowdConfig(agents=a.agents, width=a.res, height=a.res, frames=a.frames + 1,
                        vpls=a.vpls, area_samples=4096)
@@ -432,7 +435,8 @@ def main(argv=None):
     if "parallel" in sections:
         section_parallel(base, a.frames, a.repeats)
     if "thesis_scale" in sections:
-        section_thesis_scale(a.thesis_agents, a.thesis_res, a.vpls, a.thesis_lights)
+        section_thesis_scale(a.thesis_agents, a.thesis_res, a.vpls, a.thesis_lights,
+                             a.thesis_candidates)
     if "scale" in sections:
         section_scale([int(v) for v in a.scale_agents.split(",")], a.scale_res, a.frames,
                       a.vpls)
