@@ -37,6 +37,11 @@ MAX_GATHER = 64
 #: most pairs in one cut: the per-lane heap's local memory (as refine's largest max_cut)
 MAX_PAIRS = 16384
 
+#: weight of the gather side's size in the choice of the side to split: 3 measured 25% fewer
+#: shadow rays than 1 at 16 gather points (cornell_box, many_lights, 32²), ≥ 99.4% of the lit
+#: pixels still within 2 × threshold of linear; 10 lost the criterion (94% on cornell_box)
+GATHER_SIDE = 3.0
+
 #: floats per gather-node record and the offsets of its fields
 G_RECORD = 32
 G_BMIN, G_BMAX, G_W, G_N, G_NCOS, G_R, G_RCOS, G_B, G_BCOS, G_KD, G_COSI, G_REP, G_FLAGS = \
@@ -347,7 +352,7 @@ class ProductGraph:
             d = f.in_kinds(lnode, [Kind.DIRECTIONAL])
             g_size = dr.select(d, dr.acos(dr.clip(grec.ncos, -1, 1)), g_size)
             l_size = dr.select(d, ld, l_size)
-        return ~leaf_g & (leaf_l | grec.mixed | (g_size > l_size))
+        return ~leaf_g & (leaf_l | grec.mixed | (GATHER_SIDE * g_size > l_size))
 
 
 class _PairRule(StoppingRule):
