@@ -160,10 +160,10 @@ def room():
 def test_estimate_meets_the_criterion_against_linear(room, representative):
     """≥ 99% of the lit pixels within 2 × threshold of ``linear`` over the same gather points
     (the pixel's average of the exact sums), 8 gather points a pixel, area and point light,
-    diffuse and glossy. Of the 310 lit pixels at most 3 may fail (2 do): defects fail many
-    more (measured at 16², 204 lit pixels, 2 failing: representatives drawn from the whole
-    gather tree instead of the pair's cluster 25, every bound × 0.3 42, the neighbouring
-    point evaluated instead of the representative 10)."""
+    diffuse and glossy. Of the 310 lit pixels at most 3 may fail (none does); defects fail
+    many more (measured: representatives drawn from the whole gather tree instead of the
+    pair's cluster 35, every bound × 0.3 34, the neighbouring point evaluated instead of the
+    representative 9)."""
     img, ref = room[representative][0], room["linear"]
     y, r = img[..., :3] @ LUMINANCE, ref[..., :3] @ LUMINANCE
     lit = r > 1e-4 * r.max()
