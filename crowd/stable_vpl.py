@@ -179,7 +179,12 @@ def candidate_vpls(scene, agents_shape, direct: LightSet, cand_p, cand_n, cand_a
         # Continue each VPL's light path from the candidate: cosine-sampled, weight ρ.
         m = dr.width(keep)
         rng = np.random.default_rng(np.random.SeedSequence([seed, _STREAM_PATHS]))
-        sampler = path_streams(m, rng)
+        # each candidate's own stream (by its index, not its rank among the lit ones), so that
+        # a candidate going dark does not shift every later candidate's path
+        every = path_streams(n, rng)
+        sampler = mi.PCG32(m)
+        sampler.state = dr.gather(mi.UInt64, every.state, keep)
+        sampler.inc = dr.gather(mi.UInt64, every.inc, keep)
         frame = mi.Frame3f(dr.gather(mi.Vector3f, mi.Vector3f(normal), keep))
         d = frame.to_world(mi.warp.square_to_cosine_hemisphere(
             mi.Point2f(sampler.next_float32(), sampler.next_float32())))

@@ -210,6 +210,16 @@ def test_candidate_light_passes_through_a_mask():
     a, b = np.array(open_.intensity), np.array(through.intensity)
     assert_nontrivial(a)
     assert a.shape == b.shape and np.allclose(b, 0.6 * a, rtol=1e-5)
+    # Candidates turned away from the light go dark; every other candidate's continued light
+    # path keeps its own random stream, so its VPLs on static geometry stay where they were.
+    p, n, area = cand
+    dark = n.copy()
+    dark[::3] *= -1
+    paths = [candidate_vpls(crowd.scene, crowd.agents_shape, direct, p, normal, area, seed=0,
+                            max_depth=2, radius=crowd.radius)[Kind.VPL].numpy()["position"]
+             for normal in (n, dark)]
+    assert 0 < len(paths[1]) < len(paths[0])
+    assert np.linalg.norm(paths[1][:, None] - paths[0][None], axis=2).min(1).max() < 1e-6
 
 
 def test_stable_vpls_move_rigidly_with_their_agents():
