@@ -51,8 +51,8 @@ EXAMPLE_XML = "\n".join([
     f'<bsdf type="diffuse"><rgb name="reflectance" value="{_WHITE}"/></bsdf></shape>',
     "</scene>"])
 #: the README example's command line (its scene and mesh in the current folder)
-EXAMPLE = ("cbox.xml --agent-mesh capsule.ply --agent-up z --agents 40 --frames 24 --res {res}x{res}"
-           " --light-path 0:0,-0.4,0,0.998;23,0.4,0,0.998 --out out/cbox")
+EXAMPLE = ("cbox.xml --agent-mesh capsule.ply --agent-up z --agents 40 --frames 24"
+           " --res {res}x{res} --light-path '0:0,-0.4,0,0.998;23,0.4,0,0.998' --out out/cbox")
 
 
 def srgb(x):

@@ -358,8 +358,8 @@ def section_thesis_scale(agents: int, res: int, vpls: int, area_samples: int,
         r = FrameRenderer(config)
         print(f"\n## thesis scale ({agents:,} agents × {tris:,} triangles = "
               f"{agents * tris / 1e6:.1f}M triangles, {len(r.direct_lights):,} direct lights, "
-              f"{res}², threshold 2%, {candidates} candidates per face group; set-up {time.perf_counter() - t:.1f} s wall, load "
-              f"{os.getloadavg()[0]:.1f})")
+              f"{res}², threshold 2%, {candidates} candidates per face group; set-up "
+              f"{time.perf_counter() - t:.1f} s wall, load {os.getloadavg()[0]:.1f})")
         print("| frame | wall s | CPU s | VPLs static / dynamic | mean cut size | "
               "shadow rays/px | peak RSS MB |")
         print("|---:|---:|---:|---:|---:|---:|---:|", flush=True)

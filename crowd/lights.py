@@ -1,6 +1,6 @@
 """Lights that move along keyframes (``light_paths``): an emitter of the scene, named by its id
-(an area light also by its shape's id) or its index in the scene's emitters, placed at positions ``(frame, x, y, z)`` interpolated as
-crowd/keyframes.py does. The position is the emitter's centre — a point light's position, a
+(an area light also by its shape's id) or its index in the scene's emitters, placed at
+positions ``(frame, x, y, z)`` interpolated as crowd/keyframes.py does. The position is the emitter's centre — a point light's position, a
 spot light's origin, an area light's shape's bounding-box centre — and the emitter is
 translated there from where the scene has it (an area light's shape moves with it, so it also
 casts its shadow there). Environment and directional lights have no position and are refused.
@@ -53,8 +53,9 @@ def emitter_index(emitters, name: str, path: str) -> int:
             return ids.index(name)
     if name.lstrip("-").isdigit() and 0 <= int(name) < len(emitters):
         return int(name)
+    listed = ", ".join(f"{i}: {e.class_name()} {e.id()!r}" for i, e in enumerate(emitters))
     raise ValueError(f"crowd: light_paths: scene {path} has no emitter {name!r}; its emitters: "
-                     f"{', '.join(f'{i}: {e.class_name()} {e.id()!r}' for i, e in enumerate(emitters))}")
+                     f"{listed}")
 
 
 class MovingLights:

@@ -5,10 +5,11 @@ thesis' Cornell box), its ground and furniture found by crowd/ground.py; the age
 more OBJ/PLY meshes or walk cycles (crowd/agents.py; the built-in one a cube), scaled so that
 their footprint radius is the motion model's agent radius (or to ``agent_height``), standing on
 the region's floor, each agent with its own albedo. All agents are one Mitsuba mesh
-(``crowd_agents``; crowd.agents.Layout says which triangles are whose). A frame moves them by writing that mesh's vertex positions through
-``mi.traverse`` — one parameter, one acceleration-structure update per frame, never a scene
-reload (``benchmarks/crowd_pipeline.py``'s geometry section measures this against one
-instance per agent).
+(``crowd_agents``; crowd.agents.Layout says which triangles are whose). A frame moves them
+by writing that mesh's vertex positions through ``mi.traverse`` — one parameter, one
+acceleration-structure update per frame, never a scene reload
+(``benchmarks/crowd_pipeline.py``'s geometry section measures this against one instance per
+agent).
 """
 from __future__ import annotations
 
@@ -19,12 +20,11 @@ import mitsuba as mi
 import numpy as np
 
 import lightcuts
-from lightcuts.scene import load_dict
 
 from . import camera, ground, lights
 from .agents import AgentMesh, Layout, choose_models, specs
 from .config import MIN_AGENT_PIXELS, CrowdConfig
-from .motion import BASES, Region
+from .motion import Region
 
 BUILTIN_SCENE = os.path.join(os.path.dirname(__file__), os.pardir, "scenes", "crowd_box.xml")
 AGENTS_ID = "crowd_agents"

@@ -436,9 +436,10 @@ def test_camera_follows_its_keyframes():
 # -- moving lights --------------------------------------------------------------------------
 def test_light_moves_along_its_keyframes():
     """The ceiling light (named by its shape's id) from x = -0.6 at frame 0 to 0.2 at frame 2:
-    at frame 1 the direct layer (16²) matches Mitsuba's direct lighting (path, max_depth 2, 128 spp)
-    of the scene as the crowd placed it — mean and left/right balance, which differs from the
-    balance with the light at frame 0's place — and the light's shape stands at x = -0.2. The
+    at frame 1 the direct layer (16²) matches Mitsuba's direct lighting (path, max_depth 2,
+    128 spp) of the scene as the crowd placed it — mean and left/right balance, which differs
+    from the balance with the light at frame 0's place (128 spp over 8 columns: noise well
+    under the 5% tolerance) — and the light's shape stands at x = -0.2. The
     direct light set is rebuilt when the light moved (frame 2) and not for frame 3 (held after
     the last keyframe), and frame 1 rendered again is the same bit for bit."""
     keys = ((0, -0.6, 0.998, 0.0), (2, 0.2, 0.998, 0.0))
