@@ -65,8 +65,8 @@ traced together.
      gather points over the pixel (and the lens), in [1, 64], each a sample of the sampler,
      that share one cut in the product of their gather tree and the light trees
      (``lightcuts/cut/multidim.py``); 1: one cut per sample (default: 1). A cut then holds
-     up to ``max_cut`` pairs per gather point (at most 16384), or ``max_cut`` while it has
-     found no light; ``rms`` counts every pair of a gather cluster (their errors are often
+     up to ``max_cut`` × ⌈√G⌉ pairs (at most 16384), or ``max_cut`` while it has found no
+     light; ``rms`` counts every pair of a gather cluster (their errors are often
      most of their bounds), ``max`` is the per-pair rule alone (fewer rays, the criterion
      against ``linear`` not held: docs). Needs a box reconstruction filter; not with
      ``vpls`` or ``reconstruction``. ``stats`` adds the AOV ``gather_points``.

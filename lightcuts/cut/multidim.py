@@ -16,6 +16,7 @@ over the points sorted by BSDF and Morton code, built on the host once per shadi
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import drjit as dr
 import mitsuba as mi
@@ -387,12 +388,16 @@ class _PairState(_State):
 def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None,
                  criterion: str = "rms", seed: int = 0) -> CutResult:
     """Refines each active group's cut in the product graph (one lane per group) up to
-    ``max_cut`` pairs per gather point (at most :data:`MAX_PAIRS`), or ``max_cut`` while it
-    has found no light; ``base``: the group's weighted emission, which counts in the stopping
-    criterion."""
+    ``max_cut`` × ⌈√G⌉ pairs (at most :data:`MAX_PAIRS`), or ``max_cut`` while it has found
+    no light; ``base``: the group's weighted emission, which counts in the stopping
+    criterion. The cap: groups of deep penumbra refine on (their total is tiny) and a
+    lock-step packet waits for its longest cut; at 16 points on cornell_box (24²) × 4
+    took 338 rays/px and 98.5% of the lit pixels within 2t, × 16 more rays for the
+    criterion (99.4% at 32², 485 rays, twice the time), × 1 266 rays and 97.8%; many_lamps
+    at 4 points needs × 2 (85.8% at × 1, 99.5% at × 2)."""
     f, tree = graph.forest, graph.tree
     n = tree.n_groups
-    cap = max(min(max_cut * tree.G, MAX_PAIRS), max_cut, len(f.roots))
+    cap = max(min(max_cut * math.isqrt(tree.G - 1) + max_cut, MAX_PAIRS), len(f.roots))
     store = CutStore(f, cap, n_ids=f.n_nodes << graph.shift)
     clamping = VplClamp(f, 0.0)
     rule = _PairRule(graph, f, tree.mat, criterion, clamping, threshold, cap, base)
