@@ -1,13 +1,14 @@
 """Multidimensional lightcuts (Walter, Arbree, Bala and Greenberg, SIGGRAPH 2006: gather
-points, the gather tree, the product graph and its refinement): the G gather points of a camera sample (its sub-samples over the pixel and the lens) share one cut through
-the product of a small *gather tree* over them and the light trees. A cut node is a pair
-(gather cluster, light cluster); its estimate is the gather cluster's weight × the light
-cluster's intensity × M·G·V of the representative pair, its error bound the weight × the
-material bound over the gather cluster (the largest BSDF term of its points, cones of their
-normals, mirror and view directions) × G^bound between the two boxes × the intensity, V ≤ 1.
-Refinement pops the worst pair and splits its gather or its light side (the paper's rule: the
-side that is larger against their distance), in the lock-step batches and per-lane heaps
-of :mod:`lightcuts.cut.refine` (one lane per camera sample, pairs packed into heap words), with
+points, the gather tree, the product graph and its refinement): the G gather points of a
+camera sample (its sub-samples over the pixel and the lens) share one cut through the product
+of a small *gather tree* over them and the light trees. A cut node is a pair (gather cluster,
+light cluster); its estimate is the gather cluster's weight × the light cluster's intensity ×
+M·G·V of the pair's representatives, its error bound the weight × the material bound over the
+gather cluster (the largest BSDF term of its points, cones of their normals, mirror and view
+directions) × G^bound between the two boxes × the intensity, V ≤ 1. Refinement pops the worst
+pair and splits its gather or its light side (the paper's rule: the side that is larger
+against their distance), in the lock-step batches and per-lane heaps of
+:mod:`lightcuts.cut.refine` (one lane per camera sample, pairs packed into heap words), with
 the same stopping rules over pairs. A gather cluster whose points differ in BSDF (or, with a
 transmission lobe, hold more than one point) has no bound here: it is split first, so those
 points get cuts of their own (never a wrong image). The gather tree is a balanced binary tree
