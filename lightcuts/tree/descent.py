@@ -29,13 +29,20 @@ import drjit as dr
 import mitsuba as mi
 
 
-def choice_probabilities(weights: list, floor: float, shares: list | None = None) -> list:
+def choice_probabilities(weights: list, floor: float, shares: list | None = None,
+                         bounded: bool = False) -> list:
     """Probabilities of choosing among k options of importances ``weights`` (per-lane Floats,
     ≥ 0, +inf allowed): ``(1 − floor)·w_i/Σw + floor·share_i``, where all weights are 0
     ``share_i`` alone; infinite weights share the proportional part equally. ``shares`` (summing
-    to 1) default to :func:`positive_shares`. They sum to 1."""
+    to 1) default to :func:`positive_shares`. ``bounded``: the weights are known finite and
+    small enough that their sum cannot overflow (the same probabilities, fewer operations).
+    They sum to 1."""
     if shares is None:
         shares = positive_shares(weights)
+    if bounded:
+        total = sum(weights[1:], weights[0])
+        return [(1.0 - floor) * dr.select(total > 0, w / total, share) + floor * share
+                for w, share in zip(weights, shares)]
     infinite = [w == dr.inf for w in weights]
     any_inf = functools.reduce(lambda a, b: a | b, infinite)
     finite = [dr.select(any_inf, dr.select(i, 1.0, 0.0), w) for w, i in zip(weights, infinite)]

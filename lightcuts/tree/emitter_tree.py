@@ -175,8 +175,9 @@ class LightTreeSampler:
         receiver (normal, one-sided flag), see :func:`_receiver`. The floor ``mix`` goes to
         every emitter below the node (:mod:`lightcuts.tree.descent`)."""
         share = v[SHARE]
+        # importances are capped at _MAX_IMPORTANCE: their sum cannot overflow
         pl, _ = choice_probabilities([_importance(v, 0, x, n), _importance(v, CHILD, x, n)],
-                                     self.mix, [share, 1.0 - share])
+                                     self.mix, [share, 1.0 - share], bounded=True)
         return pl
 
     # -- selection ---------------------------------------------------------------------------
