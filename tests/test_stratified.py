@@ -1,7 +1,8 @@
 """light_tree_path with Mitsuba's stratified and low-discrepancy samplers
 (plugins/light_tree_path.py): it draws the sampler's dimensions as Mitsuba's ``path`` does —
-per vertex one 2D sample for the emitter choice and the point on the emitter (the tree's descent rescales its x), then the BSDF's
-1D and 2D, then Russian roulette's 1D — so stratification pays as it does for ``path``.
+per vertex one 2D sample for the emitter choice and the point on the emitter (the tree's
+descent rescales its x), then the BSDF's 1D and 2D, then Russian roulette's 1D — so
+stratification pays as it does for ``path``.
 
 - One emitter: the tree's choice is certain, and the image is ``path``'s to float rounding
   with every sampler (measured: 1e-8 of the peak; with the tree's choice drawn from a 1D
