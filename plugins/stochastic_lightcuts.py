@@ -93,12 +93,14 @@ class StochasticLightcutsIntegrator(ManyLightIntegrator):
     def shade(self, scene, si, bsdf, active, pixel):
         n = dr.width(active)
         L, size, rays = dr.zeros(mi.Color3f, n), dr.zeros(mi.UInt32, n), dr.zeros(mi.UInt32, n)
+        shadow = self.shadow_rays(scene)
         if self.forest is not None:
-            cut = StochasticCut(scene, self.forest, self.table, si, bsdf, active,
+            cut = StochasticCut(shadow, self.forest, self.table, si, bsdf, active,
                                 self._sampler, self.atten)
             L, size, rays = cut.estimate(self.cut_size)
         if self.environment is not None:
-            env, env_rays = self.environment.estimate(scene, si, bsdf, self._sampler, active)
+            env, env_rays = self.environment.estimate(scene, shadow, si, bsdf,
+                                                        self._sampler, active)
             L, rays = L + env, rays + env_rays
         return L, [mi.Float(size), mi.Float(rays)]
 

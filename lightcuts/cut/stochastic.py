@@ -48,6 +48,7 @@ import mitsuba as mi
 from lightcuts.cut.heap import Heap, pack_entry, unpack_entry
 from lightcuts.cut.refine import HEAP_ARITY
 from lightcuts.lights.evaluate import Attenuation, sample_any
+from lightcuts.lights.visibility import ShadowRays
 from lightcuts.materials.bounds import MaterialTable
 from lightcuts.tree.cluster import ClusterGeometry
 from lightcuts.tree.descent import choice_probabilities, descend
@@ -109,9 +110,9 @@ class Importance:
 class StochasticCut:
     """One estimate of the reflected radiance per lane (module doc)."""
 
-    def __init__(self, scene, forest: LightForest, table: ImportanceTable, si, bsdf, active,
-                 sampler, atten: Attenuation = Attenuation()):
-        self.scene, self.forest, self.si, self.bsdf = scene, forest, si, bsdf
+    def __init__(self, shadow: ShadowRays, forest: LightForest, table: ImportanceTable, si,
+                 bsdf, active, sampler, atten: Attenuation = Attenuation()):
+        self.shadow, self.forest, self.si, self.bsdf = shadow, forest, si, bsdf
         self.active, self.sampler, self.atten = active, sampler, atten
         self.importance = Importance(forest, table, si, bsdf, active, atten)
         self.ctx = mi.BSDFContext()
@@ -234,5 +235,4 @@ class StochasticCut:
         fval = self.bsdf.eval(self.ctx, self.si, self.si.to_local(s.wo), m)
         c = dr.select(m & (p > 0), fval * s.g * s.intensity / p, 0.0)
         trace = m & dr.any(c > 0)
-        visible = trace & ~self.scene.ray_test(s.ray, trace)
-        return dr.select(visible, c, 0.0), trace
+        return ShadowRays.apply(c, self.shadow(s.ray, trace)), trace

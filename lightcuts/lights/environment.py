@@ -38,7 +38,7 @@ class EnvironmentSampler:
         self.rays = int(rays)
         self.ctx = mi.BSDFContext()
 
-    def estimate(self, scene, si, bsdf, sampler, active):
+    def estimate(self, scene, shadow, si, bsdf, sampler, active):
         """(the mean of ``rays`` estimates f·L/pdf·V per lane, shadow rays traced per lane)."""
         n = dr.width(active)
         emitter = environment_emitter(scene)
@@ -52,7 +52,6 @@ class EnvironmentSampler:
             f = bsdf.eval(self.ctx, si, wo, active)
             c = dr.select(active & (ds.pdf > 0), f * weight, 0.0)
             trace = active & dr.any(c > 0)
-            visible = trace & ~scene.ray_test(si.spawn_ray(ds.d), trace)
-            L += dr.select(visible, c, 0.0)
+            L += shadow.apply(c, shadow(si.spawn_ray(ds.d), trace))
             rays += dr.select(trace, 1, 0)
         return L / self.rays, rays
