@@ -35,7 +35,7 @@ SETTINGS = {
     "lightcuts": dict(spp=4, area_samples=4096, env_samples=4096, vpls=1000),
     "stochastic_lightcuts": dict(spp=16, area_samples=4096, env_samples=4096, vpls=1000,
                                  clamp=0.0),
-    "light_tree_path": dict(spp=64),
+    "light_tree_path": dict(spp=256),
 }
 
 
