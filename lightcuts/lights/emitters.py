@@ -296,9 +296,13 @@ def _sample_area_lights(areas, n: int, rng, labels) -> PointLights:
     dr.eval(ps.p, ps.n, value, weight)
     radiance = _host_colors(value, len(u))
     src = np.repeat(np.array([index for index, _, _, _ in used], np.uint32), sizes)
-    _check_area_radiance(radiance, src, labels)
     scale = np.array(weight, np.float64) * np.repeat([w for _, _, _, w in used], sizes)
-    return PointLights.from_numpy(Kind.COSINE, np.array(ps.p, np.float32).reshape(3, -1).T,
+    # A textured radiance with a NaN texel breaks its own sampling distribution: the points
+    # and weights come out NaN, so they count as bad samples of that emitter too.
+    positions = np.array(ps.p, np.float64).reshape(3, -1).T
+    invalid = ~(np.isfinite(positions).all(axis=1) & np.isfinite(scale))
+    _check_area_radiance(np.where(invalid[:, None], np.nan, radiance), src, labels)
+    return PointLights.from_numpy(Kind.COSINE, positions.astype(np.float32),
                                   radiance * scale[:, None],
                                   _host_colors(ps.n, len(u)).astype(np.float32), src)
 
