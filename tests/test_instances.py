@@ -28,7 +28,7 @@ import pytest
 
 import lightcuts
 from lightcuts.plugins import INTEGRATORS
-from scenes import assert_nontrivial, diffuse
+from scenes import assert_nontrivial, diffuse, floor, perspective
 
 T = mi.ScalarTransform4f
 RES, BLOCK = 24, 4
@@ -50,14 +50,8 @@ def scene_dict(tmp_path, integrator, spp, ball_bsdf=None):
     return {
         "type": "scene",
         "integrator": integrator,
-        "sensor": {"type": "perspective", "fov": 40,
-                   "to_world": T().look_at(origin=[0, 1.6, 2.6], target=[0, 0.25, 0],
-                                           up=[0, 1, 0]),
-                   "sampler": {"type": "independent", "sample_count": spp},
-                   "film": {"type": "hdrfilm", "width": RES, "height": RES,
-                            "rfilter": {"type": "box"}}},
-        "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(2),
-                  "bsdf": diffuse((0.6, 0.6, 0.6))},
+        "sensor": perspective(RES, origin=(0, 1.6, 2.6), target=(0, 0.25, 0), spp=spp, fov=40),
+        "floor": floor(2.0, diffuse((0.6, 0.6, 0.6))),
         "group": {"type": "shapegroup",
                   "ball": {"type": "sphere", "radius": 0.3,
                            "bsdf": ball_bsdf or {"type": "roughplastic", "alpha": 0.3,
