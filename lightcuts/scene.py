@@ -100,12 +100,11 @@ def children(obj) -> list:
     return cb.objects
 
 
-def bsdfs(scene) -> list:
-    """Every BSDF a ray can hit in ``scene``, each once, in the scene's order. A hit on an
-    ``instance`` carries the BSDF of the instanced shape, which lives in a ``shapegroup``:
-    ``scene.shapes()`` lists the instances (whose own BSDF no hit carries) but not the
-    groups' shapes, so those are found through the scene's children. Scenes without
-    instances skip that traversal (a Python call per child)."""
+def hit_shapes(scene) -> list:
+    """Every shape a ray can hit in ``scene``, in the scene's order. A hit on an ``instance``
+    carries the instanced shape, which lives in a ``shapegroup``: ``scene.shapes()`` lists the
+    instances but not the groups' shapes, so those are found through the scene's children.
+    Scenes without instances skip that traversal (a Python call per child)."""
     shapes = list(scene.shapes())
     if any(s.class_name() == "Instance" for s in shapes):
         listed = shapes
@@ -113,6 +112,13 @@ def bsdfs(scene) -> list:
         for group in children(scene):
             if isinstance(group, mi.Shape) and not any(group is s for s in listed):
                 shapes += [s for s in children(group) if isinstance(s, mi.Shape)]
+    return shapes
+
+
+def bsdfs(scene) -> list:
+    """Every BSDF a ray can hit in ``scene`` (those of :func:`hit_shapes`: an instance's own
+    BSDF no hit carries), each once, in the scene's order."""
+    shapes = hit_shapes(scene)
     out, seen = [], set()
     for b in (s.bsdf() for s in shapes):
         if b is not None and id(b) not in seen:

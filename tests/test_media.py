@@ -81,9 +81,25 @@ def test_cli_one_line_exit_status_2(tmp_path, capsys, caplog):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [
         "lightcuts: error: lightcuts: participating medium 'fog' (homogeneous) on the "
-        "interior of shape 'ball' is not supported: the light-set integrators render media "
-        "as vacuum (use Mitsuba's volpath)",
+        "interior of shape 'ball' is not supported: lightcuts' integrators have no "
+        "volumetric transport (use Mitsuba's volpath)",
         "lightcuts: error: linear: participating medium 'fog' (homogeneous) on the "
-        "interior of shape 'ball' is not supported: the light-set integrators render media "
-        "as vacuum (use Mitsuba's volpath)"]
+        "interior of shape 'ball' is not supported: lightcuts' integrators have no "
+        "volumetric transport (use Mitsuba's volpath)"]
     assert not caplog.records  # said once, not logged besides
+
+
+def test_a_medium_inside_a_shapegroup_is_refused():
+    """A medium on a shape that only an instance shows (the shape lives in a shapegroup, not
+    in ``scene.shapes()``) is found too."""
+    T = mi.ScalarTransform4f
+    d = {"type": "scene", "integrator": {"type": "lightcuts"},
+         "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 8}},
+         "group": {"type": "shapegroup",
+                   "ball": {"type": "sphere", "radius": 0.3, "bsdf": {"type": "null"},
+                            "interior": {"type": "homogeneous", "id": "fog"}}},
+         "copy": {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                  "to_world": T().translate([0, 0, 3])},
+         "lamp": {"type": "point", "position": [0, 1, 0]}}
+    with pytest.raises(ValueError, match="participating medium 'fog' \\(homogeneous\\)"):
+        lightcuts.load_dict(d)

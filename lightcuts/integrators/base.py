@@ -52,7 +52,7 @@ from lightcuts.lights.visibility import ShadowRays
 from lightcuts.materials.bounds import SharpLobes
 from lightcuts.lights.vpl import generate_vpls
 from lightcuts.integrators.scene_cache import SceneCache
-from lightcuts.scene import bsdfs
+from lightcuts.scene import bsdfs, hit_shapes
 
 #: largest emission_spp (a bound on the time: the rays are batched, memory does not grow)
 MAX_EMISSION_SPP = 1 << 16
@@ -693,7 +693,7 @@ def refuse_media(scene, plugin: str) -> None:
     (no VPLs in volumes) and shadow rays do not attenuate, so a scene with one would render as
     if it were vacuum."""
     sites = []
-    for shape in scene.shapes():
+    for shape in hit_shapes(scene):
         for side in ("interior", "exterior"):
             sites.append((getattr(shape, f"{side}_medium")(),
                           f"the {side} of shape {_name(shape)}"))
@@ -703,8 +703,8 @@ def refuse_media(scene, plugin: str) -> None:
         if medium is not None:
             kind = medium.class_name().removesuffix("Medium").lower() or "medium"
             raise ValueError(f"{plugin}: participating medium {_name(medium)} ({kind}) on "
-                             f"{where} is not supported: the light-set integrators render "
-                             "media as vacuum (use Mitsuba's volpath)")
+                             f"{where} is not supported: lightcuts' integrators have no "
+                             "volumetric transport (use Mitsuba's volpath)")
 
 
 def _name(obj) -> str:
