@@ -68,6 +68,10 @@ JOBS = {
                      "--direct-res", "8", "--cluster-points", "4")),
     "mlaa": ("benchmarks", "mlaa.py",
              ("--res", "24", "--ref-spp", "4", "--time-sizes", "32", "--repeats", "1")),
+    "support_matrix": ("benchmarks", "support_matrix.py",
+                       ("--only", "diffuse,mask,instance (shapegroup),homogeneous", "--res", "8",
+                        "--ref-spp", "16", "--out", "{out}/matrix.md")),
+    "power_sampling_error": ("benchmarks", "power_sampling_error.py", ("64",)),
     "make_assets": ("scenes", "make_assets.py", ("--out", "{out}")),
     "make_glossy_plates": ("scenes", "make_glossy_plates.py", ("--out", "{out}/plates.xml")),
 }
@@ -244,6 +248,29 @@ def test_mlaa_benchmark_runs(batch):
     out, _ = batch("mlaa")
     assert "cornell_box" in out and "32x32:" in out
     assert "nan" not in out.lower()
+
+
+def test_support_matrix_runs(batch):
+    """Every integrator renders the diffuse case, the instance and the mask; the light-set
+    integrators refuse the medium with its one line (Mitsuba's volpath is the reference)."""
+    out, folder = batch("support_matrix")
+    table = (folder / "matrix.md").read_text()
+    rows = {line.split("|")[1].strip(): line.split("|")[2:-1] for line in table.splitlines()
+            if line.startswith("| `")}
+    assert set(rows) == {"`diffuse`", "`mask`", "`instance (shapegroup)`", "`homogeneous`"}
+    for name in ("`diffuse`", "`mask`", "`instance (shapegroup)`"):
+        assert rows[name][0].strip().startswith("mean ")
+        assert all("relMSE" in cell for cell in rows[name][1:]), rows[name]
+    assert all("participating medium" in cell for cell in rows["`homogeneous`"][1:])
+    assert "nan" not in out.lower()
+
+
+def test_power_sampling_error_runs(batch):
+    out, _ = batch("power_sampling_error")
+    line = out.strip().splitlines()[-1]
+    assert line.startswith("64 ")
+    errors = json.loads(line[3:])
+    assert set(errors) == {"small", "smallest", "large", "point_rms", "point_max"}
 
 
 def test_scene_asset_generator_reproduces_the_shipped_assets(batch):
