@@ -28,12 +28,14 @@ import mitsuba as mi  # noqa: E402
 from lightcuts.tools.compare import rel_mse  # noqa: E402
 from plugins import INTEGRATORS  # noqa: E402
 
-#: per-integrator settings: small light sets and a few VPLs keep a 24² cell at seconds
+#: per-integrator settings: small light sets and a few VPLs keep a 16² cell at seconds; enough
+#: camera samples that a glossy highlight's pixel noise stays under ~1% of the frame mean
+#: (at 4 spp a roughconductor ball's frame read +4.9% from camera sampling alone)
 SETTINGS = {
-    "linear": dict(spp=4, area_samples=4096, env_samples=4096, vpls=1000),
-    "ward": dict(spp=4, area_samples=4096, env_samples=4096, vpls=1000),
-    "lightcuts": dict(spp=4, area_samples=4096, env_samples=4096, vpls=1000),
-    "stochastic_lightcuts": dict(spp=16, area_samples=4096, env_samples=4096, vpls=1000,
+    "linear": dict(spp=32, area_samples=4096, env_samples=4096, vpls=1000),
+    "ward": dict(spp=32, area_samples=4096, env_samples=4096, vpls=1000),
+    "lightcuts": dict(spp=32, area_samples=4096, env_samples=4096, vpls=1000),
+    "stochastic_lightcuts": dict(spp=64, area_samples=4096, env_samples=4096, vpls=1000,
                                  clamp=0.0),
     "light_tree_path": dict(spp=256),
 }
