@@ -34,6 +34,17 @@ def floor(size: float = 2.0, bsdf=None):
             "bsdf": bsdf or diffuse()}
 
 
+def floor_wall_cube() -> dict:
+    """A floor, a back wall and a cube, three diffuse colours (the light-tree tests' room)."""
+    return {
+        "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(3),
+                  "bsdf": diffuse((0.6, 0.6, 0.6))},
+        "wall": {"type": "rectangle", "to_world": T().translate([0, 1.5, -1.5]).scale(3),
+                 "bsdf": diffuse((0.5, 0.6, 0.7))},
+        "cube": {"type": "cube", "to_world": T().translate([-0.6, 0.35, 0]).scale(0.35),
+                 "bsdf": diffuse((0.7, 0.5, 0.3))}}
+
+
 def objects_on_floor(bsdf=None):
     """A floor, a cube and a sphere: geometry that casts shadows."""
     return {

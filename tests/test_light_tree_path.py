@@ -23,7 +23,7 @@ import pytest
 import lightcuts
 import lightcuts.tree.emitter_tree as light_sampler
 from lightcuts.tree.emitter_tree import LightTreeSampler
-from scenes import assert_nontrivial, bsdf_grid_scene, diffuse, perspective
+from scenes import assert_nontrivial, bsdf_grid_scene, diffuse, floor_wall_cube, perspective
 
 T = mi.ScalarTransform4f
 FAMILY_ALPHA = 1e-3  # probability that a correct integrator fails one comparison
@@ -40,12 +40,7 @@ def many_kinds(res=32, spp=16):
     return {
         "type": "scene",
         "sensor": perspective(res, origin=(0, 1.5, 4.0), target=(0, 0.5, 0), spp=spp),
-        "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(3),
-                  "bsdf": diffuse((0.6, 0.6, 0.6))},
-        "wall": {"type": "rectangle", "to_world": T().translate([0, 1.5, -1.5]).scale(3),
-                 "bsdf": diffuse((0.5, 0.6, 0.7))},
-        "cube": {"type": "cube", "to_world": T().translate([-0.6, 0.35, 0]).scale(0.35),
-                 "bsdf": diffuse((0.7, 0.5, 0.3))},
+        **floor_wall_cube(),
         "ball": {"type": "sphere", "center": [0.6, 0.4, 0.2], "radius": 0.4,
                  "bsdf": {"type": "roughconductor", "alpha": 0.3}},
         "down": _area([6, 6, 5], {"type": "rectangle", "to_world": T().translate([0, 2.4, 0])

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import lightcuts
-from scenes import assert_nontrivial, diffuse, perspective, rel_mse
+from scenes import assert_nontrivial, floor_wall_cube, perspective, rel_mse
 
 T = mi.ScalarTransform4f
 SAMPLERS = ("stratified", "multijitter", "orthogonal", "ldsampler")
@@ -38,12 +38,7 @@ def lamps_scene(integrator, sampler, spp, res=16, lamps=4):
     """A floor, a wall and a cube under ``lamps`` (1 to 4) rectangle lights of unequal power."""
     d = {"type": "scene", "integrator": {"type": integrator},
          "sensor": perspective(res, origin=(0, 1.5, 4.0), target=(0, 0.5, 0), spp=spp),
-         "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(3),
-                   "bsdf": diffuse((0.6, 0.6, 0.6))},
-         "wall": {"type": "rectangle", "to_world": T().translate([0, 1.5, -1.5]).scale(3),
-                  "bsdf": diffuse((0.5, 0.6, 0.7))},
-         "cube": {"type": "cube", "to_world": T().translate([-0.6, 0.35, 0]).scale(0.35),
-                  "bsdf": diffuse((0.7, 0.5, 0.3))}}
+         **floor_wall_cube()}
     for i, (x, rgb) in enumerate([(-1.2, (8, 8, 6)), (0.0, (3, 4, 8)), (1.2, (10, 5, 3)),
                                   (0.6, (1, 1, 1))][:lamps]):
         d[f"lamp{i}"] = _lamp(x, 0.3 * i, rgb)
