@@ -125,3 +125,10 @@ def bsdfs(scene) -> list:
             seen.add(id(b))
             out.append(b)
     return out
+
+
+def null_bsdfs(scene) -> bool:
+    """Whether some BSDF of the scene has a null (pass-through) component (``null``, ``mask``,
+    the RGB polarizers): only then do camera paths follow crossings and shadow rays step
+    through them (:mod:`lightcuts.lights.visibility`)."""
+    return any(mi.has_flag(b.flags(), mi.BSDFFlags.Null) for b in bsdfs(scene))

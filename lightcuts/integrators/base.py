@@ -52,7 +52,7 @@ from lightcuts.lights.visibility import ShadowRays
 from lightcuts.materials.bounds import SharpLobes
 from lightcuts.lights.vpl import generate_vpls
 from lightcuts.integrators.scene_cache import SceneCache
-from lightcuts.scene import bsdfs, hit_shapes
+from lightcuts.scene import bsdfs, hit_shapes, null_bsdfs
 
 #: largest emission_spp (a bound on the time: the rays are batched, memory does not grow)
 MAX_EMISSION_SPP = 1 << 16
@@ -678,13 +678,6 @@ def delta_bsdfs(scene) -> tuple[bool, bool]:
     has = lambda f, flag: mi.has_flag(f, flag)
     delta = [f for f in flags if has(f, mi.BSDFFlags.Delta)]
     return bool(delta), any(has(f, mi.BSDFFlags.Smooth) for f in delta)
-
-
-def null_bsdfs(scene) -> bool:
-    """Whether some BSDF of the scene has a null (pass-through) component (``null``,
-    ``mask``): only then does :meth:`ManyLightIntegrator.coverage` follow crossings."""
-    return any(mi.has_flag(b.flags(), mi.BSDFFlags.Null)
-               for b in bsdfs(scene))
 
 
 def refuse_media(scene, plugin: str) -> None:

@@ -14,6 +14,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+from lightcuts.scene import null_bsdfs
+
 #: crossings followed where no integrator says (its ``max_depth`` default)
 MAX_CROSSINGS = 8
 
@@ -24,8 +26,6 @@ class ShadowRays:
     weights a contribution by either."""
 
     def __init__(self, scene, max_crossings: int):
-        from lightcuts.integrators.base import null_bsdfs  # base imports the light modules
-
         self.scene, self.max_crossings = scene, max_crossings
         #: whether V can be fractional (the scene has null / mask BSDFs)
         self.fractional = null_bsdfs(scene)
