@@ -99,6 +99,7 @@ from lightcuts.tree.forest import LightForest
 from lightcuts.materials.bounds import MaterialTable
 from lightcuts.cut.reconstruction import Reconstruction
 from lightcuts.integrators.base import ManyLightIntegrator
+from lightcuts.scene import null_bsdfs
 
 
 class LightcutsIntegrator(ManyLightIntegrator):
@@ -157,7 +158,7 @@ class LightcutsIntegrator(ManyLightIntegrator):
 
     def check_scene(self, scene):
         super().check_scene(scene)
-        if self.reconstruction and self.shadow_rays(scene).fractional:
+        if self.reconstruction and null_bsdfs(scene):
             raise ValueError("lightcuts: reconstruction=true is not supported in a scene with "
                              "null/mask BSDFs (its shadow rays pass partly: no yes/no "
                              "visibility to borrow); render it with reconstruction=false")
