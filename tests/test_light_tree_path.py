@@ -107,6 +107,44 @@ def test_pmf_sums_to_one_and_matches_descent(kinds_scene):
     np.testing.assert_allclose(np.array(prob), table[np.arange(n_points), index], rtol=1e-5)
 
 
+def omni_scene():
+    """The room lit only by emitters that shine every way: three sphere lights and two
+    point lights (the tree then leaves the cone term out of its importance)."""
+    lamps = {f"lamp{i}": _area(rgb, {"type": "sphere", "center": c, "radius": 0.1})
+             for i, (c, rgb) in enumerate((([-1.2, 1.0, 0.3], [9, 8, 6]),
+                                           ([0.8, 0.4, 0.9], [2, 3, 9]),
+                                           ([0.2, 2.0, -1.0], [12, 4, 2])))}
+    points = {f"point{i}": {"type": "point", "position": pos,
+                            "intensity": {"type": "rgb", "value": rgb}}
+              for i, (pos, rgb) in enumerate((([1.6, 1.4, 0.0], [3, 3, 3]),
+                                              ([-0.4, 0.3, 1.5], [1, 2, 1])))}
+    return {"type": "scene", "sensor": perspective(8, origin=(0, 1.5, 4.0), target=(0, 0.5, 0)),
+            **floor_wall_cube(), **lamps, **points}
+
+
+def test_omnidirectional_tree_drops_the_cone_term_exactly():
+    """A tree whose emitters all shine every way reads only its records' first half and
+    leaves the cone term out: its pmf equals the full importance's (the same tree with the
+    cone term forced on) at every point, sums to one and equals the descent's probability."""
+    scene = mi.load_dict(omni_scene())
+    fast = LightTreeSampler(scene, mix=0.01)
+    full = LightTreeSampler(scene, mix=0.01)
+    assert not fast._cones and fast.n_finite == 5
+    full._cones = True
+    n_points = 4096
+    x, n = _points(n_points, seed=8)
+    table = _pmf_table(fast, x, n, n_points)
+    assert table.std(0).min() > 0.01 and table.std(1).min() > 0.01  # steered, not uniform
+    np.testing.assert_allclose(table, _pmf_table(full, x, n, n_points), rtol=1e-6)
+    np.testing.assert_allclose(table.sum(1), 1.0, rtol=1e-5)
+    u = mi.Float(np.random.default_rng(9).random(n_points).astype(np.float32))
+    index, prob, _ = map(np.array, fast.sample(x, n, u))
+    np.testing.assert_array_equal(index, np.array(full.sample(x, n, u)[0]))
+    np.testing.assert_allclose(prob, table[np.arange(n_points), index], rtol=1e-5)
+    # and a tree with a cone anywhere keeps the cone term
+    assert LightTreeSampler(mi.load_dict(many_kinds(res=8)))._cones
+
+
 def test_choice_frequencies_follow_pmf(kinds_scene):
     """200k choices at one point: chi-square against the pmf, 1e-3 false-alarm level."""
     tree = LightTreeSampler(kinds_scene, mix=0.01)
@@ -324,19 +362,21 @@ def test_split_probabilities_match_pmf(kinds_scene, split):
     table = _pmf_table(tree, x, n, n_points)
     assert (table.sum(1) >= 1 - 1e-5).all() and (table.sum(1) <= 2 + 1e-5).all()
     rng = np.random.default_rng(7)
-    counts = np.zeros_like(table)
     draws = 200
-    lanes = np.arange(n_points)
-    for _ in range(draws):
-        u = [mi.Float(rng.random(n_points).astype(np.float32)) for _ in range(2)]
-        ia, pa, _, ib, pb, _ = map(np.array, tree.sample_split(x, n, *u))
-        assert (pa > 0).all()
-        np.testing.assert_allclose(pa, table[lanes, ia], rtol=1e-4)
-        two = pb > 0
-        assert (ia[two] != ib[two]).all()
-        np.testing.assert_allclose(pb[two], table[lanes[two], ib[two]], rtol=1e-4)
-        np.add.at(counts, (lanes, ia), 1)
-        np.add.at(counts, (lanes[two], ib[two]), 1)
+    # every draw at every point in one launch: lane = draw · n_points + point
+    lanes = np.tile(np.arange(n_points), draws)
+    rep = mi.UInt32(lanes.astype(np.uint32))
+    u = [mi.Float(rng.random(n_points * draws).astype(np.float32)) for _ in range(2)]
+    ia, pa, _, ib, pb, _ = map(np.array, tree.sample_split(
+        dr.gather(mi.Point3f, x, rep), dr.gather(mi.Vector3f, n, rep), *u))
+    assert (pa > 0).all()
+    np.testing.assert_allclose(pa, table[lanes, ia], rtol=1e-4)
+    two = pb > 0
+    assert (ia[two] != ib[two]).all()
+    np.testing.assert_allclose(pb[two], table[lanes[two], ib[two]], rtol=1e-4)
+    counts = np.zeros_like(table)
+    np.add.at(counts, (lanes, ia), 1)
+    np.add.at(counts, (lanes[two], ib[two]), 1)
     # binomial counts per (point, emitter): 6 sigma over all cells
     sigma = np.sqrt(draws * table * (1 - np.minimum(table, 1)) + 1e-12)
     assert (np.abs(counts - draws * table) <= 6 * sigma + 1).all()

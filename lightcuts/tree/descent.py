@@ -65,8 +65,8 @@ def positive_shares(weights: list) -> list:
 
 def rescale(u, p, first):
     """u, uniform in [0, 1), rescaled to [0, 1) within the part it fell in: [0, p) where
-    ``first``, else [p, 1)."""
-    u = dr.select(first, u / p, (u - p) / (1.0 - p))
+    ``first``, else [p, 1). One division, the lanes' operands selected first."""
+    u = dr.select(first, u, u - p) / dr.select(first, p, 1.0 - p)
     return dr.clip(u, 0.0, dr.one_minus_epsilon(mi.Float))
 
 

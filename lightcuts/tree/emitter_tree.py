@@ -76,16 +76,24 @@ UV_GRID = 8
 #: Widening (radians) of a measured normal cone: covers float rounding of the normals.
 _CONE_SLACK = 1e-4
 _NONE = 0xFFFFFFFF
-#: Floats per inner node's pair record (128 bytes, read with one packet gather): the bounds
-#: of both children (CHILD floats each: centre, squared radius, cone axis, power, cos and sin
-#: of θ_o, cos θ_e), the children's ids and the node's parent (as float bits), the left
-#: child's share of the emitters below the node (the ``mix`` term).
-PAIR = 32
-CHILD = 12
-C, R2, AXIS, PHI, COS_O, SIN_O, COS_E = 0, 3, 4, 7, 8, 9, 10
-LEFT, RIGHT, PARENT, SHARE = 24, 25, 26, 27
+#: Floats per inner node's pair record (128 bytes, read with one packet gather). Its first
+#: half (HALF floats, one 64-byte cache line) holds what the importance of emitters that
+#: shine every way needs: per child (CHILD floats at 0 and CHILD) its bounding sphere's
+#: centre and radius, its power, 1 / radius²; then the children's ids and the node's parent
+#: (as float bits) and the left child's share of the emitters below the node (the ``mix``
+#: term). The second half holds per child (CONE floats at HALF and HALF + CONE) the emission
+#: cone: axis, cos and sin of θ_o, cos θ_e. A tree whose emitters all shine every way (point
+#: lights, spheres: θ_o = π) reads only the first half (see :func:`_importance`). The radius
+#: and its inverse square are stored so that the importance takes no root of them and no
+#: division.
+PAIR, HALF, CHILD, CONE = 32, 16, 6, 6
+C, R, PHI, INV_R2 = 0, 3, 4, 5
+LEFT, RIGHT, PARENT, SHARE = 12, 13, 14, 15
+AXIS, COS_O, SIN_O, COS_E = 0, 3, 4, 5
 #: Cap of one node's importance: the sum of two stays far from float32's overflow.
 _MAX_IMPORTANCE = 1e30
+#: Floor of the squared distance in the importance (a point light's own position stays finite).
+_MIN_DIST2 = 1e-30
 
 
 class LightTreeSampler:
@@ -118,7 +126,7 @@ class LightTreeSampler:
         leaf_of[finite] = np.arange(len(finite), dtype=np.uint32)
         self._leaf_of = mi.UInt32(leaf_of)
         self._finite = mi.UInt32(np.array(finite, np.uint32))
-        self.depth = 0
+        self.depth, self._cones = 0, True
         if finite:
             self._build(scene, emitters, finite)
 
@@ -130,7 +138,7 @@ class LightTreeSampler:
                                                   "_infinite", "_leaf_of", "_finite")
                        if hasattr(self, k) and dr.width(getattr(self, k)))  # none empty
         numbers = (self.n_emitters, self.n_infinite, self.n_finite, self.p_infinite,
-                   self.mix, self.split, getattr(self, "root", -1),
+                   self.mix, self.split, self._cones, getattr(self, "root", -1),
                    getattr(self, "_n_leaves", 0))
         return arrays, numbers
 
@@ -160,15 +168,20 @@ class LightTreeSampler:
         self.node_bounds = dict(lo=tree.bbox_min, hi=tree.bbox_max, axis=tree.cone_axis,
                                 cos_o=tree.cone_cos, cos_e=cos_e, phi=phi, count=count)
         self._record = floats(_pair_records(tree, phi, count, cos_e))
+        # θ_o = π everywhere: cos θ' = 1 and the θ_e test passes, the cone term is exactly 1
+        self._cones = bool(np.any(tree.cone_cos > -1.0) or np.any(cos_e >= 1.0))
         parent = np.where(tree.parent[:n] < 0, self.root, tree.parent[:n])
         self._leaf_parent = uints(parent)
         dr.eval(self._record, self._leaf_parent)
 
     # -- per node (device) ------------------------------------------------------------------
     def _pair(self, node, active):
-        """The pair record of inner ``node`` (one packet gather, see :func:`_pair_records`)."""
-        return dr.gather(mi.ArrayXf, self._record, node - self._n_leaves, active,
-                         shape=(PAIR, dr.width(node)))
+        """The pair record of inner ``node`` (one packet gather, see :func:`_pair_records`),
+        only its first half where no emitter has a cone."""
+        k = node - self._n_leaves
+        if self._cones:
+            return dr.gather(mi.ArrayXf, self._record, k, active, shape=(PAIR, dr.width(node)))
+        return dr.gather(mi.ArrayXf, self._record, 2 * k, active, shape=(HALF, dr.width(node)))
 
     def _p_left(self, v, x, n):
         """Probability of going to the left child of the node whose pair record is v; n is a
@@ -176,7 +189,7 @@ class LightTreeSampler:
         every emitter below the node (:mod:`lightcuts.tree.descent`)."""
         share = v[SHARE]
         # importances are capped at _MAX_IMPORTANCE: their sum cannot overflow
-        pl, _ = choice_probabilities([_importance(v, 0, x, n), _importance(v, CHILD, x, n)],
+        pl, _ = choice_probabilities([_importance(v, c, x, n, self._cones) for c in (0, 1)],
                                      self.mix, [share, 1.0 - share], bounded=True)
         return pl
 
@@ -245,7 +258,7 @@ class LightTreeSampler:
         at x only reflects, on the side n points to, so emitters wholly behind it get no
         importance (else |cos| counts both sides)."""
         n = _receiver(n, one_sided)
-        active = mi.Bool(active)
+        active, u = mi.Bool(active), mi.Float(u)  # a copy: the caller's u stays as it was
         index = dr.full(mi.UInt32, _NONE, dr.width(u))
         prob = dr.zeros(mi.Float, dr.width(u))
         active, u = self._pick_infinite(u, active, index, prob)
@@ -272,7 +285,7 @@ class LightTreeSampler:
         if not (self.n_finite and self.split > 0):
             return (*self.sample(x, n, u, active, one_sided), *nothing(), u_b)
         n = _receiver(n, one_sided)
-        active = mi.Bool(active)
+        active, u = mi.Bool(active), mi.Float(u)  # a copy: the caller's u stays as it was
         (index, prob), (index_b, prob_b) = nothing(), nothing()
         active, u = self._pick_infinite(u, active, index, prob)
         node, p, u, split = self._descend(x, n, u, active, to_split=True)
@@ -369,7 +382,7 @@ def _in_dr_order(scene, ids):
 
 def _pair_records(tree, phi, count, cos_e) -> np.ndarray:
     """(max(n − 1, 1), PAIR) float32 pair records of the inner nodes, in node order (inner
-    node n + k is row k; see PAIR). A child's sphere (centre, radius²) contains its box: the
+    node n + k is row k; see PAIR). A child's sphere (centre, radius) contains its box: the
     centre is rounded to float32 and the radius covers that rounding, rounded up."""
     n = tree.n_lights
     lo = tree.bbox_min.astype(np.float64)
@@ -377,22 +390,25 @@ def _pair_records(tree, phi, count, cos_e) -> np.ndarray:
     c64 = 0.5 * (lo + hi)
     c32 = c64.astype(np.float32)
     r = 0.5 * np.linalg.norm(hi - lo, axis=1) + np.linalg.norm(c32 - c64, axis=1)
-    r2 = (r * r).astype(np.float32)
-    r2 = np.where(r2 < r * r, np.nextafter(r2, np.float32(np.inf)), r2)
+    r32 = r.astype(np.float32)
+    r32 = np.where(r32 < r, np.nextafter(r32, np.float32(np.inf)), r32)
     cos_o = tree.cone_cos.astype(np.float64)
-    child = np.zeros((2 * n - 1, CHILD), np.float32)
-    child[:, C:C + 3] = c32
-    child[:, R2] = r2
-    child[:, AXIS:AXIS + 3] = tree.cone_axis
-    child[:, PHI] = np.minimum(phi, np.finfo(np.float32).max)
-    child[:, COS_O] = tree.cone_cos
-    child[:, SIN_O] = np.sqrt(np.maximum(1.0 - cos_o * cos_o, 0.0))
-    child[:, COS_E] = cos_e
+    sphere = np.zeros((2 * n - 1, CHILD), np.float32)
+    sphere[:, C:C + 3] = c32
+    sphere[:, R] = r32
+    sphere[:, PHI] = np.minimum(phi, np.finfo(np.float32).max)
+    sphere[:, INV_R2] = 1.0 / np.maximum(r * r, _MIN_DIST2)
+    cone = np.zeros((2 * n - 1, CONE), np.float32)
+    cone[:, AXIS:AXIS + 3] = tree.cone_axis
+    cone[:, COS_O] = tree.cone_cos
+    cone[:, SIN_O] = np.sqrt(np.maximum(1.0 - cos_o * cos_o, 0.0))
+    cone[:, COS_E] = cos_e
     rec = np.zeros((max(n - 1, 1), PAIR), np.float32)
     if n > 1:
         left, right = tree.left[n:], tree.right[n:]
-        rec[:, 0:CHILD] = child[left]
-        rec[:, CHILD:2 * CHILD] = child[right]
+        for k, ids in enumerate((left, right)):
+            rec[:, k * CHILD:(k + 1) * CHILD] = sphere[ids]
+            rec[:, HALF + k * CONE:HALF + (k + 1) * CONE] = cone[ids]
         parent = np.where(tree.parent[n:] < 0, tree.root, tree.parent[n:])
         for col, ids in ((LEFT, left), (RIGHT, right), (PARENT, parent)):
             rec[:, col] = ids.astype(np.uint32).view(np.float32)
@@ -400,33 +416,39 @@ def _pair_records(tree, phi, count, cos_e) -> np.ndarray:
     return rec
 
 
-def _importance(v, k, x, n):
-    """pbrt-v4's LightBounds::Importance at point x with normal n of the child whose bounds
-    start at float k of the pair record v (see module doc)."""
+def _importance(v, child, x, n, cones=True):
+    """pbrt-v4's LightBounds::Importance at point x with normal n of child 0 or 1 of the pair
+    record v (see module doc). Three square roots and one reciprocal square root, no division
+    (the transcendental operations are most of a descent's time): the sphere's half-angle
+    sine is r / d and 1 / d² comes from the same 1 / d. Without ``cones`` (every emitter
+    shines every way, θ_o = π) the cone term, exactly 1 then, is left out: one root less, and
+    v may be the record's first half alone."""
+    k, j = child * CHILD, HALF + child * CONE
     c = mi.Point3f(v[k + C], v[k + C + 1], v[k + C + 2])
-    r2 = v[k + R2]
-    axis = mi.Vector3f(v[k + AXIS], v[k + AXIS + 1], v[k + AXIS + 2])
+    r = v[k + R]
     d = x - c
     dist2 = dr.squared_norm(d)
-    inv = dr.rsqrt(dr.maximum(dist2, 1e-30))
-    wi = d * inv
-    cos_w = dr.dot(axis, wi)
+    inv = dr.rsqrt(dr.maximum(dist2, _MIN_DIST2))
     # Half-angle of the bounding sphere seen from x (everything if x is inside).
-    sin_b2 = r2 * inv * inv
-    outside = dist2 > r2
-    cos_b = dr.select(outside, dr.safe_sqrt(1.0 - sin_b2), -1.0)
-    sin_b = dr.select(outside, dr.safe_sqrt(sin_b2), 0.0)
-    cos_x, sin_x = _sub_clamped(cos_w, dr.safe_sqrt(1.0 - cos_w * cos_w), v[k + COS_O],
-                                v[k + SIN_O])
-    cos_p, _ = _sub_clamped(cos_x, sin_x, cos_b, sin_b)
+    outside = dist2 > r * r
+    sin_b = dr.select(outside, r * inv, 0.0)
+    cos_b = dr.select(outside, dr.safe_sqrt(1.0 - sin_b * sin_b), -1.0)
     nrm, one_sided = n
-    # wi points from the light to x: a light in front of a one-sided surface has dot < 0
-    cos_i = dr.select(one_sided, -dr.dot(wi, nrm), dr.abs(dr.dot(wi, nrm)))
+    # d points from the light to x: a light in front of a one-sided surface has dot < 0
+    dot_i = dr.dot(d, nrm) * inv
+    cos_i = dr.select(one_sided, -dot_i, dr.abs(dot_i))
     cos_ip, _ = _sub_clamped(cos_i, dr.safe_sqrt(1.0 - cos_i * cos_i), cos_b, sin_b)
-    imp = v[k + PHI] * cos_p * cos_ip / dr.maximum(dr.maximum(dist2, r2), 1e-30)
+    # 1 / max(d², r²): d is clamped below by the radius so that a point inside is finite
+    imp = v[k + PHI] * cos_ip * dr.select(outside, inv * inv, v[k + INV_R2])
+    if cones:
+        axis = mi.Vector3f(v[j + AXIS], v[j + AXIS + 1], v[j + AXIS + 2])
+        cos_w = dr.dot(axis, d) * inv
+        cos_x, sin_x = _sub_clamped(cos_w, dr.safe_sqrt(1.0 - cos_w * cos_w), v[j + COS_O],
+                                    v[j + SIN_O])
+        cos_p, _ = _sub_clamped(cos_x, sin_x, cos_b, sin_b)
+        imp = dr.select(cos_p > v[j + COS_E], imp * cos_p, 0.0)
     # Finite even at a point light's own position, so that I_L / (I_L + I_R) is no NaN.
-    imp = dr.clip(imp, 0.0, _MAX_IMPORTANCE)
-    return dr.select(cos_p > v[k + COS_E], imp, 0.0)
+    return dr.clip(imp, 0.0, _MAX_IMPORTANCE)
 
 
 def _receiver(n, one_sided=False):
