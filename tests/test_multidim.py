@@ -171,6 +171,24 @@ def test_estimate_meets_the_criterion_against_linear(room, representative):
     assert within.mean() >= 0.99, f"{within.mean():.4f} of {lit.sum()} lit pixels within 2t"
 
 
+def test_gather_splits_do_not_hide_a_light_clusters_error():
+    """The pairs of one light cluster with the gather clusters of a group share its
+    representative light, so their errors add up; keys that carry each gather cluster's
+    share keep the criterion where they do (the shipped lamp street: 1000 sphere lamps behind
+    300 boxes, whose clusters err by most of their bound). 12², 16 gather points: of 119 lit
+    pixels at most one may fail (none does); with the plain bounds as keys 15 failed, the
+    error leaning positive."""
+    scene = lightcuts.load_file(str(ROOT / "scenes/stress/many_lamps.xml"), res=12, spp=1)
+    ref = lightcuts.render(scene, integrator=lightcuts.load_dict({"type": "linear"}), spp=16)
+    ref = assert_nontrivial(np.array(ref), min_lit=100)
+    img = np.array(lightcuts.render(scene, integrator=lightcuts.load_dict(
+        {"type": "lightcuts", "threshold": T, "gather_points": 16}), spp=1))
+    y, r = img[..., :3] @ LUMINANCE, ref[..., :3] @ LUMINANCE
+    lit = r > 0
+    within = np.abs(y - r)[lit] <= 2 * T * r[lit]
+    assert (~within).sum() <= 1, f"{(~within).sum()} of {lit.sum()} lit pixels beyond 2t"
+
+
 def test_statistics_aovs(room):
     """With ``stats=true`` each pixel reports its cut's pairs, its shadow rays and its gather
     points: at most G (fewer where some see the background), the shadow rays per pixel

@@ -9,7 +9,8 @@ directions) × G^bound between the two boxes × the intensity, V ≤ 1. Refineme
 pair and splits its gather or its light side (the paper's rule: the side that is larger
 against their distance), in the lock-step batches and per-lane heaps of
 :mod:`lightcuts.cut.refine` (one lane per camera sample, pairs packed into heap words), with
-the same stopping rules over pairs. A gather cluster whose points differ in BSDF (or, with a
+the same stopping rules over pairs, whose keys carry the gather cluster's share of the group
+where the light kind's errors can be most of their bounds (:meth:`ProductGraph.key`). A gather cluster whose points differ in BSDF (or, with a
 transmission lobe, hold more than one point) has no bound here: it is split first, so those
 points get cuts of their own (never a wrong image). The gather tree is a balanced binary tree
 over the points sorted by BSDF and Morton code, built on the host once per shading wave.
@@ -43,6 +44,11 @@ MAX_PAIRS = 16384
 #: shadow rays than 1 at 16 gather points (cornell_box, many_lights, 32²), ≥ 99.4% of the lit
 #: pixels still within 2 × threshold of linear; 10 lost the criterion (94% on cornell_box)
 GATHER_SIDE = 3.0
+#: the same for pairs of the kinds whose keys carry the gather share (:meth:`ProductGraph.key`),
+#: where a gather split lowers the key by less: light side first. At 16 / 64 gather points
+#: (many_lamps, glossy_plates, 32²) 0.03 took 3.0–8.5× the 1-spp cut's rays, 0.3 4.8–12×,
+#: 1 6–13× (all ≥ 99.5% within 2t); 0 lost the criterion on glossy_plates (98.7%)
+GATHER_SIDE_SHARED = 0.03
 
 #: floats per gather-node record and the offsets of its fields
 G_RECORD = 32
@@ -280,6 +286,36 @@ class ProductGraph:
         self.ctx = mi.BSDFContext()
         self.shift = (tree.TP - 1).bit_length()
         self.group = dr.arange(mi.UInt32, tree.n_groups) * tree.TP
+        self.root_y = dr.gather(mi.Float, tree.weight_y, self.group + 1)
+        #: the light kinds whose pairs' keys carry the gather share: those whose clusters can
+        #: err by most of their bound (the ``rms`` rule's own choice of what it sums)
+        self.shared_kinds = StoppingRule.kinds(forest, tree.mat, [])
+
+    def shared(self, lnode):
+        """Whether each lane's light node is of :attr:`shared_kinds` (a Python bool where the
+        answer is the same for every node)."""
+        kinds = self.shared_kinds
+        if len(kinds) in (0, len(self.forest.kinds)):
+            return bool(kinds)
+        return self.forest.in_kinds(lnode, kinds)
+
+    def key(self, grec: GatherRecord, lnode, bound):
+        """A pair's heap key, which both stopping rules read: its bound, × sqrt(W / w) for
+        the light kinds of :attr:`shared_kinds` (W the group's weight, w the gather
+        cluster's). The pairs of one light cluster with the gather clusters that partition a
+        group share its representative light, so where a cluster's error can be most of its
+        bound their errors lean the same way and add up: split into n equal gather clusters,
+        their bounds fall to 1/n each, and so would the root-sum-square of their bounds and
+        the largest, although nothing about the light was refined. With the factor the n
+        pairs' root-sum-square stays the one pair's bound (measured without it: 80.7% of
+        many_lamps' lit pixels within 2t at 16 points, 66.8% at 64, glossy_plates 81.8% /
+        68.1%, the error leaning positive)."""
+        shared = self.shared(lnode)
+        if shared is False:
+            return bound
+        w = mi.luminance(grec.w)
+        scaled = bound * dr.sqrt(self.root_y / dr.maximum(w, 1e-30))
+        return dr.select((w > 0) & shared, scaled, bound)
 
     def pair(self, lnode, k):
         return (lnode << self.shift) | k
@@ -354,7 +390,10 @@ class ProductGraph:
             d = f.in_kinds(lnode, [Kind.DIRECTIONAL])
             g_size = dr.select(d, dr.acos(dr.clip(grec.ncos, -1, 1)), g_size)
             l_size = dr.select(d, ld, l_size)
-        return ~leaf_g & (leaf_l | grec.mixed | (GATHER_SIDE * g_size > l_size))
+        shared = self.shared(lnode)
+        side = GATHER_SIDE_SHARED if shared is True else GATHER_SIDE if shared is False else \
+            dr.select(shared, GATHER_SIDE_SHARED, GATHER_SIDE)
+        return ~leaf_g & (leaf_l | grec.mixed | (side * g_size > l_size))
 
 
 class _PairRule(StoppingRule):
@@ -394,8 +433,10 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
     criterion. The cap: groups of deep penumbra refine on (their total is tiny) and a
     lock-step packet waits for its longest cut; at 16 points on cornell_box (24²) × 4
     took 338 rays/px and 98.5% of the lit pixels within 2t, × 16 more rays for the
-    criterion (99.4% at 32², 485 rays, twice the time), × 1 266 rays and 97.8%; many_lamps
-    at 4 points needs × 2 (85.8% at × 1, 99.5% at × 2)."""
+    criterion (99.4% at 32², 485 rays, twice the time), × 1 266 rays and 97.8%. On
+    many_lamps at 16 points the failing pixels stopped below the cap (× 4 more: 84.6% →
+    85.0% within 2t at 24²): what they lacked was the keys' gather share
+    (:meth:`ProductGraph.key`)."""
     f, tree = graph.forest, graph.tree
     n = tree.n_groups
     cap = max(min(max_cut * math.isqrt(tree.G - 1) + max_cut, MAX_PAIRS), len(f.roots))
@@ -419,7 +460,8 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
         c = ShadowRays.apply(mg, graph.shadow(ray, trace))
         s.L += root.w * lrec.intensity * c
         s.rays += dr.select(trace, 1, 0)
-        b = graph.bound(root, lnode, lrec, leaf_g, f.is_leaf(lnode), active)
+        b = graph.key(root, lnode, graph.bound(root, lnode, lrec, leaf_g, f.is_leaf(lnode),
+                                               active))
         keep = active & (b > 0)
         rule.enter(s, b, rule.counts(graph.pair(lnode, one), keep))
         s.leaf_of.write(leaf, s.count, keep)
@@ -434,7 +476,11 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
         return (s,)
 
     s, = dr.while_loop((s,), lambda s: s.go, body, label="multidim_refine")
-    return CutResult(dr.maximum(s.L, 0.0), s.cut, s.rays)
+    res = CutResult(dr.maximum(s.L, 0.0), s.cut, s.rays)
+    # The caller gathers these per gather point, and a gather evaluates its source alone:
+    # unevaluated, the loop would run once per array (five times: L's channels, cut, rays).
+    dr.eval(res.L, res.cut_size, res.shadow_rays)
+    return res
 
 
 def _pair_step(graph: ProductGraph, store: CutStore, rule: StoppingRule, s: _PairState, seed):
@@ -467,8 +513,8 @@ def _pair_step(graph: ProductGraph, store: CutStore, rule: StoppingRule, s: _Pai
     s.L[go] = s.L + g_s.w * r_s.intensity * parent_mgv + g_o.w * r_o.intensity * other_mgv \
         - g.w * lrec.intensity * parent_mgv
 
-    b_s = graph.bound(g_s, l_s, r_s, k_s >= tree.P, f.is_leaf(l_s), go)
-    b_o = graph.bound(g_o, l_o, r_o, k_o >= tree.P, f.is_leaf(l_o), live)
+    b_s = graph.key(g_s, l_s, graph.bound(g_s, l_s, r_s, k_s >= tree.P, f.is_leaf(l_s), go))
+    b_o = graph.key(g_o, l_o, graph.bound(g_o, l_o, r_o, k_o >= tree.P, f.is_leaf(l_o), live))
     in_s, in_o = go & (b_s > 0), live & (b_o > 0)
     p_s, p_o = graph.pair(l_s, k_s), graph.pair(l_o, k_o)
     if rule.rms:
