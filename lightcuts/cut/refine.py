@@ -40,6 +40,12 @@ CRITERIA = ("max", "rms")
 #: k of the ``"rms"`` criterion: the largest that keeps ≥ 99.5% of the Cornell box's GI pixels
 #: within 2 × threshold of linear (benchmarks/gi_accuracy.py; docs/refinement.md).
 RMS_FACTOR = 3.0
+#: The ``"rms"`` criterion's per-cluster limit, as a share of ``threshold × L``, on lanes whose
+#: many clusters are environment directions (no VPLs, no wide cones, a non-glossy BSDF): there
+#: the per-cluster rule at half the threshold costs fewer rays than the root-sum-square rule
+#: for less error, and keeps ≥ 99.5% of the lit pixels within 2 × threshold at 1–8%
+#: (benchmarks/stopping_rules.py; docs/refinement.md).
+ENV_SCALE = 0.5
 
 
 @dataclasses.dataclass
@@ -117,7 +123,8 @@ def refine(refiner: Refiner, active, threshold, max_cut: int, base=None,
     n = dr.width(active)
     store = CutStore(f, max(max_cut, len(f.roots)))
     clamping = VplClamp(f, clamp)
-    rule = StoppingRule(f, refiner.mat, criterion, clamping, threshold, max_cut, base)
+    rule = StoppingRule(f, refiner.mat, criterion, clamping, threshold, max_cut, base,
+                        per_lane=True)
     s = _State.start(store, rule, n)
     _start(refiner, store, rule, clamping, s, active)
     s.cut = dr.select(active, len(f.roots), 0) + dr.zeros(mi.UInt32, n)
@@ -303,35 +310,58 @@ class StoppingRule:
 
     - ``"max"``: Walter et al.'s per-cluster rule, the largest bound below ``threshold ×
       L_current`` (then every other cluster is below too);
-    - ``"rms"`` (default): the same, and the root-sum-square of the bounds of the clusters of
-      :meth:`kinds` below ``RMS_FACTOR × threshold × L_current``. A pixel's error is the sum
-      of its clusters' errors; they partly cancel, so it grows like the square root of their
-      number, and the per-cluster rule alone lets it grow with the cut (VPLs, environment
-      maps, glossy lobes, lights facing apart: docs/refinement.md).
+    - ``"rms"`` (default): the same, and the root-sum-square of the bounds of the clusters
+      the lane counts (:meth:`counts`) below :data:`RMS_FACTOR` × ``threshold × L_current``.
+      A pixel's error is the sum of its clusters' errors; they partly cancel, so it grows like
+      the square root of their number, and the per-cluster rule alone lets it grow with the
+      cut (VPLs, environment maps, glossy lobes, lights facing apart: docs/refinement.md).
+      Where the many clusters are environment directions on a non-glossy lane, the largest
+      bound below :data:`ENV_SCALE` × ``threshold × L_current`` instead (less error per ray).
 
-    A lane also stops when its cut reaches ``max_cut`` or no cluster is left to refine."""
+    A lane also stops when its cut reaches ``max_cut`` or no cluster is left to refine.
+    ``per_lane``: glossy lobes make a lane count every cluster only where its own BSDF has one
+    (:meth:`MaterialBound.glossy`), and environment directions take the scaled rule; without
+    it (the product graph, whose lanes are not the material's) glossy lobes anywhere in the
+    scene make every lane count every cluster, and environment directions count."""
 
     def __init__(self, f: LightForest, mat: MaterialBound, criterion: str, clamping: VplClamp,
-                 threshold, max_cut: int, base):
+                 threshold, max_cut: int, base, per_lane: bool = False):
         self.f, self.clamping, self.threshold, self.max_cut = f, clamping, threshold, max_cut
-        self.rms_kinds = self.kinds(f, mat, clamping.vpl_kinds)
-        self.rms = criterion == "rms" and bool(self.rms_kinds)
+        ask = per_lane and mat.has_glossy and not f.wide_cones
+        env = [k for k in f.kinds if k == Kind.DIRECTIONAL and f.trees[k].n_lights > 1]
+        # ENV_SCALE 0: the root-sum-square rule on them too (benchmarks/stopping_rules.py).
+        scaled = criterion == "rms" and per_lane and bool(env) and not clamping.vpl_kinds \
+            and not f.wide_cones and ENV_SCALE > 0
+        self.rms_kinds = [] if scaled else self.kinds(f, None if ask else mat, clamping.vpl_kinds)
+        #: per lane, whether it counts every cluster (its BSDF is glossy), or None
+        self.glossy = mat.glossy() if ask else None
+        self.rms = criterion == "rms" and (bool(self.rms_kinds) or self.glossy is not None)
+        #: the per-cluster limit's share of threshold × L (per lane), or None for 1
+        self.scale = None
+        if scaled:
+            self.scale = ENV_SCALE if self.glossy is None else \
+                dr.select(self.glossy, 1.0, ENV_SCALE)
         self.base_y = mi.Float(0.0) if base is None else mi.luminance(base)
 
     @staticmethod
-    def kinds(f: LightForest, mat: MaterialBound, vpl_kinds):
-        """The light kinds whose clusters the ``"rms"`` rule sums: the VPLs, or every kind
-        where a cluster's error can be most of its bound (glossy lobes, wide cones). Decided
-        at trace time for the whole scene: the shipped diffuse scenes keep their kernels."""
-        if f.wide_cones or mat.has_glossy:
+    def kinds(f: LightForest, mat: MaterialBound | None, vpl_kinds):
+        """The light kinds whose clusters the ``"rms"`` rule sums on every lane: the VPLs, or
+        every kind where a cluster's error can be most of its bound (wide cones; glossy lobes
+        of ``mat``'s scene, where no lane is asked). Decided at trace time: the shipped diffuse
+        scenes keep their kernels."""
+        if f.wide_cones or (mat is not None and mat.has_glossy):
             return list(f.kinds)
         # An environment map's hundreds of directional clusters add up like VPLs.
         return vpl_kinds + [k for k in f.kinds if k == Kind.DIRECTIONAL and
                             f.trees[k].n_lights > 1]
 
     def counts(self, node, m):
-        """Whether the rule sums the clusters of each lane's node's tree."""
-        return m & self.f.in_kinds(node, self.rms_kinds)
+        """Whether the rule sums each lane's node's cluster: of a counted kind, or anywhere on a
+        glossy lane."""
+        inside = self.f.in_kinds(node, self.rms_kinds)
+        if self.glossy is not None:
+            inside |= self.glossy
+        return m & inside
 
     def enter(self, s: _State, key, m):
         if self.rms:
@@ -350,7 +380,7 @@ class StoppingRule:
         top, _ = unpack_entry(s.heap.key.read(0, s.count > 0))
         top = dr.select(s.count > 0, top, 0.0)
         limit = self.threshold * self.clamping.total(s, mi.luminance(s.L) + self.base_y)
-        go = top > limit
+        go = top > (limit if self.scale is None else self.scale * limit)
         if self.rms:
             # top > 0: a cut of clamping leaves only has nothing left to refine.
             go |= (top > 0) & _Squares.exceeds(s.squares, RMS_FACTOR * limit)
@@ -378,8 +408,8 @@ def _start(refiner: Refiner, store: CutStore, rule: StoppingRule, clamping: VplC
         leaf = f.is_leaf(node)
         b, keep = clamping.entry(s, node, leaf, refiner.inner_bound(node, active & ~leaf, inten),
                                  c, inten, active)
-        if kind in rule.rms_kinds:
-            rule.enter(s, b, keep)
+        if rule.rms:
+            rule.enter(s, b, rule.counts(node, keep))
         store.push(s, node, b, c, keep)
 
 

@@ -542,6 +542,15 @@ class MaterialBound:
         """Whether some lobe is sharper than a cosine (refinement's criterion uses it)."""
         return any(k not in (DIFFUSE, UNIFORM) for s in self.slots for k, *_ in s.kinds)
 
+    def glossy(self) -> mi.Bool:
+        """:attr:`has_glossy` per lane: whether the lane's own BSDF has such a lobe."""
+        here = dr.zeros(mi.Bool, dr.width(self.cos_i))
+        for s in self.slots:
+            for kind, transmit, fresnel in s.kinds:
+                if kind not in (DIFFUSE, UNIFORM):
+                    here |= s.code == kind + 16 * transmit + 32 * fresnel
+        return here
+
     def bound(self, dmin, dmax) -> mi.Color3f:
         """M^bound for light directions in the box [dmin, dmax] (vectors from the shading
         point; unnormalised)."""
