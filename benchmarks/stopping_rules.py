@@ -4,6 +4,7 @@ rule where it is needed"; docs/refinement.md "Stopping rules").
     .venv/bin/python benchmarks/stopping_rules.py [--res 48] [--spp 1] [--repeats 3]
     .venv/bin/python benchmarks/stopping_rules.py --scenes matpreview.xml:bsdf=roughplastic
     .venv/bin/python benchmarks/stopping_rules.py --path --res 128 --ref-spp 4096
+    .venv/bin/python benchmarks/stopping_rules.py --clusters 512
     .venv/bin/python benchmarks/stopping_rules.py --tiny [--path]  # smoke run, seconds
 
 Per scene (``NAME.xml[:key=value,...]``, the XML's parameters), ``linear`` renders the
@@ -17,6 +18,11 @@ included; ``--lc-spp`` samples) against Mitsuba's ``path`` (``max_depth`` 2: dir
 light set holds) at ``--path-spp``, every frame's relMSE against a ``--ref-spp`` path reference:
 path's relMSE is fitted as c / spp and its CPU time as a + b·spp, and each lightcuts row gets
 path's time at its relMSE; ``linear``'s relMSE is the light set's own floor.
+``--clusters N`` instead replays cuts in numpy at N shading points per scene and
+representative (the bounds and exact sums of tests/test_gi_accuracy.py's tables; one tree, the
+environment's): per rule, the mean cut and the share of points within 2·t, and at the points
+outside, the share of their clusters that err low and the mean error / bound — why no bound
+rule within the ray budget holds ``brightest`` under a sky (docs/refinement.md).
 ``--env-scales`` also runs ``rms`` with other shares of the threshold for the per-cluster limit
 on lanes of environment directions (:data:`lightcuts.cut.refine.ENV_SCALE`; ``0`` for the
 root-sum-square rule there instead, as before issue 20): the curves the default was chosen
@@ -25,11 +31,14 @@ from.
 from __future__ import annotations
 
 import argparse
+import heapq
 import os
 import pathlib
 import statistics
+import sys
 import time
 
+import mitsuba as mi
 import numpy as np
 
 import lightcuts
@@ -108,6 +117,75 @@ def against_path(args, split):
                       flush=True)
 
 
+def replay(shared, other, root, b, est, exact, stop):
+    """The cut at one point under ``stop(top, Σ bounds, L)``: (cut size, L, the clusters)."""
+    heap = [(-float(b[root]), root)] if b[root] > 0 else []
+    L, cut, total = float(est[root]), 1, float(b[root])
+    while heap and cut < 1000 and stop(-heap[0][0], total, L):
+        top, node = heapq.heappop(heap)
+        total += top
+        L += float(est[shared[node]] + est[other[node]] - est[node])
+        cut += 1
+        for child in (shared[node], other[node]):
+            if b[child] > 0:
+                heapq.heappush(heap, (-float(b[child]), child))
+                total += float(b[child])
+    return cut, L, np.array([n for _, n in heap], np.int64)
+
+
+def clusters(args, split):
+    sys.path.insert(0, str(ROOT / "tests"))
+    from test_gi_accuracy import node_estimates, per_point_tables  # noqa: E402
+    from gi_accuracy import subtree_sums  # noqa: E402
+    from lightcuts.tree.forest import LightForest
+
+    t = 0.02
+    rules = {"max": lambda top, total, L: top > t * L,
+             "max at t/4": lambda top, total, L: top > t / 4 * L,
+             "Σ bounds ≤ 10·t·L": lambda top, total, L: top > t * L or total > 10 * t * L}
+    print(f"Cuts replayed at {args.clusters} shading points per scene (t = {t}); outside: the "
+          "points beyond 2·t, their clusters' errors")
+    print("| scene | representative | rule | cut | within 2t | outside: clusters erring low | "
+          "mean error / bound |")
+    print("|---|---|---|---:|---:|---:|---:|")
+    rng = np.random.default_rng(0)
+    for spec in split(args.scenes):
+        name, params = parse_scene(spec)
+        scene = lightcuts.load_file(str(ROOT / "scenes" / name), res=64, spp=1, **params)
+        lights = lightcuts.load_dict({"type": "linear"}).light_set(scene)
+        u = rng.uniform(0, 1, (args.clusters, 2)).astype(np.float32)
+        for rep in split(args.representatives):
+            forest = LightForest(lights, rep)
+            if len(forest.roots) != 1:
+                raise SystemExit(f"--clusters: {name} has {len(forest.roots)} trees; one only")
+            shared, other = forest.columns["shared"], forest.columns["other"]
+            tables = []
+            for chunk in np.array_split(u, max(1, len(u) // 64)):  # 64 × the nodes per launch
+                ray, _ = scene.sensors()[0].sample_ray(
+                    0.0, 0.5, mi.Point2f(mi.Float(chunk[:, 0]), mi.Float(chunk[:, 1])),
+                    mi.Point2f(0.5))
+                bounds, mgv = per_point_tables(scene, forest, lights, ray, len(chunk))
+                for b, unit in zip(bounds, mgv):
+                    est = node_estimates(forest, unit)
+                    exact = subtree_sums(forest, est)
+                    if exact[forest.roots[0]] > 0:
+                        tables.append((b, est, exact))
+            for label, stop in rules.items():
+                cuts, inside, low, ratio = [], [], [], []
+                for b, est, exact in tables:
+                    x = exact[forest.roots[0]]
+                    cut, L, nodes = replay(shared, other, forest.roots[0], b, est, exact, stop)
+                    cuts.append(cut)
+                    inside.append(abs(L - x) <= 2 * t * x)
+                    if not inside[-1] and nodes.size:
+                        e = est[nodes] - exact[nodes]
+                        low.append((e < 0).mean())
+                        ratio.append((e / b[nodes]).mean())
+                outside = (f"{np.mean(low):.0%} | {np.mean(ratio):+.3f}" if low else "– | –")
+                print(f"| {spec} | {rep} | {label} | {np.mean(cuts):.0f} | {np.mean(inside):.2%} | "
+                      f"{outside} |", flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", default="envmap.xml,matpreview.xml")
@@ -122,6 +200,7 @@ def main(argv=None):
     ap.add_argument("--path-spp", default="1,2,4,8,16,32")
     ap.add_argument("--lc-spp", default="1,4")
     ap.add_argument("--ref-spp", type=int, default=1024)
+    ap.add_argument("--clusters", type=int, default=0, help="replayed cuts at N points instead")
     ap.add_argument("--tiny", action="store_true", help="smoke-test size")
     args = ap.parse_args(argv)
     if args.tiny:
@@ -130,6 +209,8 @@ def main(argv=None):
     split = lambda s: [v for v in s.split(",") if v]
     if args.path:
         return against_path(args, split)
+    if args.clusters:
+        return clusters(args, split)
     rules = [(c, None) for c in split(args.criteria)] + \
         [("rms", float(k)) for k in split(args.env_scales)]
     print(f"load average {os.getloadavg()[0]:.2f}; {args.res}², {args.spp} spp; CPU s: median "

@@ -16,10 +16,12 @@ traced together.
  * - criterion
    - |string|
    - Stopping rule: ``rms`` (every cluster's bound below ``threshold`` × the estimate, and the
-     root-sum-square of the VPL clusters' bounds below 3 × ``threshold`` × the estimate: the
-     rule that keeps indirect light within 2 × ``threshold`` of ``linear``; without VPLs the
-     same as ``max``) or ``max`` (Walter et al.'s per-cluster rule alone: with VPLs 2–3×
-     fewer shadow rays, 99th-percentile error 2–5.5 × ``threshold``) (default: rms).
+     root-sum-square of the bounds below 3 × ``threshold`` × the estimate where errors add up:
+     VPLs, sphere emitters, and samples whose own BSDF is glossy; environment directions on
+     other samples take the per-cluster bound at ``threshold`` / 2 instead; otherwise the same
+     as ``max``: the rule that keeps pixels within 2 × ``threshold`` of ``linear``) or ``max``
+     (Walter et al.'s per-cluster rule alone: with VPLs 2–3× fewer shadow rays,
+     99th-percentile error 2–5.5 × ``threshold``) (default: rms).
  * - max_cut
    - |int|
    - Largest cut per shading point (default: 1000); reached only where the relative
