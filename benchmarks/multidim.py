@@ -28,7 +28,8 @@ import lightcuts
 from lightcuts.tools.compare import luminance, rel_mse
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-SCENES = ("scenes/cornell_box.xml", "scenes/many_lights.xml", "scenes/stress/many_lamps.xml")
+SCENES = ("scenes/cornell_box.xml", "scenes/many_lights.xml", "scenes/stress/many_lamps.xml",
+          "scenes/glossy_plates.xml")
 
 
 def render(scene, integrator: dict, spp: int, seed: int = 0):

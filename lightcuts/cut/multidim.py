@@ -125,9 +125,12 @@ class GatherTree:
             eta = np.array(s.eta, np.float32).view(np.uint32).astype(np.uint64)
             key = key * np.uint64(1000003) + code * np.uint64(0x9E3779B1) + eta
             transmit |= (code != 255) & ((code & TRANSMIT_CODE) != 0)
-        self._build(p, w, act, kd, nrm, r, back, cos_i, key, transmit)
+        # The cones the bound reads (ConeBound): mirror and view directions only for lobes
+        # that use them; the others' inner axes are a point's (one third of the build each).
+        cones = ("n",) + ("r",) * (mat.r is not None) + ("b",) * (mat.back is not None)
+        self._build(p, w, act, kd, nrm, r, back, cos_i, key, transmit, cones)
 
-    def _build(self, p, w, act, kd, nrm, r, back, cos_i, key, transmit):
+    def _build(self, p, w, act, kd, nrm, r, back, cos_i, key, transmit, cones):
         G, P, ng = self.G, self.P, self.n_groups
         lane = np.arange(ng * G).reshape(ng, G)
         pa = p.reshape(ng, G, 3)
@@ -173,8 +176,11 @@ class GatherTree:
             up["cosi"] = np.where(both, np.minimum(a["cosi"], b["cosi"]),
                                   np.where(ea, b["cosi"], a["cosi"]))
             for c in ("n", "r", "b"):
-                up[c], up[c + "cos"] = _merge_cones(a[c], a[c + "cos"], ea, b[c], b[c + "cos"],
-                                                    eb)
+                if c in cones:
+                    up[c], up[c + "cos"] = _merge_cones(a[c], a[c + "cos"], ea, b[c],
+                                                        b[c + "cos"], eb)
+                else:
+                    up[c], up[c + "cos"] = np.where(ea[..., None], b[c], a[c]), a[c + "cos"]
             up["key"] = np.where(ea, b["key"], a["key"])
             up["tr"] = a["tr"] | b["tr"]
             up["mixed"] = a["mixed"] | b["mixed"] | \
