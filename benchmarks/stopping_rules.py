@@ -134,7 +134,7 @@ def replay(shared, other, root, b, est, exact, stop):
 
 
 def clusters(args, split):
-    sys.path.insert(0, str(ROOT / "tests"))
+    sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "benchmarks")]
     from test_gi_accuracy import node_estimates, per_point_tables  # noqa: E402
     from gi_accuracy import subtree_sums  # noqa: E402
     from lightcuts.tree.forest import LightForest

@@ -9,6 +9,8 @@ runs of the same camera samples (exact, so one pixel suffices to fail it), and t
 against ``linear`` over the same lights (≥ 99% of the lit pixels within 2·t: at 24² the ~576
 pixels allow 5 outside; the benchmark measured 99.7–99.9% on the shipped env scenes).
 """
+import pathlib
+
 import mitsuba as mi
 import numpy as np
 
@@ -88,3 +90,21 @@ def test_environment_directions_on_diffuse_lanes_take_the_scaled_per_cluster_rul
     rel = np.abs(y(rms) - y(ref))[lit] / y(ref)[lit]
     assert (rel <= 2 * t).mean() >= 0.99, np.percentile(rel, 99)
     assert rel.mean() < t
+
+
+def test_benchmark_runs(capsys, monkeypatch):
+    """benchmarks/stopping_rules.py at its smoke size, in each of its three modes."""
+    import importlib.util
+    import sys
+    monkeypatch.setattr(sys, "path", sys.path[:])  # --clusters adds tests/ and benchmarks/
+    spec = importlib.util.spec_from_file_location(
+        "stopping_rules", pathlib.Path(__file__).parents[1] / "benchmarks" / "stopping_rules.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    bench.main(["--tiny"])
+    bench.main(["--tiny", "--path", "--criteria", "rms"])
+    bench.main(["--tiny", "--clusters", "4", "--representatives", "brightest"])
+    out = capsys.readouterr().out
+    assert len([l for l in out.splitlines() if l.startswith("| envmap.xml | rms |")]) == 2, out
+    assert "| envmap.xml | lightcuts 2% rms | 1 |" in out, out
+    assert len([l for l in out.splitlines() if l.startswith("| envmap.xml | brightest |")]) == 3
