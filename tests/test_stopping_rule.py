@@ -1,13 +1,14 @@
-"""Where the ``rms`` stopping rule applies (lightcuts/cut/refine.py ``StoppingRule``; issue 20, "The
-stopping rule where it is needed"): per lane, not per scene.
+"""Where the ``rms`` stopping rule applies (lightcuts/cut/refine.py ``StoppingRule``; issue 20,
+"The stopping rule where it is needed"): per lane, not per scene.
 
 The scenes are a floor split at x = 0 into a diffuse half and a glossy (``roughplastic``) half,
 seen straight down by an orthographic camera whose pixel edges fall on the split, so that every
 pixel is wholly on one material: the independent answer to "which lanes are glossy" is the
-pixel's column. A cube on each half, of that half's material, casts shadows. Each claim is an identity between two
-runs of the same camera samples (exact, so one pixel suffices to fail it), and the criterion
-against ``linear`` over the same lights (≥ 99% of the lit pixels within 2·t: at 24² the ~576
-pixels allow 5 outside; the benchmark measured 99.7–99.9% on the shipped env scenes).
+pixel's column. A cube on each half, of that half's material, casts shadows. Each claim is an
+identity between two runs over the same camera samples (exact, so one pixel suffices to fail
+it), and the criterion against ``linear`` over the same lights (≥ 99% of the lit pixels
+within 2·t: at 24² the 576 pixels allow 5 outside; the benchmark measured 99.4–100% at
+1–8% on the shipped environment scenes).
 """
 import pathlib
 

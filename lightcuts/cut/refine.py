@@ -40,10 +40,10 @@ CRITERIA = ("max", "rms")
 #: k of the ``"rms"`` criterion: the largest that keeps ≥ 99.5% of the Cornell box's GI pixels
 #: within 2 × threshold of linear (benchmarks/gi_accuracy.py; docs/refinement.md).
 RMS_FACTOR = 3.0
-#: The ``"rms"`` criterion's per-cluster limit, as a share of ``threshold × L``, on lanes whose
-#: many clusters are environment directions (no VPLs, no wide cones, a non-glossy BSDF): there
-#: the per-cluster rule at half the threshold costs fewer rays than the root-sum-square rule
-#: for less error, and keeps ≥ 99.5% of the lit pixels within 2 × threshold at 1–8%
+#: The ``"rms"`` criterion's per-cluster limit, as a share of ``threshold × L``, on the
+#: non-glossy lanes of a scene with an environment map (and no VPLs, no wide cones): there the
+#: per-cluster rule at half the threshold costs fewer rays than the root-sum-square rule for
+#: less error, and keeps ≥ 99.4% of the lit pixels within 2 × threshold at 1–8%
 #: (benchmarks/stopping_rules.py; docs/refinement.md).
 ENV_SCALE = 0.5
 
@@ -315,7 +315,7 @@ class StoppingRule:
       A pixel's error is the sum of its clusters' errors; they partly cancel, so it grows like
       the square root of their number, and the per-cluster rule alone lets it grow with the
       cut (VPLs, environment maps, glossy lobes, lights facing apart: docs/refinement.md).
-      Where the many clusters are environment directions on a non-glossy lane, the largest
+      Under an environment map (no VPLs, no wide cones) a non-glossy lane takes the largest
       bound below :data:`ENV_SCALE` × ``threshold × L_current`` instead (less error per ray).
 
     A lane also stops when its cut reaches ``max_cut`` or no cluster is left to refine.
@@ -328,10 +328,9 @@ class StoppingRule:
                  threshold, max_cut: int, base, per_lane: bool = False):
         self.f, self.clamping, self.threshold, self.max_cut = f, clamping, threshold, max_cut
         ask = per_lane and mat.has_glossy and not f.wide_cones
-        env = [k for k in f.kinds if k == Kind.DIRECTIONAL and f.trees[k].n_lights > 1]
         # ENV_SCALE 0: the root-sum-square rule on them too (benchmarks/stopping_rules.py).
-        scaled = criterion == "rms" and per_lane and bool(env) and not clamping.vpl_kinds \
-            and not f.wide_cones and ENV_SCALE > 0
+        scaled = criterion == "rms" and per_lane and bool(_environment(f)) and ENV_SCALE > 0 \
+            and not clamping.vpl_kinds and not f.wide_cones
         self.rms_kinds = [] if scaled else self.kinds(f, None if ask else mat, clamping.vpl_kinds)
         #: per lane, whether it counts every cluster (its BSDF is glossy), or None
         self.glossy = mat.glossy() if ask else None
@@ -352,8 +351,7 @@ class StoppingRule:
         if f.wide_cones or (mat is not None and mat.has_glossy):
             return list(f.kinds)
         # An environment map's hundreds of directional clusters add up like VPLs.
-        return vpl_kinds + [k for k in f.kinds if k == Kind.DIRECTIONAL and
-                            f.trees[k].n_lights > 1]
+        return vpl_kinds + _environment(f)
 
     def counts(self, node, m):
         """Whether the rule sums each lane's node's cluster: of a counted kind, or anywhere on a
@@ -387,6 +385,11 @@ class StoppingRule:
         return active & (s.count > 0) & (s.cut < self.max_cut) & go
 
 
+def _environment(f: LightForest) -> list:
+    """The forest's environment map, as its kind: a directional tree of more than one light."""
+    return [k for k in f.kinds if k == Kind.DIRECTIONAL and f.trees[k].n_lights > 1]
+
+
 # ----------------------------------------------------------------------------------------------
 # The refinement itself
 
@@ -396,7 +399,7 @@ def _start(refiner: Refiner, store: CutStore, rule: StoppingRule, clamping: VplC
     """The cut starts as the roots of all trees (``forest.roots`` in the order of
     ``forest.kinds``), each evaluated with its own shadow ray."""
     f = refiner.forest
-    for root, kind in zip(f.roots, f.kinds):
+    for root in f.roots:
         node = dr.full(mi.UInt32, root, dr.width(active))
         mg, ray = refiner.evaluate(node, active)
         inten = NodeRecord(f, node, active).intensity
