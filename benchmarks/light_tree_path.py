@@ -227,7 +227,7 @@ def main(argv=None):
     global clock
     clock = CLOCK[args.clock]
     if args.quick:
-        args.res, args.spp, args.seeds, args.ref_spp = 8, [1, 4], [1], 16
+        args.res, args.spp, args.seeds, args.ref_spp = 8, [4], [1], 16
         args.cb_res, args.cb_spp, args.repeats = 8, 4, 1
         args.split, args.warm = [0.0], 1
     args.out.mkdir(parents=True, exist_ok=True)

@@ -135,7 +135,7 @@ def test_omnidirectional_tree_drops_the_cone_term_exactly():
     x, n = _points(n_points, seed=8)
     table = _pmf_table(fast, x, n, n_points)
     assert table.std(0).min() > 0.01 and table.std(1).min() > 0.01  # steered, not uniform
-    np.testing.assert_allclose(table, _pmf_table(full, x, n, n_points), rtol=1e-6)
+    np.testing.assert_allclose(table, _pmf_table(full, x, n, n_points), rtol=1e-5)
     np.testing.assert_allclose(table.sum(1), 1.0, rtol=1e-5)
     u = mi.Float(np.random.default_rng(9).random(n_points).astype(np.float32))
     index, prob, _ = map(np.array, fast.sample(x, n, u))

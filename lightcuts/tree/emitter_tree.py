@@ -22,7 +22,11 @@ BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`l
   builder's (boxes and cones rounded outwards to float32), Φ summed, θ_e the largest.
 - **Node records**: per inner node one pair record of 32 floats (both children's bounding
   sphere, cone, power and θ_e, their ids, the node's parent, the ``mix`` share), read with one
-  packet gather per level of the descent and of the walk up.
+  packet gather per level of the descent and of the walk up. Where every emitter shines every
+  way (point lights, spheres: θ_o = π, so cos θ' = 1) the cone term is left out and only the
+  record's first half (one 64-byte line: spheres, powers, ids, share) is read: the same
+  probabilities with half the bytes gathered and one square root less per child (the gathers
+  and the roots are most of a descent's time).
 - **Importance** of a node at a shading point x with normal n is pbrt-v4's
   ``LightBounds::Importance``: Φ · cos θ' · cos θ_i' / d², θ' = max(0, θ_w − θ_o − θ_b), zero
   beyond θ_e; d² is clamped below by the squared radius of the node's bounding sphere (so a
@@ -418,29 +422,35 @@ def _pair_records(tree, phi, count, cos_e) -> np.ndarray:
 
 def _importance(v, child, x, n, cones=True):
     """pbrt-v4's LightBounds::Importance at point x with normal n of child 0 or 1 of the pair
-    record v (see module doc). Three square roots and one reciprocal square root, no division
-    (the transcendental operations are most of a descent's time): the sphere's half-angle
-    sine is r / d and 1 / d² comes from the same 1 / d. Without ``cones`` (every emitter
-    shines every way, θ_o = π) the cone term, exactly 1 then, is left out: one root less, and
-    v may be the record's first half alone."""
+    record v (see module doc). The receiver's term cos(max(θ_i − θ_b, 0)) / d² is taken in
+    lengths, |d|² times each cosine and sine (|d| cos θ_b = √(d² − r²), |d| sin θ_b = r), so it
+    costs two square roots and one division and no normalisation (the transcendental
+    operations are most of a descent's time). Without ``cones`` (every emitter shines every
+    way, θ_o = π) the cone term, exactly 1 then, is left out and v may be the record's first
+    half alone; with them it adds a reciprocal square root and one root."""
     k, j = child * CHILD, HALF + child * CONE
     c = mi.Point3f(v[k + C], v[k + C + 1], v[k + C + 2])
     r = v[k + R]
     d = x - c
     dist2 = dr.squared_norm(d)
-    inv = dr.rsqrt(dr.maximum(dist2, _MIN_DIST2))
-    # Half-angle of the bounding sphere seen from x (everything if x is inside).
-    outside = dist2 > r * r
-    sin_b = dr.select(outside, r * inv, 0.0)
-    cos_b = dr.select(outside, dr.safe_sqrt(1.0 - sin_b * sin_b), -1.0)
+    r2 = r * r
+    outside = dist2 > r2
+    inv2 = 1.0 / dr.maximum(dist2, _MIN_DIST2)
     nrm, one_sided = n
     # d points from the light to x: a light in front of a one-sided surface has dot < 0
-    dot_i = dr.dot(d, nrm) * inv
-    cos_i = dr.select(one_sided, -dot_i, dr.abs(dot_i))
-    cos_ip, _ = _sub_clamped(cos_i, dr.safe_sqrt(1.0 - cos_i * cos_i), cos_b, sin_b)
+    dn = dr.dot(d, nrm)
+    d_cos_i = dr.select(one_sided, -dn, dr.abs(dn))
+    d_cos_b = dr.safe_sqrt(dist2 - r2)
+    d_sin_i = dr.safe_sqrt(dist2 - d_cos_i * d_cos_i)
+    # θ_i within θ_b, or x inside the sphere (θ_b = π): the factor is 1
+    cos_ip = dr.select(~outside | (d_cos_i > d_cos_b), 1.0,
+                       (d_cos_i * d_cos_b + r * d_sin_i) * inv2)
     # 1 / max(d², r²): d is clamped below by the radius so that a point inside is finite
-    imp = v[k + PHI] * cos_ip * dr.select(outside, inv * inv, v[k + INV_R2])
+    imp = v[k + PHI] * cos_ip * dr.select(outside, inv2, v[k + INV_R2])
     if cones:
+        inv = dr.rsqrt(dr.maximum(dist2, _MIN_DIST2))
+        sin_b = dr.select(outside, r * inv, 0.0)
+        cos_b = dr.select(outside, d_cos_b * inv, -1.0)
         axis = mi.Vector3f(v[j + AXIS], v[j + AXIS + 1], v[j + AXIS + 2])
         cos_w = dr.dot(axis, d) * inv
         cos_x, sin_x = _sub_clamped(cos_w, dr.safe_sqrt(1.0 - cos_w * cos_w), v[j + COS_O],
