@@ -31,6 +31,7 @@ from.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import heapq
 import os
 import pathlib
@@ -69,6 +70,22 @@ def timed(scene, integ, repeats):
     return img, statistics.median(cpu)
 
 
+def rules(args, split):
+    """(criterion, ENV_SCALE or None for the default) of every row."""
+    return [(c, None) for c in split(args.criteria)] + \
+        [("rms", float(k)) for k in split(args.env_scales)]
+
+
+@contextlib.contextmanager
+def env_scale(factor):
+    default = refine.ENV_SCALE
+    refine.ENV_SCALE = default if factor is None else factor
+    try:
+        yield
+    finally:
+        refine.ENV_SCALE = default
+
+
 def against_path(args, split):
     print(f"load average {os.getloadavg()[0]:.2f}; {args.res}²; CPU s: median of "
           f"{args.repeats} frames, each with a fresh integrator; path reference "
@@ -105,13 +122,15 @@ def against_path(args, split):
         lin, _, _ = frame({"type": "linear"}, max(map(int, split(args.lc_spp))))
         print(f"| {spec} | linear (the light set's floor) | {max(map(int, split(args.lc_spp)))} | "
               f"| | {rel_mse(lin, ref):.2e} | | |")
-        for crit in split(args.criteria):
+        for crit, factor in rules(args, split):
+            label = crit if factor is None else f"rms, env scale {factor:g}"
             for spp in map(int, split(args.lc_spp)):
-                img, cpu, integ = frame({"type": "lightcuts", "stats": True, "threshold": 0.02,
-                                         "criterion": crit}, spp)
+                with env_scale(factor):
+                    img, cpu, integ = frame({"type": "lightcuts", "stats": True,
+                                             "threshold": 0.02, "criterion": crit}, spp)
                 err = rel_mse(img, ref)
                 at = a + b * c / err
-                print(f"| {spec} | lightcuts 2% {crit} | {spp} | "
+                print(f"| {spec} | lightcuts 2% {label} | {spp} | "
                       f"{integ.stats['mean_shadow_rays']:.1f} | {cpu:.3f} | {err:.2e} | "
                       f"{at:.3f}{'*' if c / err > spp_.max() else ''} | {at / cpu:.2f} |",
                       flush=True)
@@ -211,8 +230,6 @@ def main(argv=None):
         return against_path(args, split)
     if args.clusters:
         return clusters(args, split)
-    rules = [(c, None) for c in split(args.criteria)] + \
-        [("rms", float(k)) for k in split(args.env_scales)]
     print(f"load average {os.getloadavg()[0]:.2f}; {args.res}², {args.spp} spp; CPU s: median "
           f"of {args.repeats} warm renders; default ENV_SCALE {refine.ENV_SCALE}")
     print("| scene | rule | representative | t | rays/px | CPU s | relMSE | mean err. | "
@@ -225,20 +242,16 @@ def main(argv=None):
         lin = lightcuts.load_dict({"type": "linear"})
         lights = lin.light_set(scene)
         ref = np.array(lightcuts.render(scene, integrator=lin))
-        for crit, factor in rules:
+        for crit, factor in rules(args, split):
             label = crit if factor is None else f"rms, env scale {factor:g}"
             for rep in split(args.representatives):
                 for t in map(float, split(args.thresholds)):
-                    default = refine.ENV_SCALE
-                    refine.ENV_SCALE = default if factor is None else factor
-                    try:
+                    with env_scale(factor):
                         lc = lightcuts.load_dict({"type": "lightcuts", "stats": True,
                                                   "criterion": crit, "representative": rep,
                                                   "threshold": t})
                         lc.use_lights(scene, lights)
                         img, cpu = timed(scene, lc, args.repeats)
-                    finally:
-                        refine.ENV_SCALE = default
                     rel = errors(img, ref)
                     print(f"| {spec} | {label} | {rep} | {t:g} | "
                           f"{lc.stats['mean_shadow_rays']:.1f} | {cpu:.3f} | "
