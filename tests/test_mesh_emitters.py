@@ -20,10 +20,10 @@ Tolerance: every block of 4×4 pixels, each channel, must agree within
 ``t · σ + bias · reference``; σ is the standard error of the difference measured from K
 independent renders of each side (Welch), t the Student critical value Bonferroni-corrected
 over the blocks and channels so that noise alone fails a correct integrator with probability
-below 1e-3, and ``bias`` is what an integrator may deviate by construction: 0 for the unbiased ``light_tree_path``; for the point-light-set
-integrators 4% — their light set discretises the lamp into ``area_samples`` points (fixed per
-``seed``, so no render-to-render noise shows it) and ``lightcuts``/``ward`` stop at a 2% relative
-bound per cluster.
+below 1e-3, and ``bias`` is what an integrator may deviate by construction: 0 for the
+unbiased ``light_tree_path``; for the point-light-set integrators 4% — their light set
+discretises the lamp into ``area_samples`` points (fixed per ``seed``, so no render-to-render
+noise shows it) and ``lightcuts``/``ward`` stop at a 2% relative bound per cluster.
 """
 from __future__ import annotations
 
@@ -47,7 +47,10 @@ BIAS = {"light_tree_path": 0.0, "linear": 0.04, "ward": 0.04, "lightcuts": 0.04,
 SPP = {"light_tree_path": 256, "linear": 16, "ward": 16, "lightcuts": 16,
        "stochastic_lightcuts": 64}
 REF_SPP = 1024
-LIGHTS = {"area_samples": 4096}
+#: Area samples of the light-set integrators: ``linear`` and ``ward`` evaluate every light at
+#: every sample, so they get fewer (1,024 points on a 0.8 × 0.8 lamp one unit away still leave
+#: their discretisation far below BIAS; 4,096 made them 60% of this file's time).
+AREA_SAMPLES = {"linear": 1024, "ward": 1024}
 
 
 def pyramid(flip=False):
@@ -212,7 +215,7 @@ def test_light_tree_cone_contains_emission(kind, tmp_path):
 def test_integrator_matches_path(kind, integrator, tmp_path, references):
     ref = references(kind)
     params = {"type": integrator, "max_depth": 2} if integrator == "light_tree_path" else \
-        {"type": integrator, **LIGHTS}
+        {"type": integrator, "area_samples": AREA_SAMPLES.get(integrator, 4096)}
     ours = blocks(lambda: scene_dict(kind, tmp_path, params, SPP[integrator]), range(K))
     diff = np.abs(ours.mean(0) - ref.mean(0))
     se = np.sqrt(ours.var(0, ddof=1) / K + ref.var(0, ddof=1) / K)
