@@ -11,7 +11,12 @@ box, and relMSE at equal time on the many-lamps street (issue 18, part 4).
     full paths (``max_depth`` -1, Russian roulette from depth 5, Mitsuba's defaults).
 (b) The street of ``scenes/make_many_lamps.py`` at ``--scale`` K (K × 1,000 spherical lamps;
     K > 1 is written to ``--out``) at ``--res``², ``--max-depth`` as given to both (default
-    -1: full paths); light_tree_path once per ``--split`` value (adaptive splitting). Reference: `light_tree_path` (unbiased, the same expectation as `path`:
+    -1: full paths); light_tree_path once per ``--split`` value (adaptive splitting);
+    ``--hide-emitters`` gives both (and the reference) ``hide_emitters``: camera rays that
+    hit sub-pixel lamps carry a pixel-coverage noise that both integrators share, that
+    next-event estimation cannot lower and that a reference of a few times the frames' spp
+    cannot resolve (a pixel whose reference is 0 catching one lamp hit dominates relMSE).
+    Reference: `light_tree_path` (unbiased, the same expectation as `path`:
     tests/test_light_tree_path.py) at ``--ref-spp``, in passes of at most 1,024 spp with
     their own seeds, cached in ``--out``. Every spp of ``--spp`` renders once per seed of
     ``--seeds`` for each integrator (interleaved), frame time measured around ``mi.render``
@@ -61,8 +66,8 @@ def street(scale: int, out: pathlib.Path) -> pathlib.Path:
     return time_to_error.street(scale, out)
 
 
-def integrator(name: str, max_depth: int):
-    return mi.load_dict({"type": name, "max_depth": max_depth})
+def integrator(name: str, max_depth: int, hide_emitters: bool = False):
+    return mi.load_dict({"type": name, "max_depth": max_depth, "hide_emitters": hide_emitters})
 
 
 def timed_render(scene, integ, spp, seed=0):
@@ -117,10 +122,12 @@ def cornell(args):
 
 
 def reference(scene, file, args) -> np.ndarray:
-    cached = args.out / f"{file.stem}_ltp_ref_{args.res}_{args.ref_spp}_d{args.max_depth}.npy"
+    hidden = "_hidden" if args.hide_emitters else ""
+    cached = args.out / \
+        f"{file.stem}_ltp_ref_{args.res}_{args.ref_spp}_d{args.max_depth}{hidden}.npy"
     if cached.exists():
         return np.load(cached)
-    integ = integrator("light_tree_path", args.max_depth)
+    integ = integrator("light_tree_path", args.max_depth, args.hide_emitters)
     passes = max(1, math.ceil(args.ref_spp / PASS_SPP))
     acc = 0.0
     for k in range(passes):
@@ -157,12 +164,14 @@ def street_table(args):
     scene = mi.load_file(str(file), res=args.res, spp=4)
     t0 = time.perf_counter()
     ref = reference(scene, file, args)
-    print(f"## (b) {file.name} (scale {args.scale}), {args.res}², max_depth {args.max_depth}; "
+    print(f"## (b) {file.name} (scale {args.scale}), {args.res}², max_depth {args.max_depth}"
+          f"{', emitters hidden' if args.hide_emitters else ''}; "
           f"{args.clock} time{', path frozen' if args.freeze_path else ''}; reference light_tree_path {args.ref_spp} spp ({time.perf_counter() - t0:.0f} s "
           f"or cached); {len(args.seeds)} seed(s); `uptime`: {load()}")
     # path, then light_tree_path with each --split value
     configs = [("path", {})] + [("light_tree_path", {"split": v}) for v in args.split]
-    integs = [mi.load_dict({"type": t, "max_depth": args.max_depth, **p}) for t, p in configs]
+    integs = [mi.load_dict({"type": t, "max_depth": args.max_depth,
+                            "hide_emitters": args.hide_emitters, **p}) for t, p in configs]
     if args.freeze_path:
         integs[0] = frozen_path(integs[0])
     res = [{} for _ in configs]
@@ -220,6 +229,10 @@ def main(argv=None):
     ap.add_argument("--warm", type=int, default=2, help="untimed frames per integrator and spp")
     ap.add_argument("--freeze-path", action="store_true",
                     help="path's frames in dr.freeze too (recorded, then replayed)")
+    ap.add_argument("--hide-emitters", action="store_true",
+                    help="both integrators (and the reference) with hide_emitters: without the "
+                         "camera rays that hit sub-pixel lamps, whose pixel-coverage noise both "
+                         "share and next-event estimation cannot lower")
     ap.add_argument("--skip-cornell", action="store_true")
     ap.add_argument("--skip-street", action="store_true")
     ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("/tmp/bench_out/light_tree_path"))
@@ -229,7 +242,7 @@ def main(argv=None):
     if args.quick:
         args.res, args.spp, args.seeds, args.ref_spp = 8, [4], [1], 16
         args.cb_res, args.cb_spp, args.repeats = 8, 4, 1
-        args.split, args.warm = [0.0], 1
+        args.split, args.warm = [0.0], 0
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.skip_cornell:
         cornell(args)
