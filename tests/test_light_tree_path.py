@@ -311,8 +311,23 @@ def _t_critical(alpha, dof):
     return float(t[np.argmax(tail < alpha)])
 
 
+def _renders(scene, integrator, seeds):
+    """One render per seed. ``path`` in ``dr.freeze`` (seed opaque: recorded once, then
+    replayed), as light_tree_path freezes its own frames: re-tracing path's loop every frame
+    was most of these tests' time."""
+    if getattr(integrator, "PLUGIN", None) == "light_tree_path":
+        return [mi.render(scene, integrator=integrator, seed=s) for s in seeds]
+
+    @dr.freeze
+    def render(seed):
+        img = mi.render(scene, integrator=integrator, seed=seed)
+        scene.sensors()[0].sampler().seed(0, 1)  # leave no lazy sampler state to evaluate
+        return img
+    return [render(dr.opaque(mi.UInt32, s)) for s in seeds]
+
+
 def _block_means(scene, integrator, seeds, block):
-    imgs = np.stack([np.array(mi.render(scene, integrator=integrator, seed=s)) for s in seeds])
+    imgs = np.stack([np.array(img) for img in _renders(scene, integrator, seeds)])
     assert np.isfinite(imgs).all()
     k, h, w, c = imgs.shape
     return imgs.reshape(k, h // block, block, w // block, block, c).mean((2, 4)).reshape(k, -1)
