@@ -68,6 +68,14 @@ class CrowdConfig:
     width: int = 256
     height: int = 256
     spp: int = 1
+    #: camera samples per pixel of the direct pass (the indirect pass takes ``spp``), a grid
+    #: over the pixel like ``spp``'s: agents' silhouettes and contact shadows are sharp in
+    #: direct light, and their pixels' coverage is what flickered most as agents moved
+    #: (benchmarks/crowd_pipeline.py, error_flicker)
+    direct_spp: int = 16
+    #: gather points per camera sample of the direct pass (lightcuts' ``gather_points``,
+    #: multidimensional lightcuts: one cut shared by a sample's points over the pixel)
+    gather_points: int = 1
     seed: int = 0
     # motion: crowd.motion.MotionParams' fields, defaults and checks
     random_weight: float = MotionParams.random_weight
@@ -105,16 +113,21 @@ class CrowdConfig:
     clamp: float = 0.01
     # threshold map (feeler rays)
     threshold_map: bool = True
-    #: the indirect pass's thresholds: t_min where nothing hides errors (the uniform 2% of
-    #: Lightcuts), up to t_max deep inside a moving crowd
-    t_min: float = 0.02
-    t_max: float = 0.08
+    #: the indirect pass's thresholds: t_min where nothing hides errors, up to t_max deep
+    #: inside a moving crowd; half the thesis' 2%–8%, which left the cut's error changing
+    #: from frame to frame (benchmarks/crowd_pipeline.py, error_flicker: −13% to −21%)
+    t_min: float = 0.01
+    t_max: float = 0.04
     feelers: int = 13
     #: the feelers' reach; None: FEELER_RADII agent radii
     feeler_distance: float | None = None
     w_depth: float = 1.0
     w_motion: float = 1.0
     # post-process
+    #: morphological antialiasing of frames whose direct pass takes one sample per pixel
+    #: (``direct_spp`` = ``gather_points`` = 1); a supersampled frame's edges are resolved
+    #: already, and MLAA's blend there added error (benchmarks/crowd_pipeline.py,
+    #: error_flicker)
     mlaa: bool = True
 
     def validate(self) -> "CrowdConfig":
@@ -130,10 +143,17 @@ class CrowdConfig:
         # One validator and, for the parameters the engine takes too, the engine's limits.
         p = Params(dataclasses.asdict(self), "crowd")
         ints = {"agents": (1, 100_000), "frames": (1, 1_000_000), "width": (1, 16384),
-                "height": (1, 16384), "spp": (1, 4096), "neighbours": (1, 64),
+                "height": (1, 16384), "spp": (1, 4096), "direct_spp": (1, 4096),
+                "gather_points": (1, 64), "neighbours": (1, 64),
                 "candidates": (1, 64), "feelers": (1, 256)}
         for name, (lo, hi) in ints.items():
             p.int(name, None, lo, hi)
+        # the camera's sampler is a grid (crowd.scene): n × n samples per pixel
+        for name, n in (("spp", self.spp), ("direct_spp", self.direct_spp * self.gather_points)):
+            if math.isqrt(n) ** 2 != n:
+                what = name if name == "spp" else "direct_spp × gather_points"
+                raise ValueError(f"crowd: {what} = {n} is not a square; allowed: 1, 4, 9, "
+                                 "16, … (samples on an n × n grid over the pixel)")
         for name in ("seed", "area_samples", "env_samples", "vpls", "vpl_max_depth", "max_cut"):
             p.int(name, None)
         for name in ("agent_radius", "agent_height", "feeler_distance"):  # None: automatic

@@ -2,21 +2,25 @@
 :class:`FrameRenderer`.
 
 1. ``geometry``: the agents are posed for the frame (crowd.motion → crowd.scene);
-2. ``direct``: Lightcuts over the point lights of the scene's emitters, uniform ``threshold``
-   (the light set and its tree built once, and again only for a frame whose moving lights,
-   crowd/lights.py, stand elsewhere than at the last build: in the ``geometry`` stage);
+2. ``direct``: Lightcuts over the point lights of the scene's emitters, uniform ``threshold``,
+   ``direct_spp`` samples per pixel (the light set and its tree built once, and again only
+   for a frame whose moving lights, crowd/lights.py, stand elsewhere than at the last build:
+   in the ``geometry`` stage);
 3. ``vpls``: VPLs for indirect light — on static geometry and on the agents, with the stable
    candidate scheme (crowd.stable_vpl) or per-frame random particle tracing;
 4. ``map``: the feeler-ray threshold map (crowd.threshold);
 5. ``indirect``: Lightcuts over two light trees, static VPLs and agents' VPLs, each with its own
    attenuation, refined per pixel to the map's threshold; brightest representatives in the
    stable scheme;
-6. ``mlaa``: morphological antialiasing of the final image (lightcuts.image.mlaa).
+6. ``mlaa``: morphological antialiasing of the final image (lightcuts.image.mlaa) where the
+   direct pass took one sample per pixel.
 
-A frame is a pure function of the config and the frame number. Pixels are sampled at the
-same sub-pixel positions in every frame (the sampler's seed comes from the config's seed), so
-that a static pixel changes only when its lighting does; the stable VPLs' random numbers come
-from the config's seed alone, the per-frame random VPLs' from the seed and the frame.
+A frame is a pure function of the config and the frame number. Pixels are sampled on a fixed
+grid (crowd.scene: the pixel's centre at one sample, n × n points at n²), the same in every
+frame, so that a static pixel changes only when its lighting does; the direct pass takes more
+of them than the indirect one because agents' silhouettes and contact shadows are sharp in
+direct light. The stable VPLs' random numbers come from the config's seed alone, the
+per-frame random VPLs' from the seed and the frame.
 """
 from __future__ import annotations
 
@@ -109,7 +113,7 @@ class FrameRenderer:
         self.lift = bob(self.phase, c.bob * self.crowd.radius) * rigid
         #: (F, N) the way each agent faces: its direction of motion, smoothed
         self.facing = facing(self.trajectory.heading, c.turn_smoothing)
-        self.direct = _integrator(c, threshold=c.threshold)
+        self.direct = _integrator(c, threshold=c.threshold, gather_points=c.gather_points)
         self._build_direct_lights()
         self.indirect = indirect_integrator(
             c, threshold=c.t_min if c.threshold_map else c.threshold,
@@ -156,7 +160,7 @@ class FrameRenderer:
 
         t = clock()
         seed = pixel_seed(c.seed)
-        direct, direct_stats = self._render(self.direct, seed)
+        direct, direct_stats = self._render(self.direct, seed, c.direct_spp)
         seconds["direct"] = clock() - t
 
         t = clock()
@@ -173,16 +177,16 @@ class FrameRenderer:
 
         t = clock()
         rgb = direct + indirect
-        if c.mlaa:
+        if c.mlaa and c.direct_spp * c.gather_points == 1:
             rgb = mlaa(rgb)
         seconds["mlaa"] = clock() - t
 
-        n_pixels = c.width * c.height * c.spp
-        cut = direct_stats["cut_size"] + indirect_stats["cut_size"]
+        # per camera sample of each pass, both passes together
+        cut = direct_stats["cut_size"] / c.direct_spp + indirect_stats["cut_size"] / c.spp
         rays = direct_stats["shadow_rays"] + indirect_stats["shadow_rays"]
         stats = {**seconds, "vpls_static": len(vpls[Kind.VPL]),
                  "vpls_dynamic": len(vpls[Kind.VPL_DYNAMIC]),
-                 "mean_cut_size": float(cut.sum() / n_pixels),
+                 "mean_cut_size": float(cut.mean()),
                  "shadow_rays_per_pixel": float(rays.sum() / (c.width * c.height))}
         layers = {"direct": direct, "indirect": indirect, "threshold": tmap.threshold,
                   "cut_size": cut.astype(np.float32), "shadow_rays": rays.astype(np.float32)}
@@ -227,10 +231,12 @@ class FrameRenderer:
             integrator.set_threshold_map(thresholds)
         return self._render(integrator, seed)
 
-    def _render(self, integrator, seed: int):
-        """RGB and the per-pixel statistics (totals over the pixel's samples) by name."""
+    def _render(self, integrator, seed: int, spp: int | None = None):
+        """RGB and the per-pixel statistics (totals over the pixel's samples) by name;
+        ``spp`` defaults to the config's."""
+        spp = spp or self.config.spp
         img = np.array(lightcuts.render(self.scene, integrator=integrator, seed=seed,
-                                        spp=self.config.spp), np.float32)
-        stats = {name: img[..., 3 + i] * self.config.spp
+                                        spp=spp), np.float32)
+        stats = {name: img[..., 3 + i] * spp
                  for i, name in enumerate(integrator.STATS_AOVS)}
         return img[..., :3], stats

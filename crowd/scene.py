@@ -195,9 +195,19 @@ class CrowdScene:
         self._camera_up = np.array(p["to_world"].matrix).reshape(4, 4)[:3, 1]
         return {"type": "perspective", "fov": float(p["x_fov"][0]), "fov_axis": "x",
                 "to_world": mi.ScalarTransform4f(np.array(p["to_world"].matrix)[..., 0]),
-                "sampler": {"type": "independent", "sample_count": c.spp},
+                # a fixed pattern, the same in every frame: a regular grid of spp points over
+                # the pixel (one sample: the pixel's centre, where the threshold map looks)
+                "sampler": {"type": "stratified", "sample_count": c.spp, "jitter": False},
                 "film": {"type": "hdrfilm", "width": c.width, "height": c.height,
                          "rfilter": {"type": "box"}, "pixel_format": "rgb"}}
+
+    def reference_sensor(self):
+        """The camera as it stands now with an independent sampler, for path-traced
+        references: Mitsuba's ``path`` on the crowd's grid pattern would draw every one of
+        its dimensions from a lattice."""
+        spec = self._sensor(self.scene.sensors()[0])
+        spec["sampler"] = {"type": "independent"}
+        return mi.load_dict(spec)
 
     def vertices(self, position, heading, lift=None, phase=None) -> np.ndarray:
         """World vertex positions (all agents', (V, 3)) at these poses."""

@@ -389,7 +389,7 @@ def test_killed_worker_still_yields_every_frame(tmp_path, real_factory):
     """SIGKILL of a Dask worker process while it renders (real frames)."""
     from distributed import Client, LocalCluster
 
-    config = dataclasses.replace(SMALL, frames=8, spp=2)
+    config = dataclasses.replace(SMALL, frames=8, spp=4)
     out, reference = str(tmp_path / "out"), str(tmp_path / "reference")
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:

@@ -350,9 +350,11 @@ def test_scene_without_a_perspective_camera_is_refused(tmp_path):
         FrameRenderer(dataclasses.replace(TINY, scene=str(path), region="ground"))
 
 
-def _path(scene, max_depth, spp):
+def _path(r, max_depth, spp):
+    """Mitsuba's path of the crowd as posed, through its camera with an independent sampler."""
     integrator = mi.load_dict({"type": "path", "max_depth": max_depth})
-    return np.array(mi.render(scene, integrator=integrator, spp=spp, seed=1))[..., :3]
+    return np.array(mi.render(r.scene, sensor=r.crowd.reference_sensor(), integrator=integrator,
+                              spp=spp, seed=1))[..., :3]
 
 
 def test_default_frame_matches_path():
@@ -368,7 +370,7 @@ def test_default_frame_matches_path():
     c = CrowdConfig(agents=12, width=32, height=32, frames=1, mlaa=False)  # default lighting
     r = FrameRenderer(c)
     f = r.render(0)
-    full, direct = _path(r.scene, c.vpl_max_depth + 2, 512), _path(r.scene, 2, 512)
+    full, direct = _path(r, c.vpl_max_depth + 2, 512), _path(r, 2, 512)
     indirect = assert_nontrivial(full - direct, "path's indirect light")
     lum = lambda img: float((img @ [0.2126, 0.7152, 0.0722]).mean())
     unclamped = indirect_integrator(dataclasses.replace(c, clamp=0.0), "linear")
@@ -377,6 +379,56 @@ def test_default_frame_matches_path():
     assert lum(f.layers["indirect"]) == pytest.approx(lum(indirect), rel=0.12)
     assert lum(f.layers["direct"]) == pytest.approx(lum(direct), rel=0.03)
     assert lum(f.rgb) == pytest.approx(lum(full), rel=0.05)
+
+
+def test_direct_grid_follows_path_as_agents_move():
+    """The direct pass on its 4×4 grid per pixel (``direct_spp``) against one sample at the
+    pixel's centre: e_t = direct layer − Mitsuba's direct light of frame t (path, max_depth 2,
+    independent sampler, one seed for both frames), mean |e_1 − e_0| over the pixels no agent
+    covers in either frame. Measured at 64² (benchmarks/crowd_pipeline.py): 0.96% → 0.18% of
+    the mean within a pixel of the agents, where the error moves with them; here (32², agents
+    a few pixels wide) 0.61–0.64% → 0.32–0.37% against references of two seeds at 256 and
+    1,024 spp (the references' own part 0.14% and 0.08%), so at most 0.7× is asked. Both
+    frames on the grid also keep their mean within 3% of path's."""
+    from crowd.threshold import primary_hits
+
+    config = dataclasses.replace(TINY, frames=2, vpls=0, candidates=1, threshold_map=False)
+    r = FrameRenderer(config)
+    lum = lambda img: img @ [0.2126, 0.7152, 0.0722]
+    refs, masks, direct = [], [], {1: [], 16: []}
+    for f in range(2):
+        r.crowd.pose(*r.pose(f))
+        refs.append(lum(assert_nontrivial(_path(r, 2, 256), f"path's direct light, frame {f}")))
+        si, shape = primary_hits(r.scene, r.scene.sensors()[0])
+        masks.append(np.array(si.is_valid() & (si.shape != mi.ShapePtr(r.crowd.agents_shape)))
+                     .reshape(shape))
+        for spp in direct:
+            direct[spp].append(lum(r._render(r.direct, pixel_seed(config.seed), spp)[0]))
+    both = masks[0] & masks[1]
+    assert 0 < both.sum() < both.size
+    flicker = {spp: np.abs((d[1] - refs[1]) - (d[0] - refs[0]))[both].mean() / refs[1][both].mean()
+               for spp, d in direct.items()}
+    assert flicker[16] < 0.7 * flicker[1], flicker
+    for d, ref in zip(direct[16], refs):
+        assert d.mean() == pytest.approx(ref.mean(), rel=0.03)
+
+
+def test_grid_sizes_and_mlaa():
+    """The camera's samples form an n × n grid: other counts are refused in one line; MLAA
+    blends only frames whose direct pass takes one sample (its edges unresolved)."""
+    for change, what in ((dict(spp=2), "spp = 2"), (dict(direct_spp=8), "= 8"),
+                         (dict(direct_spp=4, gather_points=2), "= 8")):
+        with pytest.raises(ValueError, match=f"{what} is not a square"):
+            dataclasses.replace(TINY, **change).validate()
+    dataclasses.replace(TINY, direct_spp=4, gather_points=4).validate()
+    r = FrameRenderer(dataclasses.replace(TINY, width=16, height=16, frames=1, vpls=0,
+                                          candidates=1, threshold_map=False, mlaa=True))
+    for spp in (1, 4):
+        r.config = dataclasses.replace(r.config, direct_spp=spp)  # one scene for both
+        f = r.render(0)
+        plain = f.layers["direct"] + f.layers["indirect"]
+        assert_nontrivial(plain, "the frame before MLAA")
+        assert np.array_equal(f.rgb, plain) == (spp > 1)
 
 
 # -- agent size -----------------------------------------------------------------------------
@@ -451,7 +503,7 @@ def test_light_moves_along_its_keyframes():
     first = r.render(1)
     light = r.scene.emitters()[0].get_shape()
     assert np.allclose(np.array(light.bbox().center()).ravel(), [-0.2, 0.998, 0], atol=1e-5)
-    ref = assert_nontrivial(_path(r.scene, 2, 128))
+    ref = assert_nontrivial(_path(r, 2, 128))
     ours = first.layers["direct"]
     assert lum(ours).mean() == pytest.approx(lum(ref).mean(), rel=0.04)
     assert balance(ours) == pytest.approx(balance(ref), rel=0.05)
@@ -463,7 +515,7 @@ def test_light_moves_along_its_keyframes():
     assert r.crowd.lights.moves == moves + 1 and r.direct_lights is built
     assert np.array_equal(r.render(1).rgb, first.rgb)
     r.crowd.lights.place(0)
-    assert abs(balance(_path(r.scene, 2, 128)) - balance(ref)) > 0.15 * balance(ref)
+    assert abs(balance(_path(r, 2, 128)) - balance(ref)) > 0.15 * balance(ref)
     with pytest.raises(ValueError, match="no emitter 'lamp'"):
         FrameRenderer(dataclasses.replace(config, light_paths=(("lamp", keys),)))
     with pytest.raises(ValueError, match="light_paths"):
