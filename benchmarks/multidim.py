@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/multidim.py [--res 32] [--gather 1,4,16,64] [--criterion rms]
                                             [--threshold 0.02] [--repeats 3] [--ref-spp 1024]
+                                            [--time-only]
 
 For each shipped scene and each gather-point count G (``lightcuts`` at 1 spp with
 ``gather_points=G``: one cut per pixel over G gather points; G = 1 is the plain 1-spp cut),
@@ -11,8 +12,11 @@ against ``linear`` over the same gather points (``linear`` at G spp samples the 
 camera positions: the pixel's average of the exact sums) as the share of lit pixels within
 2 × threshold and the mean relative error; and the relMSE against a high-spp ``path``
 reference (``max_depth=2``: emission and direct light, what the light set holds), beside
-linear's own (the floor that camera sampling leaves at G samples). ``--tiny`` is the smoke
-test's size.
+linear's own (the floor that camera sampling leaves at G samples). ``--time-only``: rays
+and CPU time alone, the G values interleaved in each repeat (load drifts hit all alike), and
+CPU µs per shadow ray — the cost table at a resolution where the 1-spp cut's fixed cost (its
+light trees, rebuilt per render) no longer hides its per-ray cost (128²). ``--tiny`` is the
+smoke test's size.
 """
 from __future__ import annotations
 
@@ -48,12 +52,15 @@ def main():
     ap.add_argument("--criterion", default="rms")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--ref-spp", type=int, default=1024)
+    ap.add_argument("--time-only", action="store_true", help="rays and CPU time only")
     ap.add_argument("--tiny", action="store_true", help="smoke-test size")
     args = ap.parse_args()
     if args.tiny:
         args.scenes, args.res, args.gather = SCENES[0], 8, "1,4"
         args.repeats, args.ref_spp = 1, 16
     t = args.threshold
+    if args.time_only:
+        return time_only(args)
     print(f"res {args.res}², 1 spp, threshold {t}, criterion {args.criterion}; CPU s: median "
           f"of {args.repeats} (process time); path reference {args.ref_spp} spp")
     print("| scene | G | rays/px | × G=1 | CPU s | × G=1 | within 2t of linear | "
@@ -80,6 +87,31 @@ def main():
             print(f"| {name} | {g} | {rays:.1f} | {rays / base[0]:.2f} | {cpu:.2f} | "
                   f"{cpu / base[1]:.2f} | {100 * np.mean(rel <= 2 * t):.2f}% | "
                   f"{rel.mean():.4f} | {rel_mse(img, ref):.3e} | {rel_mse(lin, ref):.3e} |",
+                  flush=True)
+
+
+def time_only(args):
+    gathers = [int(v) for v in args.gather.split(",")]
+    print(f"res {args.res}², 1 spp, threshold {args.threshold}, criterion {args.criterion}; CPU "
+          f"s: median of {args.repeats} (process time, G values interleaved)")
+    print("| scene | G | rays/px | × G=1 | CPU s | × G=1 | CPU µs per ray |")
+    print("|---|---|---|---|---|---|---|")
+    for path in args.scenes.split(","):
+        scene = lightcuts.load_file(str(ROOT / path), res=args.res, spp=1)
+        cpu, rays = {g: [] for g in gathers}, {}
+        for _ in range(args.repeats):
+            for g in gathers:
+                params = {"type": "lightcuts", "threshold": args.threshold,
+                          "criterion": args.criterion, "gather_points": g}
+                _, seconds, integ = render(scene, params, 1)
+                cpu[g].append(seconds)
+                rays[g] = integ.stats["mean_shadow_rays"]
+        g1 = gathers[0]
+        base = statistics.median(cpu[g1])
+        for g in gathers:
+            c = statistics.median(cpu[g])
+            print(f"| {pathlib.Path(path).stem} | {g} | {rays[g]:.1f} | {rays[g] / rays[g1]:.2f} | "
+                  f"{c:.3f} | {c / base:.2f} | {1e6 * c / (rays[g] * args.res ** 2):.3f} |",
                   flush=True)
 
 

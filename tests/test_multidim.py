@@ -233,10 +233,12 @@ def test_non_box_filter_is_refused():
         S.render(d)
 
 
-def test_benchmark_script_runs():
+@pytest.mark.parametrize("mode", [[], ["--time-only"]], ids=["errors", "time-only"])
+def test_benchmark_script_runs(mode):
     """benchmarks/multidim.py at a tiny size prints one table row per gather-point count."""
-    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "multidim.py"), "--tiny"],
-                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "multidim.py"), "--tiny",
+                          *mode], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-2000:]
     rows = [l for l in out.stdout.splitlines() if l.startswith("| cornell_box")]
-    assert len(rows) == 2, out.stdout
+    assert len(rows) == 2 and all(len(r.split("|")) == (9 if mode else 12) for r in rows), \
+        out.stdout

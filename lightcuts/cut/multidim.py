@@ -1,19 +1,20 @@
-"""Multidimensional lightcuts (Walter, Arbree, Bala and Greenberg, SIGGRAPH 2006: gather
-points, the gather tree, the product graph and its refinement): the G gather points of a
-camera sample (its sub-samples over the pixel and the lens) share one cut through the product
-of a small *gather tree* over them and the light trees. A cut node is a pair (gather cluster,
-light cluster); its estimate is the gather cluster's weight × the light cluster's intensity ×
-M·G·V of the pair's representatives, its error bound the weight × the material bound over the
-gather cluster (the largest BSDF term of its points, cones of their normals, mirror and view
+"""Multidimensional lightcuts (Walter, Arbree, Bala and Greenberg, SIGGRAPH 2006: gather points,
+the gather tree, the product graph and its refinement): the G gather points of a camera sample
+(its sub-samples over the pixel and the lens) share one cut through the product of a small
+*gather tree* over them and the light trees. A cut node is a pair (gather cluster, light
+cluster); its estimate is the gather cluster's weight × the light cluster's intensity × M·G·V of
+the pair's representatives, its error bound the weight × the material bound over the gather
+cluster (the largest BSDF term of its points, cones of their normals, mirror and view
 directions) × G^bound between the two boxes × the intensity, V ≤ 1. Refinement pops the worst
-pair and splits its gather or its light side (the paper's rule: the side that is larger
-against their distance), in the lock-step batches and per-lane heaps of
-:mod:`lightcuts.cut.refine` (one lane per camera sample, pairs packed into heap words), with
-the same stopping rules over pairs, whose keys carry the gather cluster's share of the group
-where the light kind's errors can be most of their bounds (:meth:`ProductGraph.key`). A gather cluster whose points differ in BSDF (or, with a
-transmission lobe, hold more than one point) has no bound here: it is split first, so those
-points get cuts of their own (never a wrong image). The gather tree is a balanced binary tree
-over the points sorted by BSDF and Morton code, built on the host once per shading wave.
+pair and splits its gather or its light side (the paper's rule: the side that is larger against
+their distance), in the lock-step batches and per-lane heaps of :mod:`lightcuts.cut.refine` (one
+lane per camera sample, pairs packed into heap words), with the same stopping rules over pairs,
+whose keys carry the gather cluster's share of the group where the light kind's errors can be
+most of their bounds (:meth:`ProductGraph.key`). A gather cluster whose points differ in BSDF
+(or, with a transmission lobe, hold more than one point) has no bound here: it is split first,
+so those points get cuts of their own (never a wrong image). The gather tree is a balanced
+binary tree over the points sorted by BSDF and Morton code, built on the host once per shading
+wave.
 """
 from __future__ import annotations
 
@@ -46,8 +47,9 @@ MAX_PAIRS = 16384
 GATHER_SIDE = 3.0
 #: the same for pairs of the kinds whose keys carry the gather share (:meth:`ProductGraph.key`),
 #: where a gather split lowers the key by less: light side first. At 16 / 64 gather points
-#: (many_lamps, glossy_plates, 32²) 0.03 took 3.0–8.5× the 1-spp cut's rays, 0.3 4.8–12×,
-#: 1 6–13× (all ≥ 99.5% within 2t); 0 lost the criterion on glossy_plates (98.7%)
+#: (many_lamps, glossy_plates, 32²) 0.03 took 3.0–8.5× the 1-spp cut's rays and 0.3 4.8–12×,
+#: ≥ 99.7% of the lit pixels within 2t; 0 lost glossy_plates (98.7% at 16); 1 (24²) 5.6–13×
+#: and lost many_lamps at 64 (96.8%)
 GATHER_SIDE_SHARED = 0.03
 
 #: floats per gather-node record and the offsets of its fields
