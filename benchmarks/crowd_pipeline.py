@@ -6,9 +6,11 @@
   VPLs (per-frame random, averaged over the frames);
 - ``error_flicker``: the issue's flicker of the error: e_t = frame − a converged ``path``
   reference of that frame (every reference with one seed, so that their own change stays
-  small), mean |e_t − e_{t−1}| over the pixels that no agent covers in either frame, relative to
-  the references' mean there; stable against per-frame random VPLs, and the references' own
-  noise (two seeds, one frame) as the floor the metric can resolve;
+  small; ``--ref-cache`` keeps them), mean |e_t − e_{t−1}| over the pixels that no agent covers
+  in either frame, relative to the references' mean there, and the share of it within one
+  pixel of an agent; on the built-in box and the README example's scene (``--scenes``), for
+  the direct pass's samples per pixel, the indirect thresholds and per-frame random VPLs;
+  the references' own part (two seeds) is the floor the metric can resolve;
 - ``map``: the feeler-ray threshold map against a uniform 2% on the indirect pass: shadow rays
   and seconds per frame, error (FLIP, mean relative) against a reference frame (many VPLs,
   threshold 0.5%, many spp);
@@ -124,47 +126,132 @@ def section_flicker(base: CrowdConfig, frames: int):
                   f"{flicker(r_, away) / max(flicker(s, away), 1e-12):.1f}×")
 
 
-def section_error_flicker(base: CrowdConfig, frames: int, path_spp: int):
-    print(f"\n## error flicker against per-frame path references ({base.agents} agents, "
-          f"{base.width}², {frames} frames, path {path_spp} spp)")
-    depth = base.vpl_max_depth + 2
-    refs, masks = [], []
-    rows = {}
-    for name, stable in (("stable VPLs", True), ("per-frame random VPLs", False)):
-        r = FrameRenderer(dataclasses.replace(base, stable=stable))
-        frames_y = []
-        for f in range(frames):
-            frames_y.append(mi_lum(r.render(f).rgb))
-            if len(refs) < frames:  # the same poses for both: references made once
-                refs.append(mi_lum(path_image(r.scene, depth, path_spp)))
-                masks.append(static_mask(r, f))
-        rows[name] = frames_y
-        if len(refs) == frames and "noise" not in rows:
-            r.crowd.pose(*r.pose(0))
-            other = mi_lum(np.array(mi.render(r.scene, integrator=load_dict(
-                {"type": "path", "max_depth": depth}), spp=path_spp, seed=2))[..., :3])
-            rows["noise"] = float(np.abs(other - refs[0])[masks[0]].mean()
-                                  / refs[0][masks[0]].mean())
+#: the error_flicker section's rows: a name and the config's changes from the defaults
+ERROR_FLICKER_ROWS = (
+    ("1 spp + MLAA, indirect 2–8% (the defaults before)",
+     dict(direct_spp=1, t_min=0.02, t_max=0.08)),
+    ("per-frame random VPLs (1 spp + MLAA, 2–8%)",
+     dict(direct_spp=1, t_min=0.02, t_max=0.08, stable=False)),
+    ("direct 16 spp, indirect 2–8%", dict(direct_spp=16, t_min=0.02, t_max=0.08)),
+    ("direct 16 spp, indirect 1–4%", dict(direct_spp=16, t_min=0.01, t_max=0.04)),
+    ("direct 64 spp, indirect 1–4%", dict(direct_spp=64, t_min=0.01, t_max=0.04)),
+    # multidimensional lightcuts in the direct pass: a pixel's points share one cut
+    ("direct 16 gather points (1 spp), indirect 1–4%",
+     dict(direct_spp=1, gather_points=16, t_min=0.01, t_max=0.04)),
+    ("direct 4 spp × 4 gather points, indirect 1–4%",
+     dict(direct_spp=4, gather_points=4, t_min=0.01, t_max=0.04)),
+)
 
-    def error_flicker(ys):
-        d, m = [], []
-        for t in range(1, frames):
-            both = masks[t] & masks[t - 1]
-            e_t, e_p = ys[t] - refs[t], ys[t - 1] - refs[t - 1]
-            d.append(np.abs(e_t - e_p)[both].mean())
-            m.append(refs[t][both].mean())
-        return float(np.mean(d) / np.mean(m))
 
-    print("| VPLs | error flicker | frame flicker | mean bias vs path |")
-    print("|---|---:|---:|---:|")
-    for name in ("stable VPLs", "per-frame random VPLs"):
-        ys = rows[name]
-        plain = np.mean([np.abs(ys[t] - ys[t - 1])[masks[t] & masks[t - 1]].mean()
-                         for t in range(1, frames)]) / np.mean([y[m].mean() for y, m in
-                                                                zip(ys, masks)])
-        b = np.mean([y[m].mean() / ref[m].mean() - 1 for y, ref, m in zip(ys, refs, masks)])
-        print(f"| {name} | {error_flicker(ys):.3%} | {plain:.3%} | {b:+.2%} |")
-    print(f"references' own noise (|two seeds|, frame 0): {rows['noise']:.3%} of the mean")
+def third_party_scene(folder: str, base: CrowdConfig) -> CrowdConfig:
+    """The README example's scene as downloaded (a z-up Cornell box, no ids, two boxes; its
+    light standing still) with its z-up capsule agents, written into ``folder``."""
+    import os
+
+    from crowd_figure import EXAMPLE_XML
+
+    with open(os.path.join(folder, "cbox.xml"), "w") as f:
+        f.write(EXAMPLE_XML)
+    capsule_ply(os.path.join(folder, "capsule.ply"), 12, 24, z_up=True)
+    return dataclasses.replace(base, scene=os.path.join(folder, "cbox.xml"), agents=40,
+                               agent_mesh=os.path.join(folder, "capsule.ply"), agent_up="z")
+
+
+def path_reference(r: FrameRenderer, frame: int, spp: int, seed: int, cache: str | None,
+                   label: str) -> np.ndarray:
+    """Mitsuba's ``path`` (max_depth = the VPL bounces + 2) of ``frame`` as posed, through the
+    camera with an independent sampler; kept in ``cache`` (a folder) between runs."""
+    import os
+
+    c = r.config
+    name = (f"{label}_{c.width}x{c.height}_a{c.agents}_s{c.seed}_f{frame}_spp{spp}_"
+            f"seed{seed}_d{c.vpl_max_depth + 2}.npy")
+    path = os.path.join(cache, name) if cache else None
+    if path and os.path.exists(path):
+        return np.load(path)
+    r.crowd.pose(*r.pose(frame))
+    r.crowd.set_camera(frame)
+    img = np.array(mi.render(r.scene, sensor=r.crowd.reference_sensor(), spp=spp, seed=seed,
+                             integrator=load_dict({"type": "path",
+                                                   "max_depth": c.vpl_max_depth + 2})),
+                   np.float32)[..., :3]
+    if path:
+        os.makedirs(cache, exist_ok=True)
+        np.save(path, img)
+    return img
+
+
+def near_agents(masks: list, t: int) -> np.ndarray:
+    """Static pixels of frames t − 1 and t within one pixel (8-neighbourhood) of a pixel
+    that an agent covers in either."""
+    agent = ~masks[t] | ~masks[t - 1]
+    p = np.pad(agent, 1)
+    h, w = agent.shape
+    ring = np.zeros_like(agent)
+    for dy in range(3):
+        for dx in range(3):
+            ring |= p[dy:dy + h, dx:dx + w]
+    return ring & masks[t] & masks[t - 1]
+
+
+def error_flicker(ys, refs, masks, where=None) -> float:
+    """mean |e_t − e_{t−1}| (e = frame − its reference, luminance) over the pixels no agent
+    covers in either frame, relative to the references' mean there; ``where(t)``: the share
+    of it from those of these pixels that ``where`` selects (the sum stays over all)."""
+    d, m = [], []
+    for t in range(1, len(ys)):
+        both = masks[t] & masks[t - 1]
+        de = np.abs((ys[t] - refs[t]) - (ys[t - 1] - refs[t - 1]))
+        d.append((de * where(t)).sum() / both.sum() if where else de[both].mean())
+        m.append(refs[t][both].mean())
+    return float(np.mean(d) / np.mean(m))
+
+
+def section_error_flicker(base: CrowdConfig, frames: int, path_spp: int, scenes, cache,
+                          rows=ERROR_FLICKER_ROWS):
+    import tempfile
+
+    for label in scenes:
+        with tempfile.TemporaryDirectory() as folder:
+            scene_base = base if label == "box" else third_party_scene(folder, base)
+            _error_flicker_table(label, scene_base, frames, path_spp, cache, rows)
+
+
+def _error_flicker_table(label, base, frames, path_spp, cache, rows):
+    import os
+
+    r = FrameRenderer(base)
+    rgb_refs = [path_reference(r, f, path_spp, 1, cache, label) for f in range(frames)]
+    refs = [mi_lum(x) for x in rgb_refs]
+    masks = [static_mask(r, f) for f in range(frames)]
+    # the references' own part: two seeds' frame-to-frame changes (frames 0 and 1)
+    other = [mi_lum(path_reference(r, f, path_spp, 2, cache, label)) for f in range(2)]
+    noise = error_flicker(other, refs[:2], masks[:2]) / np.sqrt(2)
+    print(f"\n## error flicker against per-frame path references ({label}: {base.agents} "
+          f"agents, {base.width}², {frames} frames, path {path_spp} spp, load "
+          f"{os.getloadavg()[0]:.1f})")
+    print("| run | error flicker | of it within 1 px of an agent | mean bias of the frame vs "
+          "path | FLIP vs path | CPU s / frame | direct pass CPU s | shadow rays/px |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for name, change in rows:
+        r = FrameRenderer(dataclasses.replace(base, **change))
+        r.render(0)  # kernels compiled
+        t = time.process_time()
+        out = [r.render(f) for f in range(frames)]
+        cpu = (time.process_time() - t) / frames
+        # the direct pass alone, again (its share of a frame's CPU time)
+        t = time.process_time()
+        r._render(r.direct, pixel_seed(r.config.seed), r.config.direct_spp)
+        direct_cpu = time.process_time() - t
+        ys = [mi_lum(o.rgb) for o in out]
+        ef = error_flicker(ys, refs, masks)
+        ring = error_flicker(ys, refs, masks, lambda t: near_agents(masks, t))
+        b = np.mean([y.mean() / ref.mean() - 1 for y, ref in zip(ys, refs)])
+        flip = np.mean([flip_error(o.rgb, ref) for o, ref in zip(out, rgb_refs)])
+        rays = np.mean([o.stats["shadow_rays_per_pixel"] for o in out])
+        print(f"| {name} | {ef:.3%} | {ring / ef:.0%} | {b:+.2%} | {flip:.4f} | {cpu:.2f} | "
+              f"{direct_cpu:.2f} | {rays:.0f} |", flush=True)
+    print(f"references' own part (|Δ seed 1 − Δ seed 2|/√2, frames 0–1): {noise:.3%}")
 
 
 def section_map(base: CrowdConfig, frames: int):
@@ -413,6 +500,11 @@ def main(argv=None):
     ap.add_argument("--geometry-agents", default="100,1000")
     ap.add_argument("--path-spp", type=int, default=4096, help="the accuracy section's path")
     ap.add_argument("--repeats", type=int, default=3, help="the parallel section's runs")
+    ap.add_argument("--scenes", default="box,cbox",
+                    help="error_flicker's scenes: box (built-in), cbox (the README example's)")
+    ap.add_argument("--ref-cache", metavar="DIR",
+                    help="error_flicker: keep the path references in DIR between runs")
+    ap.add_argument("--ef-rows", help="error_flicker: which of its rows (indices, e.g. 0,3)")
     ap.add_argument("--thesis-agents", type=int, default=1000)
     ap.add_argument("--thesis-res", type=int, default=512)
     ap.add_argument("--thesis-lights", type=int, default=50_000, help="area-light points")
@@ -425,7 +517,10 @@ def main(argv=None):
     if "flicker" in sections:
         section_flicker(base, a.frames)
     if "error_flicker" in sections:
-        section_error_flicker(base, a.frames, a.path_spp)
+        rows = [ERROR_FLICKER_ROWS[int(i)] for i in a.ef_rows.split(",")] if a.ef_rows else \
+            ERROR_FLICKER_ROWS
+        section_error_flicker(base, a.frames, a.path_spp, a.scenes.split(","), a.ref_cache,
+                              rows)
     if "map" in sections:
         section_map(base, a.frames)
     if "accuracy" in sections:
