@@ -14,6 +14,7 @@ import pytest
 
 import lightcuts
 from lightcuts.cut.multidim import GatherRecord, GatherTree, ProductGraph
+from lightcuts.cut.refine import StoppingRule
 from lightcuts.lights.evaluate import material_geometric, sample_light
 from lightcuts.lights.light_set import Kind, LightSet
 from lightcuts.materials.bounds import MaterialTable
@@ -185,6 +186,26 @@ def test_gather_splits_do_not_hide_a_light_clusters_error():
         {"type": "lightcuts", "threshold": T, "gather_points": 16}), spp=1))
     y, r = img[..., :3] @ LUMINANCE, ref[..., :3] @ LUMINANCE
     lit = r > 0
+    within = np.abs(y - r)[lit] <= 2 * T * r[lit]
+    assert (~within).sum() <= 1, f"{(~within).sum()} of {lit.sum()} lit pixels beyond 2t"
+
+
+def test_sky_and_lamp_take_their_own_keys():
+    """A diffuse room under a lamp and a sky: the sky's directions carry the gather share in
+    their keys and the lamp's points do not (one kernel, the kind chosen per pair); ≥ 99% of
+    the lit pixels within 2t of linear over the same gather points (of 144, at most one may
+    fail; none does)."""
+    d = S.scene({"type": "lightcuts", "threshold": T, "gather_points": 4, "env_samples": 1024,
+                 "area_samples": 1024}, S.perspective(12, origin=(0.3, 1.6, 2.6), spp=1),
+                lamp=S.area_rect(center=(0.2, 1.4, 0.6), size=0.5, radiance=(6, 5, 4)),
+                sky=S.envmap(S.smooth_envmap(), 0.5), **S.objects_on_floor())
+    img, scene = S.render(d)
+    forest = scene.integrator().forest
+    assert set(forest.kinds) == {Kind.COSINE, Kind.DIRECTIONAL}
+    assert StoppingRule.kinds(forest, None, []) == [Kind.DIRECTIONAL]
+    ref = assert_nontrivial(linear(d, 4, env_samples=1024, area_samples=1024), min_lit=100)
+    y, r = img[..., :3] @ LUMINANCE, ref[..., :3] @ LUMINANCE
+    lit = r > 1e-4 * r.max()
     within = np.abs(y - r)[lit] <= 2 * T * r[lit]
     assert (~within).sum() <= 1, f"{(~within).sum()} of {lit.sum()} lit pixels beyond 2t"
 
