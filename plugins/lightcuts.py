@@ -69,7 +69,10 @@ traced together.
      (``lightcuts/cut/multidim.py``); 1: one cut per sample (default: 1). A cut then holds
      up to ``max_cut`` × ⌈√G⌉ pairs (at most 16384), or ``max_cut`` while it has found no
      light; ``rms`` counts every pair of a gather cluster (their errors are often
-     most of their bounds), ``max`` is the per-pair rule alone (fewer rays, the criterion
+     most of their bounds), and where a light cluster's error can be most of its bound
+     (wide cones, glossy lobes, sky directions) a pair's key is its bound ×
+     √(group weight / gather cluster's weight), so that splitting the gather side alone
+     does not end the cut; ``max`` is the per-pair rule alone (fewer rays, the criterion
      against ``linear`` not held: docs). Needs a box reconstruction filter; not with
      ``vpls`` or ``reconstruction``. ``stats`` adds the AOV ``gather_points``.
  * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, atten_a, atten_b,
