@@ -140,6 +140,8 @@ ERROR_FLICKER_ROWS = (
      dict(direct_spp=1, gather_points=16, t_min=0.01, t_max=0.04)),
     ("direct 4 spp × 4 gather points, indirect 1–4%",
      dict(direct_spp=4, gather_points=4, t_min=0.01, t_max=0.04)),
+    ("direct 64 spp, indirect 0.5–2%, max_cut 4000",
+     dict(direct_spp=64, t_min=0.005, t_max=0.02, max_cut=4000)),
 )
 
 
