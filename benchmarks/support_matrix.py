@@ -5,11 +5,17 @@ rectangle lamp; the plugin under test replaces the sphere's BSDF, the lamp, the 
 sampler, the sensor, or adds a medium), rendered by every integrator of the registry and by
 Mitsuba's `path` at full depth with many samples. A cell is the frame mean's relative
 difference against `path` (the bias a user would see; the light-set integrators also carry
-VPLs' limits: no caustics, clamping) and relMSE, or the one line of a refusal. The table is
-what `docs/support.md` shows; the tests that check each feature against a reference are named
-there.
+VPLs' limits: no caustics, clamping) and relMSE, or the one line of a refusal. A row's noise
+column is the standard deviation of `path`'s own frame mean at the light-set integrators' 32
+spp over ``--noise-seeds`` camera seeds: the camera-sampling noise each 32-spp cell of the row
+carries (÷√2 at stochastic lightcuts' 64 spp, ÷√8 at 256). It is large where a delta chain
+shows the lamp: a sub-pixel reflection, and glass, whose chains pick reflection or transmission
+with probability ~R at weight 1 (thindielectric: ±2.5%; one seed's linear +4.1%, the next
+seven's −1.8…−4.5%; its expectation ≈ −1%, five comparisons at 1,024–2,048 spp reading
+0.0…−2.3%). The table is what `docs/support.md` shows; the tests that check each feature
+against a reference are named there.
 
-    .venv/bin/python benchmarks/support_matrix.py --out docs/support_matrix.md
+    .venv/bin/python benchmarks/support_matrix.py --noise-seeds 8 --out docs/support_matrix.md
 """
 from __future__ import annotations
 
@@ -223,11 +229,17 @@ def _clean(scene: dict) -> dict:
     return scene
 
 
-def _render(scene_dict: dict, integrator: dict, spp: int) -> np.ndarray:
+#: the light-set integrators' camera samples, at which a row's noise column measures `path`
+NOISE_SPP = SETTINGS["linear"]["spp"]
+
+
+def _render(scene_dict: dict, integrator: dict, spp: int, seeds=(0,)) -> np.ndarray:
+    """The image (the first seed's; with several seeds, one image per seed, stacked)."""
     scene_dict = {**scene_dict, "integrator": integrator}
     scene = lightcuts.load_dict(scene_dict)
-    img = lightcuts.render(scene, spp=spp)
-    return np.array(img, dtype=np.float64)[..., :3]
+    imgs = [np.array(lightcuts.render(scene, spp=spp, seed=k), dtype=np.float64)[..., :3]
+            for k in seeds]
+    return imgs[0] if len(imgs) == 1 else np.stack(imgs)
 
 
 def _first_line(e: Exception) -> str:
@@ -237,7 +249,8 @@ def _first_line(e: Exception) -> str:
     return f"{type(e).__name__}: {line.strip()[:140]}".replace("|", "\\|")
 
 
-def run_case(edit, res: int, ref_spp: int, integrators, reference: str = "path") -> dict:
+def run_case(edit, res: int, ref_spp: int, integrators, reference: str = "path",
+             noise_seeds: int = 0) -> dict:
     scene = base_scene(res)
     edit(scene)
     scene = _clean(scene)
@@ -248,6 +261,11 @@ def run_case(edit, res: int, ref_spp: int, integrators, reference: str = "path")
         return {"path": _first_line(e)}
     mean = ref.mean()
     row["path"] = f"mean {mean:.3g}"
+    if noise_seeds > 1 and mean > 0:
+        # seeds after the reference's 0: independent of it and of the cells' camera samples
+        noisy = _render(scene, {"type": reference, "max_depth": 8}, NOISE_SPP,
+                        range(1, noise_seeds + 1))
+        row["noise"] = f"±{100 * np.std(noisy.mean(axis=(1, 2, 3)) / mean, ddof=1):.1f}%"
     for name in integrators:
         settings = dict(SETTINGS[name])
         spp = settings.pop("spp")
@@ -279,10 +297,16 @@ def main(argv=None) -> None:
     parser.add_argument("--ref-spp", type=int, default=1024)
     parser.add_argument("--only", default="", help="comma-separated plugin names (default: all)")
     parser.add_argument("--integrators", default=",".join(INTEGRATORS))
+    parser.add_argument("--noise-seeds", type=int, default=0,
+                        help=f"camera seeds of a noise column (path at {NOISE_SPP} spp; "
+                             "0: none; docs/support.md: 8)")
     parser.add_argument("--out", default="", help="write the Markdown table here too")
     args = parser.parse_args(argv)
     only = {s.strip() for s in args.only.split(",") if s.strip()}
     integrators = [s for s in args.integrators.split(",") if s]
+    if args.noise_seeds < 0 or args.noise_seeds == 1:
+        raise ValueError("support_matrix: --noise-seeds must be 0 (no noise column) or >= 2")
+    noise = [f"noise ({NOISE_SPP} spp)"] if args.noise_seeds else []
     lines = []
     with tempfile.TemporaryDirectory() as tmp:
         for category, plugins in cases(pathlib.Path(tmp)).items():
@@ -290,13 +314,16 @@ def main(argv=None) -> None:
             if not chosen:
                 continue
             lines += ["", f"### {category}", "",
-                      "| plugin | reference | " + " | ".join(f"`{n}`" for n in integrators) + " |",
-                      "|---|---|" + "---|" * len(integrators)]
+                      "| plugin | reference | "
+                      + " | ".join(noise + [f"`{n}`" for n in integrators]) + " |",
+                      "|---|---|" + "---|" * (len(noise) + len(integrators))]
             for plugin, edit in chosen.items():
                 # Mitsuba's `path` ignores media; `volpath` is the reference there
                 reference = "volpath" if category == "media" else "path"
-                row = run_case(edit, args.res, args.ref_spp, integrators, reference)
-                cells = [row.get("path", "")] + [row.get(n, "–") for n in integrators]
+                row = run_case(edit, args.res, args.ref_spp, integrators, reference,
+                               args.noise_seeds)
+                cells = [row.get("path", "")] + [row.get("noise", "–") for _ in noise] + \
+                    [row.get(n, "–") for n in integrators]
                 lines.append(f"| `{plugin}` | " + " | ".join(cells) + " |")
                 print(lines[-1], flush=True)
     text = "\n".join(lines) + "\n"
