@@ -10,7 +10,7 @@ column is the standard deviation of `path`'s own frame mean at the light-set int
 spp over ``--noise-seeds`` camera seeds: the camera-sampling noise each 32-spp cell of the row
 carries (÷√2 at stochastic lightcuts' 64 spp, ÷√8 at 256). It is large where a delta chain
 shows the lamp: a sub-pixel reflection, and glass, whose chains pick reflection or transmission
-with probability ~R at weight 1 (thindielectric: ±2.5%; one seed's linear +4.1%, the next
+with probability ~R at weight 1 (thindielectric: ±2.5–2.8%; one seed's linear +4.1%, the next
 seven's −1.8…−4.5%; its expectation ≈ −1%, five comparisons at 1,024–2,048 spp reading
 0.0…−2.3%). The table is what `docs/support.md` shows; the tests that check each feature
 against a reference are named there.
