@@ -35,6 +35,9 @@ JOBS = {
     "crowd_sections": ("benchmarks", "crowd_pipeline.py",
                        ("--sections", "map,accuracy,geometry,scale", "--frames", "1",
                         *TINY_CROWD)),
+    "crowd_error_flicker": ("benchmarks", "crowd_pipeline.py",
+                            ("--sections", "error_flicker", "--scenes", "box", "--ef-rows", "0,3",
+                             "--frames", "2", "--path-spp", "4", *TINY_CROWD)),
     "crowd_figure": ("benchmarks", "crowd_figure.py",
                      ("--res", "24", "--agents", "12", "--frame", "1", "--out", "{out}")),
     "scaling": ("benchmarks", "scaling.py",
@@ -150,6 +153,13 @@ def test_crowd_pipeline_benchmark_runs(batch):
     for title in ("## flicker", "## threshold map", "## accuracy", "## moving the agents",
                   "## scale"):
         assert title in out
+    assert "nan" not in out.lower()
+
+
+def test_crowd_error_flicker_benchmark_runs(batch):
+    out = batch("crowd_error_flicker")[0]
+    assert "## error flicker against per-frame path references" in out
+    assert "references' own part" in out
     assert "nan" not in out.lower()
 
 
