@@ -24,7 +24,7 @@ BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`l
   sphere, cone, power and θ_e, their ids, the node's parent, the ``mix`` share), read with one
   packet gather per level of the descent and of the walk up. Where every emitter shines every
   way (point lights, spheres: θ_o = π, so cos θ' = 1) the cone term is left out and only the
-  record's first half (one 64-byte line: spheres, powers, ids, share) is read: the same
+  record's first half (64 bytes: spheres, powers, ids, share) is read: the same
   probabilities with half the bytes gathered and one square root less per child (the gathers
   and the roots are most of a descent's time).
 - **Importance** of a node at a shading point x with normal n is pbrt-v4's
@@ -81,7 +81,7 @@ UV_GRID = 8
 _CONE_SLACK = 1e-4
 _NONE = 0xFFFFFFFF
 #: Floats per inner node's pair record (128 bytes, read with one packet gather). Its first
-#: half (HALF floats, one 64-byte cache line) holds what the importance of emitters that
+#: half (HALF floats, 64 bytes) holds what the importance of emitters that
 #: shine every way needs: per child (CHILD floats at 0 and CHILD) its bounding sphere's
 #: centre and radius, its power, 1 / radius²; then the children's ids and the node's parent
 #: (as float bits) and the left child's share of the emitters below the node (the ``mix``
