@@ -49,6 +49,7 @@ import lightcuts
 import mitsuba as mi
 import numpy as np
 
+from lightcuts.plugins.light_tree_path import no_collection
 from lightcuts.tools.compare import rel_mse
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
@@ -88,7 +89,11 @@ def frozen_path(integ):
         # lazy function of the path loop that the frozen function would evaluate again
         scene.sensors()[0].sampler().seed(0, 1)
         return img
-    return lambda scene, spp, seed: render(scene, spp, dr.opaque(mi.UInt32, seed))
+
+    def call(scene, spp, seed):
+        with no_collection():
+            return render(scene, spp, dr.opaque(mi.UInt32, seed))
+    return call
 
 
 def warm(scene, integs, spp, frames):

@@ -43,6 +43,8 @@ larger part of a small frame's time. The expected image is the same as ``path``'
 """
 from __future__ import annotations
 
+import gc
+
 import drjit as dr
 import mitsuba as mi
 
@@ -123,7 +125,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
                     self._configurations.clear()
                 self._configurations.add(key)
             freeze = dr.flag(dr.JitFlag.KernelFreezing) and not first
-            with dr.scoped_set_flag(dr.JitFlag.KernelFreezing, freeze):
+            with dr.scoped_set_flag(dr.JitFlag.KernelFreezing, freeze), no_collection():
                 return self._frozen(scene, sensor, seed, spp, tree.device_state())
 
     def _render_frame(self, scene, sensor, seed, spp, tree_state):
@@ -261,6 +263,23 @@ def _mis(pdf_a, pdf_b):
     a2, b2 = pdf_a * pdf_a, pdf_b * pdf_b
     w = a2 / (a2 + b2)
     return dr.select(dr.isfinite(w), w, 0.0)
+
+
+class no_collection:
+    """No garbage collection while a frame is recorded: a collection there frees other
+    objects' device memory, which Dr.Jit cannot record (``enqueue_host_func``), and the
+    process aborts (seen in the test suite, which leaves cyclic garbage of earlier scenes;
+    reproduced by ``gc.collect()`` inside any ``dr.freeze`` call). Collection resumes after.
+    Wrap every call of a frozen function in it (the tests' and benchmarks' frozen `path`
+    too)."""
+
+    def __enter__(self):
+        self.enabled = gc.isenabled()
+        gc.disable()
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            gc.enable()
 
 
 def create(props):

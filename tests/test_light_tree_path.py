@@ -22,6 +22,7 @@ import pytest
 
 import lightcuts
 import lightcuts.tree.emitter_tree as light_sampler
+from lightcuts.plugins.light_tree_path import no_collection
 from lightcuts.tree.emitter_tree import LightTreeSampler
 from scenes import assert_nontrivial, bsdf_grid_scene, diffuse, floor_wall_cube, perspective
 
@@ -323,7 +324,8 @@ def _renders(scene, integrator, seeds):
         img = mi.render(scene, integrator=integrator, seed=seed)
         scene.sensors()[0].sampler().seed(0, 1)  # leave no lazy sampler state to evaluate
         return img
-    return [render(dr.opaque(mi.UInt32, s)) for s in seeds]
+    with no_collection():
+        return [render(dr.opaque(mi.UInt32, s)) for s in seeds]
 
 
 def _block_means(scene, integrator, seeds, block):
