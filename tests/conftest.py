@@ -1,4 +1,3 @@
-import gc
 import pathlib
 import sys
 
@@ -9,23 +8,6 @@ sys.path.insert(0, str(pathlib.Path(__file__).parent))
 import lightcuts  # noqa: E402,F401  (sets up LLVM and the variant before any test imports mitsuba)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-
-#: Objects allocated since the last collection above which a test's end collects.
-_COLLECT_AFTER = 20000
-
-
-@pytest.fixture(autouse=True)
-def _collect_between_tests():
-    """Garbage is collected between tests, never inside one: the suite leaves cyclic garbage
-    of earlier scenes (tracebacks of refused loads, closures), and a collection that frees
-    their device memory while Dr.Jit records a frozen function aborts the process
-    (``enqueue_host_func(): this function cannot be recorded``; see
-    ``plugins/light_tree_path.no_collection``). Collected at a test's end once enough was
-    allocated, as Python's own threshold would."""
-    gc.disable()
-    yield
-    if gc.get_count()[0] > _COLLECT_AFTER:
-        gc.collect()
 
 
 @pytest.fixture(scope="session")
