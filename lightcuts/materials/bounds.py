@@ -379,12 +379,17 @@ def registry_id(bsdf) -> int:
     return int(dr.reinterpret_array(mi.UInt32, mi.BSDFPtr(bsdf))[0])
 
 
+def _lobe_code(kind, transmit, fresnel):
+    """A lobe's code in :attr:`_Slot.code` (scalars or numpy arrays alike)."""
+    return kind + 16 * transmit + 32 * fresnel
+
+
 @dataclasses.dataclass
 class _Slot:
     """The i-th lobe of every BSDF of a scene, as per-BSDF device arrays."""
 
     kinds: set  # (kind, transmit, fresnel) present in the scene
-    code: mi.UInt32  # kind + 16·transmit + 32·fresnel; 255: no lobe
+    code: mi.UInt32  # _lobe_code(kind, transmit, fresnel); 255: no lobe
     ks: mi.Color3f
     au: tuple
     av: tuple
@@ -442,7 +447,7 @@ class MaterialTable:
                 flip_eta[i] = lobe.flip_eta
         used = [i for i, info in infos.items() if s < len(info.lobes)]
         kinds = {(int(kind[i]), bool(transmit[i]), bool(fresnel[i])) for i in used}
-        code = np.where(kind == 255, 255, kind + 16 * transmit + 32 * fresnel)
+        code = np.where(kind == 255, 255, _lobe_code(kind, transmit, fresnel))
         return _Slot(kinds, uints(code.astype(np.uint32)), vec3(mi.Color3f, ks),
                      (floats(au[:, 0]), floats(au[:, 1])), (floats(av[:, 0]), floats(av[:, 1])),
                      floats(eta), mi.Bool(flip_eta))
@@ -548,7 +553,7 @@ class MaterialBound:
         for s in self.slots:
             for kind, transmit, fresnel in s.kinds:
                 if kind not in (DIFFUSE, UNIFORM):
-                    here |= s.code == kind + 16 * transmit + 32 * fresnel
+                    here |= s.code == _lobe_code(kind, transmit, fresnel)
         return here
 
     def bound(self, dmin, dmax) -> mi.Color3f:
@@ -578,8 +583,8 @@ class MaterialBound:
                         c = -self.cos_bound(self.back, dmin, dmax)
                         cos_h = dr.sqrt(dr.clip(0.5 * (1.0 + c), 0.0, 1.0))
                     value *= mi.fresnel(cos_h, slot.eta)[0]
-                code = kind + 16 * is_t + 32 * fresnel
-                m += dr.select(slot.code == code, slot.ks * value, 0.0)
+                m += dr.select(slot.code == _lobe_code(kind, is_t, fresnel), slot.ks * value,
+                               0.0)
         return m
 
     def cos_bound(self, frame, dmin, dmax):
