@@ -1,21 +1,26 @@
-"""Time to error on the many-lamps street: lightcuts (with emission samples) against Mitsuba's
-`path` at equal relMSE (issue "time to error", part 3).
+"""Time to error against Mitsuba's `path` at equal relMSE: lightcuts (emission samples,
+gather points) on the many-lamps street or a scene file (issue "time to error", part 3; issue
+20's time-to-error rows).
 
     .venv/bin/python benchmarks/time_to_error.py                  # 10,000 lamps (--scale 10), 128²
-    .venv/bin/python benchmarks/time_to_error.py --scale 1 --lc 4:1024,16:4096
+    .venv/bin/python benchmarks/time_to_error.py --scale 1 --lc 4:1024,1:256:16
+    .venv/bin/python benchmarks/time_to_error.py --scene scenes/cornell_box.xml --max-depth 7 \
+        --lc 16:0 --lc-params vpls=10000,vpl_max_depth=5 --area-samples 16384
 
-The scene is `scenes/make_many_lamps.py`'s street at ``--scale`` K (K × 1,000 lamps over K × 160
-units; written to ``--out``). Direct light only, as `lightcuts compare` measures it: the
-reference is `light_tree_path` at ``max_depth`` 2 (unbiased, the same expectation as `path`,
-tested in tests/test_light_tree_path.py, and far less noisy per second here), ``--ref-spp``
-samples in passes of 4,096, cached in ``--out`` per (scale, resolution, spp). Then, for each of
-``--seeds`` render seeds, every configuration once — `path` (``max_depth`` 2) at each
-``--path-spp``, lightcuts at 2% with ``--area-samples`` point lights at each ``--lc``
-``spp:emission_spp`` — with a fresh integrator per frame (light set and trees included, as
-compare does), interleaved so that load drifts hit all alike. Path's relMSE is fitted as c/spp
-and its frame time as a + b·spp (b ≥ 0); each lightcuts row is set against path's time from
-those fits at the same relMSE (medians over seeds; a '*' marks spp beyond the measured ones). Prints the table; writes CSV, JSON and a log-log plot of
-relMSE against seconds.
+The scene is ``--scene``, or `scenes/make_many_lamps.py`'s street at ``--scale`` K (K × 1,000
+lamps over K × 160 units; written to ``--out``). Direct light by default, as `lightcuts
+compare` measures it: the reference is `light_tree_path` at ``--max-depth`` (2: unbiased, the
+same expectation as `path`, tested in tests/test_light_tree_path.py, and far less noisy per
+second here), ``--ref-spp`` samples in passes of 1,024, cached in ``--out`` per (scene,
+resolution, spp, depth). Then, for each of ``--seeds`` render seeds, every configuration once
+— `path` (``--max-depth``) at each ``--path-spp``, lightcuts with ``--area-samples`` point
+lights at each ``--lc`` ``spp:emission_spp[:gather_points[:threshold]]`` (and
+``--lc-params``) — with a fresh integrator per frame (light set and trees included, as compare
+does), interleaved so that load drifts hit all alike; seconds are process CPU time by default
+(``--clock``). Path's relMSE is fitted as c/spp and its frame time as a + b·spp (b ≥ 0); each
+lightcuts row is set against path's time from those fits at the same relMSE (medians over
+seeds; a '*' marks spp beyond the measured ones). Prints the table; writes CSV, JSON and a
+log-log plot of relMSE against seconds.
 """
 from __future__ import annotations
 
@@ -34,7 +39,7 @@ import numpy as np
 from lightcuts.tools.compare import rel_mse
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-PASS_SPP = 4096
+PASS_SPP = 1024  # 128² × 1,024 lanes a pass: ~17 M, a few GB of loop state
 
 
 def street(scale: int, out: pathlib.Path) -> pathlib.Path:
@@ -49,14 +54,16 @@ def street(scale: int, out: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def reference(scene, file: pathlib.Path, res: int, spp: int, out: pathlib.Path) -> np.ndarray:
-    cached = out / f"{file.stem}_ref_{res}_{spp}.exr"
+def reference(scene, file: pathlib.Path, res: int, spp: int, out: pathlib.Path,
+              max_depth: int = 2) -> np.ndarray:
+    cached = out / (f"{file.stem}_ref_{res}_{spp}" +
+                    (f"_d{max_depth}" if max_depth != 2 else "") + ".exr")
     if cached.exists():
         return np.array(mi.Bitmap(str(cached)))[..., :3]
     passes = max(1, spp // PASS_SPP)
     acc = 0.0
     for k in range(passes):
-        integ = lightcuts.load_dict({"type": "light_tree_path", "max_depth": 2})
+        integ = lightcuts.load_dict({"type": "light_tree_path", "max_depth": max_depth})
         acc = acc + np.array(lightcuts.render(scene, integrator=integ, spp=min(spp, PASS_SPP),
                                               seed=1000 + k))[..., :3]
     ref = (acc / passes).astype(np.float32)
@@ -65,25 +72,33 @@ def reference(scene, file: pathlib.Path, res: int, spp: int, out: pathlib.Path) 
 
 
 def configurations(args) -> dict:
-    cfgs = {f"path spp={s}": ({"type": "path", "max_depth": 2}, s) for s in args.path_spp}
-    for spp, emission in args.lc:
-        cfgs[f"lightcuts spp={spp} emission_spp={emission}"] = (
-            {"type": "lightcuts", "threshold": 0.02, "area_samples": args.area_samples,
-             "emission_spp": emission, "progress": False}, spp)
+    cfgs = {f"path spp={s}": ({"type": "path", "max_depth": args.max_depth}, s)
+            for s in args.path_spp}
+    for spp, emission, gather, threshold in args.lc:
+        name = f"lightcuts spp={spp} emission_spp={emission}" + \
+            (f" gather_points={gather}" if gather > 1 else "") + \
+            (f" threshold={threshold:g}" if threshold != 0.02 else "")
+        cfgs[name] = ({"type": "lightcuts", "threshold": threshold,
+                       "area_samples": args.area_samples, "emission_spp": emission,
+                       "gather_points": gather, "progress": False, **args.lc_params}, spp)
     return cfgs
 
 
-def measure(scene, ref, cfgs: dict, seeds: int) -> dict:
-    runs = {k: {"relmse": [], "seconds": []} for k in cfgs}
+def measure(scene, ref, cfgs: dict, seeds: int, clock: str = "cpu") -> dict:
+    runs = {k: {"relmse": [], "seconds": [], "wall": []} for k in cfgs}
     for d, spp in cfgs.values():  # warm-up: kernels compiled once
         lightcuts.render(scene, integrator=lightcuts.load_dict(d), spp=spp)
     for seed in range(seeds):
         for k, (d, spp) in cfgs.items():
             integ = lightcuts.load_dict(d)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             img = np.array(lightcuts.render(scene, integrator=integ, spp=spp, seed=seed))
-            runs[k]["seconds"].append(time.perf_counter() - t)
+            wall, cpu = time.perf_counter() - t, time.process_time() - c
+            runs[k]["seconds"].append(cpu if clock == "cpu" else wall)
+            runs[k]["wall"].append(wall)
             runs[k]["relmse"].append(rel_mse(img, ref))
+            print(f"  seed {seed} {k}: relMSE {runs[k]['relmse'][-1]:.4g}, CPU {cpu:.2f} s, "
+                  f"wall {wall:.2f} s", flush=True)
     return runs
 
 
@@ -101,7 +116,7 @@ def rows(cfgs: dict, runs: dict) -> tuple[list[dict], float, float, float]:
     for k in cfgs:
         e, s = med[k]
         row = {"configuration": k, "relmse": e, "seconds": s, "relmse_runs": runs[k]["relmse"],
-               "seconds_runs": runs[k]["seconds"]}
+               "seconds_runs": runs[k]["seconds"], "wall_runs": runs[k]["wall"]}
         if not k.startswith("path"):
             row["path_spp_equal"] = c / e
             # Outside the measured spp the fit extrapolates (marked in the table).
@@ -113,12 +128,12 @@ def rows(cfgs: dict, runs: dict) -> tuple[list[dict], float, float, float]:
 
 
 def table(rows: list[dict]) -> str:
-    lines = [f"{'configuration':42} {'relMSE':>9} {'s':>7} {'path spp same err':>18} "
+    lines = [f"{'configuration':58} {'relMSE':>9} {'s':>7} {'path spp same err':>18} "
              f"{'path s':>7} {'path s / s':>10}"]
     for r in rows:
         extra = (f"{r['path_spp_equal']:17,.0f}{'*' if r['extrapolated'] else ' '} "
                  f"{r['path_seconds_equal']:7.2f} {r['speedup']:10.2f}") if "speedup" in r else ""
-        lines.append(f"{r['configuration']:42} {r['relmse']:9.4g} {r['seconds']:7.2f} {extra}")
+        lines.append(f"{r['configuration']:58} {r['relmse']:9.4g} {r['seconds']:7.2f} {extra}")
     return "\n".join(lines)
 
 
@@ -143,11 +158,30 @@ def plot(rows: list[dict], path: pathlib.Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def parse_lc(text: str) -> list[tuple[int, int]]:
+def parse_lc(text: str) -> list[tuple[int, int, int, float]]:
+    """``spp:emission_spp[:gather_points[:threshold]]``, comma-separated."""
     out = []
     for tok in text.split(","):
-        spp, emission = tok.split(":")
-        out.append((int(spp), int(emission)))
+        f = tok.split(":")
+        if not 2 <= len(f) <= 4:
+            raise argparse.ArgumentTypeError(f"--lc: {tok!r} is not "
+                                             "spp:emission_spp[:gather_points[:threshold]]")
+        out.append((int(f[0]), int(f[1]), int(f[2]) if len(f) > 2 else 1,
+                    float(f[3]) if len(f) > 3 else 0.02))
+    return out
+
+
+def parse_params(text: str) -> dict:
+    """``name=value,…`` lightcuts parameters (ints, floats or strings)."""
+    out = {}
+    for tok in filter(None, text.split(",")):
+        name, _, value = tok.partition("=")
+        for kind in (int, float, str):
+            try:
+                out[name] = kind(value)
+                break
+            except ValueError:
+                pass
     return out
 
 
@@ -162,22 +196,35 @@ def main(argv=None):
                     type=lambda s: [int(x) for x in s.split(",")],
                     help="path's samples per pixel (default: 1024,4096,16384)")
     ap.add_argument("--lc", default="4:256,4:1024", type=parse_lc,
-                    help="lightcuts spp:emission_spp pairs (default: 4:256,4:1024)")
+                    help="lightcuts spp:emission_spp[:gather_points[:threshold]] "
+                         "(default: 4:256,4:1024; gather_points 1, threshold 0.02)")
+    ap.add_argument("--lc-params", default="", type=parse_params,
+                    help="further lightcuts parameters for every --lc row, name=value,… "
+                         "(e.g. vpls=10000,vpl_max_depth=5)")
+    ap.add_argument("--scene", default="",
+                    help="a scene file instead of the street (--scale is then ignored)")
+    ap.add_argument("--max-depth", type=int, default=2,
+                    help="path's and the reference's max_depth (default: 2, direct light)")
     ap.add_argument("--area-samples", type=int, default=163840,
                     help="lightcuts' point lights (default: 163840, ~16 per lamp at scale 10)")
+    ap.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
+                    help="seconds as process CPU time (all threads; default: other jobs on the "
+                         "machine count less) or wall time")
     ap.add_argument("--out", default="/tmp/bench_out/time_to_error", help="output folder")
     args = ap.parse_args(argv)
     if args.scale < 1 or args.seeds < 1 or args.ref_spp < 1:
         ap.error("--scale, --seeds and --ref-spp must be >= 1")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    file = street(args.scale, out)
+    file = pathlib.Path(args.scene).resolve() if args.scene else street(args.scale, out)
     scene = lightcuts.load_file(str(file), res=args.res, spp=4)
-    ref = reference(scene, file, args.res, args.ref_spp, out)
+    ref = reference(scene, file, args.res, args.ref_spp, out, args.max_depth)
     cfgs = configurations(args)
-    result, c, a, b = rows(cfgs, measure(scene, ref, cfgs, args.seeds))
-    text = (f"many-lamps street x{args.scale} ({1000 * args.scale:,} lamps), {args.res}², "
-            f"reference light_tree_path {args.ref_spp} spp; medians over {args.seeds} seeds\n"
+    result, c, a, b = rows(cfgs, measure(scene, ref, cfgs, args.seeds, args.clock))
+    what = file.name if args.scene else \
+        f"many-lamps street x{args.scale} ({1000 * args.scale:,} lamps)"
+    text = (f"{what}, {args.res}², reference light_tree_path max_depth {args.max_depth} "
+            f"{args.ref_spp} spp; medians over {args.seeds} seeds; seconds: {args.clock}\n"
             f"path: relMSE ≈ {c:.4g}/spp, seconds ≈ {a:.3f} + {1000 * b:.4f} ms × spp\n"
             + table(result)
             + ("\n* path's spp at that relMSE lies outside the measured --path-spp: "
