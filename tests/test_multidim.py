@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import lightcuts
+from lightcuts.cut import multidim as md
 from lightcuts.cut.multidim import GatherRecord, GatherTree, ProductGraph
 from lightcuts.cut.refine import StoppingRule
 from lightcuts.lights.evaluate import material_geometric, sample_light
@@ -112,6 +113,56 @@ def test_pair_bound_covers_every_member_pair(kind, bsdf):
                       f"bound {bound[~ok][:3]} at gather nodes {k[~ok][:3]}")
     inner = ~exact & (bound > 0) & np.isfinite(bound)
     assert inner.any() and np.max(np.where(inner, value / np.maximum(bound, 1e-30), 0)) > 0.05
+
+
+@pytest.mark.parametrize("bsdf", ["bumpmap", "roughplastic_ggx"])
+def test_gather_cones_hold_every_member_direction(bsdf):
+    """The device-built gather tree (heap order, G = 6 of P = 8 leaves: two empty) holds each
+    member point in its node's box, and each member's normal, mirror and view direction in the
+    node's cones: the float64 cosine to the axis ≥ the stored cosine, less 1e-7 for the float32
+    directions themselves (the cones widen the bound's cosines; a cone that fell short would
+    let a bound fall below a member pair's value)."""
+    rng = np.random.default_rng(zlib.crc32(bsdf.encode()))
+    scene = plane_scene(_textures(BSDFS[bsdf]))
+    groups, G = 16, 6
+    si = scene.ray_intersect(gather_points(scene, groups, G, rng))
+    active = si.is_valid()
+    mat = MaterialTable(scene).at(si, si.bsdf(), active)
+    weight = mi.Color3f(*[mi.Float(rng.uniform(0.2, 1.0, groups * G).astype(np.float32))
+                          for _ in range(3)])
+    tree = GatherTree(si, mat, weight, active, G)
+    rec = np.array(tree.record, np.float64).reshape(groups, tree.TP, -1)
+    point = {"n": np.array(mat.n.n), "b": -np.array(mat.wi), "p": np.array(si.p)}
+    # The cones the bound reads: mirror and view directions only for lobes that use them.
+    if mat.r is not None:
+        point["r"] = np.array(mat.r.n)
+    if mat.back is None:
+        del point["b"]
+    nodes, leaves = gather_members(tree.P, G)
+    lane = tree.perm[:, leaves]  # (groups, members)
+    r = rec[:, nodes]
+    flags = rec[:, tree.P + leaves, md.G_FLAGS].astype(np.float32).view(np.uint32)
+    member = (flags & md.EMPTY) == 0  # empty leaves: points of no weight, in no cone
+    p = point["p"][:, lane].transpose(1, 2, 0)
+    assert member.mean() > 0.9
+    assert np.all((p >= r[..., md.G_BMIN:md.G_BMIN + 3] - 1e-6)[member])
+    assert np.all((p <= r[..., md.G_BMAX:md.G_BMAX + 3] + 1e-6)[member])
+    checked, widths = 0, []
+    for c, ax, cos in (("n", md.G_N, md.G_NCOS), ("r", md.G_R, md.G_RCOS),
+                       ("b", md.G_B, md.G_BCOS)):
+        if c not in point:
+            continue
+        d = point[c][:, lane].transpose(1, 2, 0)
+        d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        dot = np.sum(d * r[..., ax:ax + 3], -1)
+        ok = (dot >= r[..., cos] - 1e-7) | ~member | (nodes >= tree.P)  # a leaf: the point
+        assert ok.all(), (f"{c}: {(~ok).sum()} members outside their node's cone, by "
+                          f"{np.min(dot - r[..., cos]):.3g} in cosine")
+        checked += 1
+        widths.append(np.mean(r[:, nodes < tree.P, cos] < 0.9999))
+    assert checked == 1 + (mat.r is not None) + (mat.back is not None)
+    assert max(widths) > 0.3  # cones not trivial (bumps turn the normals, a lobe the mirror)
+    assert_nontrivial(np.array(tree.weight_y))
 
 
 def glossy_room(res: int, spp: int = 1, **integrator):

@@ -13,8 +13,8 @@ whose keys carry the gather cluster's share of the group where the light kind's 
 most of their bounds (:meth:`ProductGraph.key`). A gather cluster whose points differ in BSDF
 (or, with a transmission lobe, hold more than one point) has no bound here: it is split first,
 so those points get cuts of their own (never a wrong image). The gather tree is a balanced
-binary tree over the points sorted by BSDF and Morton code, built on the host once per shading
-wave.
+binary tree over the points sorted by BSDF and Morton code, built on the device once per
+shading wave (the sort per group on the host).
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from lightcuts.arrays import floats
+from lightcuts.arrays import uints
 from lightcuts.cut.refine import CutResult, CutStore, StoppingRule, VplClamp, _State
 from lightcuts.lights.evaluate import Attenuation, sample_any
 from lightcuts.lights.light_set import Kind
@@ -62,14 +62,9 @@ MIXED, EMPTY = 1, 2
 TRANSMIT_CODE = 16
 
 
-def _host3(v) -> np.ndarray:
-    return np.stack([np.array(v.x, np.float32), np.array(v.y, np.float32),
-                     np.array(v.z, np.float32)], -1)
-
-
-def _spread_bits(x: np.ndarray) -> np.ndarray:
+def _spread_bits(x):
     """10-bit integers with two zero bits between their bits (a Morton code's axis)."""
-    x = x.astype(np.uint64) & 0x3FF
+    x = x & 0x3FF
     x = (x | (x << 16)) & 0x030000FF
     x = (x | (x << 8)) & 0x0300F00F
     x = (x | (x << 4)) & 0x030C30C3
@@ -78,19 +73,59 @@ def _spread_bits(x: np.ndarray) -> np.ndarray:
 
 def _merge_cones(a1, c1, e1, a2, c2, e2):
     """A cone (axis, cos of half-angle) around two cones (``e``: the side is empty), widened
-    by a rounding slack so that it never falls short."""
-    s = np.where(e1[..., None], 0, a1) + np.where(e2[..., None], 0, a2)
-    norm = np.linalg.norm(s, axis=-1, keepdims=True)
-    axis = np.where(norm > 1e-6, s / np.maximum(norm, 1e-30), np.float32([0, 0, 1]))
-    half = np.zeros(c1.shape, np.float64)
+    by a rounding slack so that it never falls short. Angles between axes by atan2 (an acos
+    of a float32 dot product near 1 is off by up to 3e-4 rad); the stored cosine is lowered
+    by a few float32 units near 1 (0.00069 rad at a point's own cone)."""
+    s = dr.select(e1, 0.0, a1) + dr.select(e2, 0.0, a2)
+    norm = dr.norm(s)
+    some = norm > 1e-6
+    axis = dr.select(some, s / dr.maximum(norm, 1e-30), mi.Vector3f(0, 0, 1))
+    half = mi.Float(0.0)
     for a, c, e in ((a1, c1, e1), (a2, c2, e2)):
-        off = np.arccos(np.clip(np.sum(axis * a, -1), -1, 1)) + np.arccos(np.clip(c, -1, 1))
-        half = np.where(e, half, np.maximum(half, off))
-    cos = np.where(norm[..., 0] > 1e-6, np.cos(np.minimum(half * (1 + 1e-5) + 1e-6, np.pi)), -1)
-    one = e1 | e2  # one side only: that side's cone as it is
-    cos = np.where(one, np.where(e1, c2, c1), cos)
-    axis = np.where(one[..., None], np.where(e1[..., None], a2, a1), axis)
-    return axis.astype(np.float32), cos.astype(np.float32)
+        off = dr.atan2(dr.norm(dr.cross(axis, a)), dr.dot(axis, a)) + \
+            dr.acos(dr.clip(c, -1, 1))
+        half = dr.select(e, half, dr.maximum(half, off))
+    cos = dr.cos(dr.minimum(half * (1 + 1e-5) + 1e-6, dr.pi))
+    cos = dr.select(some, dr.maximum(cos - 2.5e-7, -1.0), -1.0)
+    # One side only: that side's cone as it is.
+    return (dr.select(e1, a2, dr.select(e2, a1, axis)),
+            dr.select(e1, c2, dr.select(e2, c1, cos)))
+
+
+@dataclasses.dataclass
+class _Nodes:
+    """One level of a batch's gather trees, node ``g·m + j`` the j-th of group g's m."""
+
+    bmin: mi.Point3f
+    bmax: mi.Point3f
+    w: mi.Color3f
+    n: mi.Vector3f
+    ncos: mi.Float
+    r: mi.Vector3f
+    rcos: mi.Float
+    b: mi.Vector3f
+    bcos: mi.Float
+    kd: mi.Color3f
+    cosi: mi.Float
+    rep: mi.UInt32
+    key: mi.UInt64
+    tr: mi.Bool
+    empty: mi.Bool
+    mixed: mi.Bool
+
+    def children(self):
+        """The nodes' two halves: even and odd nodes (a parent's children)."""
+        n = dr.width(self.empty) // 2
+        i = dr.arange(mi.UInt32, n)
+        return tuple(_Nodes(**{f.name: dr.gather(type(v), v, 2 * i + side)
+                               for f in dataclasses.fields(self)
+                               for v in (getattr(self, f.name),)}) for side in (0, 1))
+
+
+#: a record's fields: (name in :class:`_Nodes`, offset, floats)
+_FIELDS = (("bmin", G_BMIN, 3), ("bmax", G_BMAX, 3), ("w", G_W, 3), ("n", G_N, 3),
+           ("ncos", G_NCOS, 1), ("r", G_R, 3), ("rcos", G_RCOS, 1), ("b", G_B, 3),
+           ("bcos", G_BCOS, 1), ("kd", G_KD, 3), ("cosi", G_COSI, 1))
 
 
 class GatherTree:
@@ -98,7 +133,9 @@ class GatherTree:
     ``g``; each group's tree has P = 2^⌈log2 G⌉ leaves (heap order: node k's children 2k and
     2k + 1, leaves P … 2P − 1, empty ones of weight 0) and one record of :data:`G_RECORD`
     floats per node (index ``g·2P + k``). ``mat`` is the lanes' :class:`MaterialBound`,
-    ``weight`` each point's share of the sample (RGB)."""
+    ``weight`` each point's share of the sample (RGB). Built on the device, level by level;
+    only the leaves' order (a sort per group by BSDF and Morton code) is found on the host
+    (the host build of the whole tree was 35% of a 64-point render)."""
 
     def __init__(self, si, mat: MaterialBound, weight, active, G: int):
         n = dr.width(active)
@@ -106,122 +143,115 @@ class GatherTree:
         self.P = 1 << max(G - 1, 0).bit_length()
         self.TP, self.levels = 2 * self.P, max(G - 1, 0).bit_length()
         self.si, self.mat = si, mat
-        dr.eval(si, mat.n, mat.kd, mat.r, mat.back, mat.cos_i, weight, active,
-                *[(s.code, s.eta) for s in mat.slots])
-        act = np.array(active, bool)
-        p = _host3(si.p)
-        w = _host3(weight) * act[:, None]
-        act &= w.max(-1) > 0
-        kd = _host3(mat.kd)
-        nrm = _host3(mat.n.n)
-        r = _host3(mat.r.n) if mat.r is not None else np.tile(np.float32([0, 0, 1]), (n, 1))
-        back = -_host3(mat.wi)
-        cos_i = np.array(mat.cos_i, np.float32)
-        bsdf = np.array(dr.reinterpret_array(mi.UInt32, si.bsdf()), np.uint64)
-        key = bsdf.copy()
-        transmit = np.zeros(n, bool)
+        w = dr.select(active, weight, 0.0)
+        act = active & (dr.maximum(dr.maximum(w.x, w.y), w.z) > 0)
+        key = mi.UInt64(dr.reinterpret_array(mi.UInt32, si.bsdf()))
+        transmit = dr.zeros(mi.Bool, n)
         # Points of one BSDF may still differ in a lobe (one-sided seen from behind: no lobe)
         # or in the side's IOR: the key holds what the bound takes from the representative.
-        for s in mat.slots:
-            code = np.array(s.code, np.uint64)
-            eta = np.array(s.eta, np.float32).view(np.uint32).astype(np.uint64)
-            key = key * np.uint64(1000003) + code * np.uint64(0x9E3779B1) + eta
-            transmit |= (code != 255) & ((code & TRANSMIT_CODE) != 0)
+        for sl in mat.slots:
+            key = key * 1000003 + mi.UInt64(sl.code) * 0x9E3779B1 + \
+                mi.UInt64(dr.reinterpret_array(mi.UInt32, sl.eta))
+            transmit |= (sl.code != 255) & ((sl.code & TRANSMIT_CODE) != 0)
+        # Evaluated once: each gather below would evaluate its unevaluated source alone.
+        dr.eval(si, mat.n, mat.kd, mat.r, mat.back, mat.cos_i, w, act, key, transmit,
+                *[(sl.code, sl.eta) for sl in mat.slots])
+        perm = self._order(si.p, act, key)
         # The cones the bound reads (ConeBound): mirror and view directions only for lobes
-        # that use them; the others' inner axes are a point's (one third of the build each).
+        # that use them; the others' inner axes are a point's.
         cones = ("n",) + ("r",) * (mat.r is not None) + ("b",) * (mat.back is not None)
-        self._build(p, w, act, kd, nrm, r, back, cos_i, key, transmit, cones)
+        self._build(self._leaves(perm, si.p, w, act, mat, key, transmit), cones)
+        self.perm = perm.reshape(self.n_groups, G).astype(np.int64)
 
-    def _build(self, p, w, act, kd, nrm, r, back, cos_i, key, transmit, cones):
-        G, P, ng = self.G, self.P, self.n_groups
-        lane = np.arange(ng * G).reshape(ng, G)
-        pa = p.reshape(ng, G, 3)
-        aa = act.reshape(ng, G)
-        lo = np.where(aa[..., None], pa, np.inf).min(1, keepdims=True)
-        hi = np.where(aa[..., None], pa, -np.inf).max(1, keepdims=True)
-        ext = np.where(np.isfinite(hi - lo), hi - lo, 0)
-        q = np.where(aa[..., None], (pa - np.where(np.isfinite(lo), lo, 0)) /
-                     np.maximum(ext, 1e-30) * 1023, 0).clip(0, 1023).astype(np.uint64)
-        morton = _spread_bits(q[..., 0]) | (_spread_bits(q[..., 1]) << 1) | \
-            (_spread_bits(q[..., 2]) << 2)
-        order = np.lexsort((morton, key.reshape(ng, G), ~aa), axis=-1)
-        perm = np.take_along_axis(lane, order, -1)  # (ng, G) lanes of leaves 0 … G−1
+    def _order(self, p, act, key) -> np.ndarray:
+        """The lanes of each group's leaves 0 … G−1: its active points first, by key, then by
+        Morton code within the group's box (a sort per group, on the host)."""
+        G, ng = self.G, self.n_groups
+        lo = [dr.block_reduce(dr.ReduceOp.Min, dr.select(act, c, dr.inf), G) for c in p]
+        hi = [dr.block_reduce(dr.ReduceOp.Max, dr.select(act, c, -dr.inf), G) for c in p]
+        group = dr.arange(mi.UInt32, ng * G) // G
+        morton = mi.UInt32(0)
+        for axis, (c, l, h) in enumerate(zip(p, lo, hi)):
+            l, h = dr.gather(mi.Float, l, group), dr.gather(mi.Float, h, group)
+            ext = dr.select(dr.isfinite(h - l), h - l, 0.0)
+            q = dr.select(act, (c - dr.select(dr.isfinite(l), l, 0.0)) /
+                          dr.maximum(ext, 1e-30) * 1023, 0.0)
+            morton |= _spread_bits(mi.UInt32(dr.clip(q, 0, 1023))) << axis
+        dr.eval(act, key, morton)
+        a = np.array(act, bool).reshape(ng, G)
+        order = np.lexsort((np.array(morton).reshape(ng, G), np.array(key).reshape(ng, G), ~a),
+                           axis=-1)
+        return (order + np.arange(ng)[:, None] * G).astype(np.uint32).ravel()
 
-        def leaves(x, fill):
-            out = np.full((ng, P) + x.shape[1:], fill, x.dtype)
-            out[:, :G] = x[perm]
-            return out
+    def _leaves(self, perm, p, w, act, mat, key, transmit) -> _Nodes:
+        G, P = self.G, self.P
+        leaf = dr.arange(mi.UInt32, self.n_groups * P)
+        j = leaf & (P - 1)
+        real = j < G  # leaves G … P−1 of a group are empty, of weight 0
+        lane = dr.gather(mi.UInt32, uints(perm), (leaf >> (P.bit_length() - 1)) * G + j,
+                         real)
+        take = lambda t, v: dr.gather(t, t(v), lane, real)
+        pl, one = take(mi.Point3f, p), dr.full(mi.Float, 1.0, dr.width(leaf))
+        return _Nodes(bmin=pl, bmax=pl, w=take(mi.Color3f, w), n=take(mi.Vector3f, mat.n.n),
+                      ncos=one, r=take(mi.Vector3f, mat.r.n) if mat.r is not None else
+                      mi.Vector3f(0.0), rcos=one, b=take(mi.Vector3f, -mat.wi), bcos=one,
+                      kd=take(mi.Color3f, mat.kd),
+                      cosi=dr.select(real, take(mi.Float, mat.cos_i), 1.0), rep=lane,
+                      key=take(mi.UInt64, key), tr=take(mi.Bool, transmit),
+                      empty=~take(mi.Bool, act), mixed=dr.zeros(mi.Bool, dr.width(leaf)))
 
-        empty = leaves(~act, True)
-        node = dict(bmin=leaves(p, 0), bmax=leaves(p, 0), w=leaves(w, 0), n=leaves(nrm, 0),
-                    ncos=np.ones((ng, P), np.float32), r=leaves(r, 0),
-                    rcos=np.ones((ng, P), np.float32), b=leaves(back, 0),
-                    bcos=np.ones((ng, P), np.float32), kd=leaves(kd, 0),
-                    cosi=leaves(cos_i, 1), rep=leaves(np.arange(ng * G, dtype=np.uint32), 0),
-                    key=leaves(key, 0), tr=leaves(transmit, False), empty=empty,
-                    mixed=np.zeros((ng, P), bool))
-        levels = [node]
-        m = P
-        while m > 1:
-            a = {k: v[:, 0::2] for k, v in node.items()}
-            b = {k: v[:, 1::2] for k, v in node.items()}
-            ea, eb = a["empty"], b["empty"]
+    def _build(self, node: _Nodes, cones):
+        ng, TP = self.n_groups, self.TP
+        self.record = dr.zeros(mi.Float, ng * TP * G_RECORD)
+        self.weight_y = dr.zeros(mi.Float, ng * TP)
+        self.leaf_lane = dr.select(node.empty, 0, node.rep)
+        m = self.P
+        while True:
+            self._write(node, m)
+            dr.eval(node, self.record, self.weight_y, self.leaf_lane)
+            if m == 1:
+                break
+            a, b = node.children()
+            ea, eb = a.empty, b.empty
             both = ~ea & ~eb
-            up = {}
-            up["empty"] = ea & eb
-            up["bmin"] = np.where(both[..., None], np.minimum(a["bmin"], b["bmin"]),
-                                  np.where(ea[..., None], b["bmin"], a["bmin"]))
-            up["bmax"] = np.where(both[..., None], np.maximum(a["bmax"], b["bmax"]),
-                                  np.where(ea[..., None], b["bmax"], a["bmax"]))
-            up["w"] = a["w"] + b["w"]
-            up["kd"] = np.maximum(a["kd"], b["kd"])
-            up["cosi"] = np.where(both, np.minimum(a["cosi"], b["cosi"]),
-                                  np.where(ea, b["cosi"], a["cosi"]))
+            pick = lambda f, x, y: dr.select(both, f(x, y), dr.select(ea, y, x))
+            up = dict(empty=ea & eb, bmin=pick(dr.minimum, a.bmin, b.bmin),
+                      bmax=pick(dr.maximum, a.bmax, b.bmax), w=a.w + b.w,
+                      kd=dr.maximum(a.kd, b.kd), cosi=pick(dr.minimum, a.cosi, b.cosi),
+                      key=dr.select(ea, b.key, a.key), tr=a.tr | b.tr,
+                      mixed=a.mixed | b.mixed | (both & ((a.key != b.key) | a.tr | b.tr)),
+                      rep=dr.select(ea, b.rep, a.rep))
             for c in ("n", "r", "b"):
                 if c in cones:
-                    up[c], up[c + "cos"] = _merge_cones(a[c], a[c + "cos"], ea, b[c],
-                                                        b[c + "cos"], eb)
+                    up[c], up[c + "cos"] = _merge_cones(getattr(a, c), getattr(a, c + "cos"),
+                                                        ea, getattr(b, c),
+                                                        getattr(b, c + "cos"), eb)
                 else:
-                    up[c], up[c + "cos"] = np.where(ea[..., None], b[c], a[c]), a[c + "cos"]
-            up["key"] = np.where(ea, b["key"], a["key"])
-            up["tr"] = a["tr"] | b["tr"]
-            up["mixed"] = a["mixed"] | b["mixed"] | \
-                (both & ((a["key"] != b["key"]) | a["tr"] | b["tr"]))
-            up["rep"] = np.where(ea, b["rep"], a["rep"])
-            node = up
-            levels.append(node)
-            m //= 2
-        # Heap order: level with m nodes at k ∈ [m, 2m); k = 0 unused.
-        rec = np.zeros((ng, self.TP, G_RECORD), np.float32)
-        for lvl in levels:
-            m = lvl["empty"].shape[1]
-            sl = rec[:, m:2 * m]
-            sl[..., G_BMIN:G_BMIN + 3] = lvl["bmin"]
-            sl[..., G_BMAX:G_BMAX + 3] = lvl["bmax"]
-            sl[..., G_W:G_W + 3] = lvl["w"]
-            sl[..., G_N:G_N + 3] = lvl["n"]
-            sl[..., G_NCOS] = lvl["ncos"]
-            sl[..., G_R:G_R + 3] = lvl["r"]
-            sl[..., G_RCOS] = lvl["rcos"]
-            sl[..., G_B:G_B + 3] = lvl["b"]
-            sl[..., G_BCOS] = lvl["bcos"]
-            sl[..., G_KD:G_KD + 3] = lvl["kd"]
-            sl[..., G_COSI] = lvl["cosi"]
-            rep = np.where(lvl["empty"], 0, lvl["rep"]).astype(np.uint32)
-            sl[..., G_REP] = rep.view(np.float32)
-            flags = (lvl["mixed"] * MIXED | lvl["empty"] * EMPTY).astype(np.uint32)
-            sl[..., G_FLAGS] = flags.view(np.float32)
-        rec[:, 0, G_FLAGS] = np.uint32(EMPTY).view(np.float32)
-        self.record = floats(rec.reshape(-1, G_RECORD))
-        #: each node's weight as luminance (representatives are drawn by it), each leaf's lane
-        self.weight_y = floats((rec[..., G_W:G_W + 3] @ LUMA).reshape(-1))
-        self.leaf_lane = mi.UInt32(np.where(levels[0]["empty"], 0,
-                                            levels[0]["rep"]).astype(np.uint32).reshape(-1))
-        self.perm = perm
-        dr.eval(self.record, self.weight_y, self.leaf_lane)
+                    up[c], up[c + "cos"] = dr.select(ea, getattr(b, c), getattr(a, c)), \
+                        getattr(a, c + "cos")
+            node, m = _Nodes(**up), m // 2
+        # Node 0 of a group is unused: empty.
+        dr.scatter(self.record, dr.reinterpret_array(mi.Float, mi.UInt32(EMPTY)),
+                   dr.arange(mi.UInt32, ng) * (TP * G_RECORD) + G_FLAGS)
+        dr.eval(self.record)
 
-
-LUMA = np.float32([0.212671, 0.715160, 0.072169])
+    def _write(self, node: _Nodes, m: int):
+        """Scatters a level's records (heap order: the level of m nodes at k ∈ [m, 2m)) as
+        one packet per node (a scatter per field would be a kernel per field)."""
+        i = dr.arange(mi.UInt32, dr.width(node.empty))
+        at = (i // m) * self.TP + m + (i & (m - 1))
+        zero = dr.zeros(mi.Float, dr.width(i))
+        fields = [zero] * G_RECORD
+        for name, off, k in _FIELDS:
+            v = getattr(node, name)
+            for c in range(k):
+                fields[off + c] = mi.Float(v[c] if k > 1 else v)
+        fields[G_REP] = dr.reinterpret_array(mi.Float, dr.select(node.empty, 0, node.rep))
+        flags = dr.select(node.mixed, mi.UInt32(MIXED), 0) | \
+            dr.select(node.empty, mi.UInt32(EMPTY), 0)
+        fields[G_FLAGS] = dr.reinterpret_array(mi.Float, flags)
+        dr.scatter(self.record, mi.ArrayXf(fields), at)
+        dr.scatter(self.weight_y, mi.luminance(node.w), at)
 
 
 class GatherRecord:
