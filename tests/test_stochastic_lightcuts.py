@@ -245,3 +245,31 @@ def test_every_bsdf_mitsuba_ships_renders_unbiased(monkeypatch):
                                 seeds=16)
     assert np.isfinite(d).all()
     assert_unbiased(d, ref, detectable=0.05)
+
+
+def test_two_way_choice_probabilities_follow_the_formula():
+    """The descent's two-option probabilities (lightcuts.tree.descent, every level of a
+    descent) against (1 − FLOOR)·w/Σw + FLOOR·share in float64: equal, zero and infinite
+    weights, ratios down to 1e-60, weights near the float32 maximum (whose float32 sum
+    overflows); they sum to 1 and leave a positive weight at least FLOOR/2."""
+    from lightcuts.cut.stochastic import FLOOR
+    from lightcuts.tree.descent import choice_probabilities
+
+    big, inf = 3.0e38, np.inf
+    wa = np.array([1.0, 0.0, 0.0, 2.0, big, big, inf, inf, 1.0, 1e-30, 5.0, 2e-38, 0.0, 0.3])
+    wb = np.array([1.0, 0.0, 3.0, 0.0, big, 1.0, inf, 7.0, 1e30, 1e30, 5.0, 6e-38, inf, 0.7])
+    pa, pb = (np.array(p, np.float64)
+              for p in choice_probabilities([mi.Float(wa), mi.Float(wb)], FLOOR))
+    n_pos = (wa > 0) + 0.0 + (wb > 0)
+    share = np.where(n_pos > 0, (wa > 0) / np.maximum(n_pos, 1), 0.5)
+    n_inf = np.isinf(wa) + 0.0 + np.isinf(wb)
+    with np.errstate(invalid="ignore"):
+        prop = np.where(n_inf > 0, np.isinf(wa) / np.maximum(n_inf, 1),
+                        np.where(wa + wb > 0, wa / (wa + wb), share))
+    want = (1 - FLOOR) * prop + FLOOR * share
+    assert np.unique(want).size > 5  # the cases differ
+    np.testing.assert_allclose(pa, want, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(pa + pb, 1.0, rtol=1e-6)
+    least = FLOOR / 2 * (1 - 1e-6)  # in float32
+    assert (pa[wa > 0] >= least).all() and (pb[wb > 0] >= least).all()
+    assert (pa[wa == 0] == 0).sum() == 2 and (pb[wb == 0] == 0).sum() == 1  # no light there

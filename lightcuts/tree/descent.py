@@ -39,6 +39,8 @@ def choice_probabilities(weights: list, floor: float, shares: list | None = None
     They sum to 1."""
     if shares is None:
         shares = positive_shares(weights)
+    if len(weights) == 2 and not bounded:
+        return _two_probabilities(*weights, floor, shares)
     if bounded:
         total = sum(weights[1:], weights[0])
         return [(1.0 - floor) * dr.select(total > 0, w / total, share) + floor * share
@@ -54,9 +56,27 @@ def choice_probabilities(weights: list, floor: float, shares: list | None = None
             for s, share in zip(scaled, shares)]
 
 
+def _two_probabilities(wa, wb, floor, shares) -> list:
+    """:func:`choice_probabilities` of two options (every level of a descent) with two
+    divisions instead of four: the smaller weight over the larger, a ratio in [0, 1] that
+    cannot overflow; equal weights (both 0 or both +inf included) split evenly, which is also
+    what the shares give where both are 0."""
+    hi, lo = dr.maximum(wa, wb), dr.minimum(wa, wb)
+    q = dr.select(lo == hi, 1.0, lo / hi)
+    p_hi = 1.0 / (1.0 + q)
+    p_lo = q * p_hi
+    a_first = wa >= wb
+    return [(1.0 - floor) * dr.select(a_first, p_hi, p_lo) + floor * shares[0],
+            (1.0 - floor) * dr.select(a_first, p_lo, p_hi) + floor * shares[1]]
+
+
 def positive_shares(weights: list) -> list:
     """Equal shares among the options of positive weight (all equal where none is)."""
     k = len(weights)
+    if k == 2:  # selects alone, no division
+        a, b = weights[0] > 0, weights[1] > 0
+        return [dr.select(a, dr.select(b, 0.5, 1.0), dr.select(b, 0.0, 0.5)),
+                dr.select(b, dr.select(a, 0.5, 1.0), dr.select(a, 0.0, 0.5))]
     positive = [dr.select(w > 0, 1.0, 0.0) for w in weights]
     n_positive = sum(positive[1:], positive[0])
     return [dr.select(n_positive > 0, nz / dr.maximum(n_positive, 1.0), 1.0 / k)
