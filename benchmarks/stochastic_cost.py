@@ -5,6 +5,7 @@ the environment sampled by Mitsuba (``env_sampling=emitter``, the default) and a
 
     .venv/bin/python benchmarks/stochastic_cost.py                      # matpreview + Cornell box
     .venv/bin/python benchmarks/stochastic_cost.py --scenes matpreview --res 64 --repeats 5
+    .venv/bin/python benchmarks/stochastic_cost.py --per-sample --res 128 --repeats 3
 
 Per scene, each integrator renders once to warm up (kernels compiled, light set and trees
 built), then ``--repeats`` rounds in which every integrator renders once, the order rotating
@@ -13,6 +14,12 @@ render and per camera sample, and the ratio to ``path`` measured in the same rou
 renders with ``max_depth`` 2 (direct light, like the light-set integrators without VPLs) so
 the two estimate the same image; its relMSE and stochastic lightcuts' are against a
 ``--ref-spp`` ``path`` render.
+
+``--per-sample``: stochastic lightcuts' marginal cost per camera sample on the shipped
+area-light scenes instead, process CPU time (all threads) ``(t(16 spp) − t(4 spp)) / (12 ·
+pixels)``, medians (and minima) of ``--repeats`` renders after a warm-up: what a sample costs
+without the per-render fixed cost (tracing the kernels). Comparing two versions of the code:
+run it from both checkouts, alternating, on the same machine.
 """
 from __future__ import annotations
 
@@ -34,6 +41,29 @@ SCENES = {
     # one area light, 16,384 points
     "cornell_box": (ROOT / "scenes" / "cornell_box.xml", {"area_samples": 16384}),
 }
+#: --per-sample's scenes: area lights of 16,384 points (textured, 32 lamps, glossy delta chains)
+PER_SAMPLE = ("cornell_box", "many_lights", "textured_light", "room")
+
+
+def marginal_cost(args):
+    print(f"stochastic_lightcuts, cut_size {args.cut_size}, {args.res}², process CPU time, "
+          f"{args.repeats} renders per spp; `uptime`: {open('/proc/loadavg').read().split()[0]}")
+    print("| scene | µs per sample (median) | (min) |")
+    print("|---|---:|---:|")
+    for name in PER_SAMPLE:
+        scene = lightcuts.load_file(str(ROOT / "scenes" / f"{name}.xml"), res=args.res, spp=4)
+        integ = lightcuts.load_dict({"type": "stochastic_lightcuts", "cut_size": args.cut_size})
+        cpu = {}
+        for spp in (4, 16):
+            np.array(mi.render(scene, integrator=integ, spp=spp))  # warm-up
+            times = []
+            for r in range(args.repeats):
+                t0 = time.process_time()
+                np.array(mi.render(scene, integrator=integ, spp=spp, seed=1 + r))
+                times.append(time.process_time() - t0)
+            cpu[spp] = np.array([statistics.median(times), min(times)])
+        us = (cpu[16] - cpu[4]) / (12 * args.res ** 2) * 1e6
+        print(f"| {name} | {us[0]:.2f} | {us[1]:.2f} |", flush=True)
 
 
 def main(argv=None):
@@ -45,7 +75,11 @@ def main(argv=None):
     ap.add_argument("--path-spp", type=int, default=256)
     ap.add_argument("--ref-spp", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--per-sample", action="store_true",
+                    help="stochastic lightcuts' marginal CPU time per sample (module doc)")
     args = ap.parse_args(argv)
+    if args.per_sample:
+        return marginal_cost(args)
     print(f"{'scene':<12} {'integrator':<22} {'spp':>5} {'s/render':>9} {'us/sample':>10} "
           f"{'x path':>7} {'relMSE':>9}")
     for name in args.scenes:
