@@ -15,7 +15,10 @@ box, and relMSE at equal time on the many-lamps street (issue 18, part 4).
     ``--hide-emitters`` gives both (and the reference) ``hide_emitters``: camera rays that
     hit sub-pixel lamps carry a pixel-coverage noise that both integrators share, that
     next-event estimation cannot lower and that a reference of a few times the frames' spp
-    cannot resolve (a pixel whose reference is 0 catching one lamp hit dominates relMSE).
+    cannot resolve (a pixel whose reference is 0 catching one lamp hit dominates relMSE);
+    ``--ref-emission-spp`` N resolves them instead: the reference is then the emitters-hidden
+    one plus that directly seen emission from N camera rays a pixel (``path`` at
+    ``max_depth`` 1: one ray cast a sample, ~7× cheaper than a full path on the street).
     Reference: `light_tree_path` (unbiased, the same expectation as `path`:
     tests/test_light_tree_path.py) at ``--ref-spp``, in passes of at most 1,024 spp with
     their own seeds, cached in ``--out``. Every spp of ``--spp`` renders once per seed of
@@ -126,22 +129,35 @@ def cornell(args):
     return base, statistics.median(times["light_tree_path"])
 
 
-def reference(scene, file, args) -> np.ndarray:
-    hidden = "_hidden" if args.hide_emitters else ""
-    cached = args.out / \
-        f"{file.stem}_ltp_ref_{args.res}_{args.ref_spp}_d{args.max_depth}{hidden}.npy"
+def accumulated(scene, integ, spp: int, seed0: int, cached: pathlib.Path) -> np.ndarray:
+    """``integ``'s image at ``spp`` in passes of at most PASS_SPP with their own seeds, cached
+    in ``cached``."""
     if cached.exists():
         return np.load(cached)
-    integ = integrator("light_tree_path", args.max_depth, args.hide_emitters)
-    passes = max(1, math.ceil(args.ref_spp / PASS_SPP))
     acc = 0.0
-    for k in range(passes):
-        spp = min(PASS_SPP, args.ref_spp - k * PASS_SPP) if args.ref_spp > PASS_SPP \
-            else args.ref_spp
-        acc = acc + spp * timed_render(scene, integ, spp, seed=10_000 + k)[0]
-    ref = (acc / args.ref_spp)[..., :3]
-    np.save(cached, ref)
-    return ref
+    for k in range(max(1, math.ceil(spp / PASS_SPP))):
+        n = min(PASS_SPP, spp - k * PASS_SPP)
+        acc = acc + n * timed_render(scene, integ, n, seed=seed0 + k)[0]
+    img = (acc / spp)[..., :3]
+    np.save(cached, img)
+    return img
+
+
+def reference(scene, file, args):
+    """(the street's reference (module doc), the pixels that see a lamp directly or None);
+    with ``--ref-emission-spp`` N the directly seen emission apart: ``light_tree_path`` with
+    ``hide_emitters`` at ``--ref-spp`` plus ``path`` at ``max_depth`` 1 (camera rays that only
+    evaluate the emission they hit) at N spp."""
+    stem = f"{file.stem}_ltp_ref_{args.res}_{args.ref_spp}_d{args.max_depth}"
+    apart = args.ref_emission_spp > 0 and not args.hide_emitters
+    hidden = args.hide_emitters or apart
+    rest = accumulated(scene, integrator("light_tree_path", args.max_depth, hidden),
+                       args.ref_spp, 10_000, args.out / f"{stem}{'_hidden' if hidden else ''}.npy")
+    if not apart:
+        return rest, None
+    cached = args.out / f"{file.stem}_emission_ref_{args.res}_{args.ref_emission_spp}.npy"
+    seen = accumulated(scene, integrator("path", 1), args.ref_emission_spp, 20_000, cached)
+    return rest + seen, seen.max(-1) > 0
 
 
 def path_at_time(spps, rows, t):
@@ -168,11 +184,14 @@ def street_table(args):
     file = street(args.scale, args.out)
     scene = mi.load_file(str(file), res=args.res, spp=4)
     t0 = time.perf_counter()
-    ref = reference(scene, file, args)
+    ref, seen = reference(scene, file, args)
+    apart = f" + emission {args.ref_emission_spp} spp" if seen is not None else ""
     print(f"## (b) {file.name} (scale {args.scale}), {args.res}², max_depth {args.max_depth}"
           f"{', emitters hidden' if args.hide_emitters else ''}; "
-          f"{args.clock} time{', path frozen' if args.freeze_path else ''}; reference light_tree_path {args.ref_spp} spp ({time.perf_counter() - t0:.0f} s "
-          f"or cached); {len(args.seeds)} seed(s); `uptime`: {load()}")
+          f"{args.clock} time{', path frozen' if args.freeze_path else ''}; "
+          f"reference light_tree_path {args.ref_spp} spp{apart} "
+          f"({time.perf_counter() - t0:.0f} s or cached); {len(args.seeds)} seed(s); "
+          f"`uptime`: {load()}")
     # path, then light_tree_path with each --split value
     configs = [("path", {})] + [("light_tree_path", {"split": v}) for v in args.split]
     integs = [mi.load_dict({"type": t, "max_depth": args.max_depth,
@@ -186,17 +205,19 @@ def street_table(args):
             order = range(len(configs)) if si % 2 == 0 else reversed(range(len(configs)))
             for c in order:
                 img, t = timed_render(scene, integs[c], spp, seed=seed * 7919 + spp)
-                res[c].setdefault(spp, []).append((t, rel_mse(img[..., :3], ref)))
-    rows = [[(statistics.median(t for t, _ in v), statistics.median(e for _, e in v))
-             for spp, v in sorted(r.items())] for r in res]
+                res[c].setdefault(spp, []).append((t, rel_mse(img[..., :3], ref),
+                                                   seen_share(img, ref, seen)))
+    rows = [[tuple(statistics.median(x) for x in zip(*v)) for spp, v in sorted(r.items())]
+            for r in res]
     spps = sorted(res[0])
     print("| spp | integrator | frame s | relMSE | path/this @ equal spp | "
-          "path relMSE @ this time | path/this @ equal time | path/this relMSE·s |")
-    print("|---|---|---|---|---|---|---|---|")
+          "path relMSE @ this time | path/this @ equal time | path/this relMSE·s | "
+          "relMSE share of lamp-seeing pixels |")
+    print("|---|---|---|---|---|---|---|---|---|")
     ratios = {}
     for k, spp in enumerate(spps):
         p = rows[0][k]
-        print(f"| {spp} | path | {p[0]:.2f} | {p[1]:.4g} | | | | |")
+        print(f"| {spp} | path | {p[0]:.2f} | {p[1]:.4g} | | | | | {share(p)} |")
         for c in range(1, len(configs)):
             q = rows[c][k]
             e, extra = path_at_time(spps, rows[0], q[0])
@@ -205,9 +226,23 @@ def street_table(args):
             eq = "— (below path's per-frame cost) | —" if e is None else \
                 f"{e:.4g}{'*' if extra else ''} | {e / q[1]:.1f}"
             print(f"| {spp} | light_tree_path split={configs[c][1]['split']} | {q[0]:.2f} | "
-                  f"{q[1]:.4g} | {p[1] / q[1]:.1f} | {eq} | {p[0] * p[1] / (q[0] * q[1]):.1f} |")
+                  f"{q[1]:.4g} | {p[1] / q[1]:.1f} | {eq} | {p[0] * p[1] / (q[0] * q[1]):.1f} | "
+                  f"{share(q)} |")
     print(f"\n`uptime` after: {load()}\n")
     return ratios
+
+
+def seen_share(img, ref, seen):
+    """The share of the frame's relMSE in the pixels that see a lamp directly (None without
+    that mask)."""
+    if seen is None:
+        return math.nan
+    e = ((img[..., :3] - ref) ** 2 / (ref ** 2 + 1e-2)).sum(-1)
+    return float(e[seen].sum() / max(e.sum(), 1e-30))
+
+
+def share(row):
+    return "—" if math.isnan(row[2]) else f"{100 * row[2]:.0f}%"
 
 
 def load():
@@ -224,6 +259,9 @@ def main(argv=None):
                     default=[16, 64, 256, 1024])
     ap.add_argument("--seeds", type=lambda s: [int(v) for v in s.split(",")], default=[1, 2])
     ap.add_argument("--ref-spp", type=int, default=16384)
+    ap.add_argument("--ref-emission-spp", type=int, default=0,
+                    help="the reference's directly seen emission apart, from this many camera "
+                         "rays a pixel that evaluate emission only (0: in the reference's spp)")
     ap.add_argument("--max-depth", type=int, default=-1)
     ap.add_argument("--split", type=lambda s: [float(v) for v in s.split(",")],
                     default=[0.0, 0.25], help="light_tree_path split values to compare")
@@ -247,7 +285,7 @@ def main(argv=None):
     if args.quick:
         args.res, args.spp, args.seeds, args.ref_spp = 8, [4], [1], 16
         args.cb_res, args.cb_spp, args.repeats = 8, 4, 1
-        args.split, args.warm = [0.0], 0
+        args.split, args.warm, args.ref_emission_spp = [0.0], 0, 16
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.skip_cornell:
         cornell(args)

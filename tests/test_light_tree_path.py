@@ -478,22 +478,32 @@ def test_degenerate_light_sets(repo, monkeypatch, lights):
 def test_tree_cache_is_per_scene_not_per_address():
     """Scenes loaded one after another, each freed before the next (so addresses get reused;
     how often depends on the allocator) with as many emitters, each get their own tree: the
-    cache once keyed by id(scene) and the emitter count could serve a freed scene's tree."""
+    cache once keyed by id(scene) and the emitter count could serve a freed scene's tree.
+    The next scene's description is built before the last scene is freed, so that few other
+    objects take its address first (measured: 21 of 40 loads reused one, from the 7th on,
+    where building it after the collection reused 12, from the 26th on); the loop stops at
+    the third reuse (a collection a load is most of the test's time), and must see one."""
     import gc
 
     integ = mi.load_dict({"type": "light_tree_path"})
-    addresses, reused = set(), 0
+    addresses, reused, scene = set(), 0, None
     for k in range(40):
         x = 0.1 * k
-        scene = mi.load_dict({"type": "scene", "floor": {"type": "rectangle"},
-                              "lamp": {"type": "point", "position": [x, 1.0, 0.0]}})
+        description = {"type": "scene", "floor": {"type": "rectangle"},
+                       "lamp": {"type": "point", "position": [x, 1.0, 0.0]}}
+        if scene is not None:
+            del scene, tree
+            gc.collect()
+        scene = mi.load_dict(description)
         reused += id(scene) in addresses
         addresses.add(id(scene))
         tree = integ.light_tree(scene)
         assert float(tree.node_bounds["lo"][tree.root, 0]) == pytest.approx(x, abs=1e-6), reused
         assert integ.light_tree(scene) is tree  # and a hit while the scene lives
-        del scene, tree
-        gc.collect()
+        if reused == 3:
+            break
+    assert reused > 0, "no scene reused a freed scene's address: the test saw nothing"
+    del scene, tree
     integ.invalidate()
 
 
