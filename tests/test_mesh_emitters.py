@@ -139,12 +139,14 @@ def scene_dict(kind, tmp_path, integrator, spp):
 
 
 def blocks(scene_of, seeds):
-    """(K, blocks·3) block means of the renders with the given seeds."""
+    """(K, blocks·3) block means of the renders with the given seeds, of one loaded scene (its
+    light set and tree built once: they depend on the integrator's ``seed``, not the
+    render's, so each render is what a freshly loaded scene gives)."""
     import lightcuts
 
     out = []
+    scene = lightcuts.load_dict(scene_of())
     for s in seeds:
-        scene = lightcuts.load_dict(scene_of())
         img = np.array(lightcuts.render(scene, seed=s), np.float64)[..., :3]
         assert np.isfinite(img).all()
         b = RES // BLOCK
