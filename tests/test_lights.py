@@ -154,7 +154,10 @@ def test_bad_counts_name_the_parameter(key, value):
 
 
 def test_light_set_is_the_same_in_another_process(tmp_path):
-    """Reproducible across processes, not only within one (Mitsuba's emitter order is not)."""
+    """Reproducible across processes, not only within one (Mitsuba's emitter order is not):
+    two fresh processes and this one (which loads the scene afresh too) give one hash."""
+    import contextlib
+    import io
     import subprocess
     import sys
 
@@ -163,9 +166,13 @@ def test_light_set_is_the_same_in_another_process(tmp_path):
             "light_set_from_scene; s = mi.load_file(%r); g = light_set_from_scene(s, 2000)"
             ".groups; print(hashlib.sha1(b''.join(v.tobytes() for k in g for v in "
             "g[k].numpy().values())).hexdigest())" % scene)
-    runs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                           check=True).stdout.strip() for _ in range(3)}
-    assert len(runs) == 1
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           check=True).stdout.strip() for _ in range(2)]
+    here = io.StringIO()
+    with contextlib.redirect_stdout(here):
+        exec(code, {})
+    runs.append(here.getvalue().strip())
+    assert len(runs[0]) == 40 and len(set(runs)) == 1, runs
 
 
 def test_every_area_light_lies_on_its_own_emitter_and_carries_its_radiance():
