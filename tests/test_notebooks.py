@@ -1,7 +1,8 @@
 """Every notebook executes without error (so they cannot rot), at smoke-test sizes: the test
 runs each notebook's own cells with its size constants swapped for smaller ones (``SMALLER``),
 as a reader who turns them down would. What the cells compute, plot and assert is unchanged;
-only the images are smaller and the light sets and sample counts lower."""
+only the images are smaller, the light sets and sample counts lower and the animation as
+short as a flicker measurement allows (two frames: one frame-to-frame change)."""
 import pathlib
 
 import nbformat
@@ -13,7 +14,7 @@ NOTEBOOKS = sorted((pathlib.Path(__file__).parents[1] / "notebooks").glob("*.ipy
 #: exactly once, so that an edit of the notebook that drops or repeats it fails here loudly
 #: instead of silently running at full size.
 SMALLER = {
-    "crowd.ipynb": [("RES, FRAMES, AGENTS = 48, 4, 24", "RES, FRAMES, AGENTS = 16, 3, 8"),
+    "crowd.ipynb": [("RES, FRAMES, AGENTS = 48, 4, 24", "RES, FRAMES, AGENTS = 16, 2, 8"),
                     ("vpls=1500", "vpls=200"), ("area_samples=1024", "area_samples=256")],
     "error_vs_time.ipynb": [("defines={'res': 24, 'spp': 4}", "defines={'res': 8, 'spp': 2}"),
                             ("vpls=2000", "vpls=200"), ("lights=4096", "lights=256"),
