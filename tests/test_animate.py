@@ -122,6 +122,23 @@ def real_factory():
     return crowd.frame.FrameRenderer
 
 
+#: frames of the shared serial run of real frames (``real_serial``)
+REAL_FRAMES = 8
+
+
+@pytest.fixture(scope="module")
+def real_serial(tmp_path_factory):
+    """One serial run of REAL_FRAMES real frames of SMALL, the reference of the real kill and
+    cluster runs (a frame does not depend on the total, so a shorter run compares with its
+    first frames): one serial animation instead of one per test."""
+    if _real_renderer_missing():
+        pytest.skip(_real_renderer_missing())
+    out = str(tmp_path_factory.mktemp("real_serial"))
+    _bounded(animate, dataclasses.replace(SMALL, frames=REAL_FRAMES), out, workers=1,
+             progress=False, renderer_factory=crowd.frame.FrameRenderer)
+    return out
+
+
 def _bounded(fn, *args, timeout=BOUND, **kwargs):
     """fn(*args, **kwargs) in a thread, failing after ``timeout`` seconds instead of hanging."""
     pool = concurrent.futures.ThreadPoolExecutor(1)
@@ -292,12 +309,17 @@ def _kill_mid_run(command, out_dir, frames) -> bool:
     return bool(_temporaries(out_dir))
 
 
-def test_resume_after_kill(tmp_path, any_factory):
-    """Runnable with the real renderer (id ``real``, through ``lightcuts animate``)."""
-    config = dataclasses.replace(SMALL, frames=8)
-    reference, killed = str(tmp_path / "reference"), str(tmp_path / "killed")
-    _bounded(animate, config, reference, workers=1, progress=False,
-             renderer_factory=_reference_factory(any_factory))
+def test_resume_after_kill(tmp_path, any_factory, request):
+    """Runnable with the real renderer (id ``real``, through ``lightcuts animate``; its
+    reference is ``real_serial``)."""
+    config = dataclasses.replace(SMALL, frames=REAL_FRAMES)
+    killed = str(tmp_path / "killed")
+    if any_factory is FakeRenderer:
+        reference = str(tmp_path / "reference")
+        _bounded(animate, config, reference, workers=1, progress=False,
+                 renderer_factory=_reference_factory(any_factory))
+    else:
+        reference = request.getfixturevalue("real_serial")
     mid_write = _kill_mid_run(_command(config, killed, any_factory), killed, config.frames)
     # with the fake, the poll always catches a write in progress: the kill lands mid-write
     assert mid_write or any_factory is not FakeRenderer
@@ -370,16 +392,15 @@ def test_task_finds_its_frame_complete(tmp_path):
 
 # --- Dask ------------------------------------------------------------------------------------
 
-def test_local_cluster_matches_serial(tmp_path, real_factory):
-    """Two worker processes against a serial run: every layer of every real frame bit for bit."""
-    serial, parallel = str(tmp_path / "serial"), str(tmp_path / "parallel")
+def test_local_cluster_matches_serial(tmp_path, real_factory, real_serial):
+    """Two worker processes against a serial run (``real_serial``'s first frames): every layer
+    of every real frame bit for bit."""
+    parallel = str(tmp_path / "parallel")
     config = dataclasses.replace(SMALL, frames=6)
-    _bounded(animate, config, serial, workers=1, progress=False,
-             renderer_factory=real_factory)
     summary = _bounded(animate, config, parallel, workers=2, progress=False,
                        renderer_factory=real_factory)
     assert summary["rendered"] == list(range(config.frames))
-    _assert_same_frames(serial, parallel, config.frames)
+    _assert_same_frames(real_serial, parallel, config.frames)
     with open(summary["json"]) as f:
         workers = {r["worker"] for r in json.load(f)}
     assert len(workers) == 2 and output.worker_id() not in workers
