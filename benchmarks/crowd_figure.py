@@ -74,7 +74,10 @@ def main(argv=None):
     config = CrowdConfig(agents=a.agents, width=a.res, height=a.res, frames=a.frame + 1)
     res = FrameRenderer(config).render(a.frame)
     fig, axes = plt.subplots(1, 5, figsize=(20, 4.4), constrained_layout=True)
-    for ax, (name, img) in zip(axes, (("frame (MLAA)", res.rgb), ("direct", res.layers["direct"]),
+    # MLAA runs on one-sample frames only (crowd.frame)
+    mlaa = config.mlaa and config.direct_spp * config.gather_points == 1
+    for ax, (name, img) in zip(axes, (("frame (MLAA)" if mlaa else "frame", res.rgb),
+                                      ("direct", res.layers["direct"]),
                                       ("indirect (VPLs)", res.layers["indirect"]))):
         ax.imshow(srgb(img))
         ax.set_title(name)
