@@ -9,8 +9,11 @@
   small; ``--ref-cache`` keeps them), mean |e_t − e_{t−1}| over the pixels that no agent covers
   in either frame, relative to the references' mean there, and the share of it within one
   pixel of an agent; on the built-in box and the README example's scene (``--scenes``), for
-  the direct pass's samples per pixel, the indirect thresholds and per-frame random VPLs;
-  the references' own part (two seeds) is the floor the metric can resolve;
+  the direct pass's samples per pixel, the indirect thresholds, per-frame random VPLs, and
+  the light set and cut around the defaults (light paths, clamp, candidates, ``max_cut``);
+  the references' own part (two seeds) is the floor the metric can resolve; ``--ef-split``
+  adds where it sits: each layer against its part of the reference (direct light: ``path``
+  with max_depth 2) and the frame's by distance to the nearest agent pixel;
 - ``map``: the feeler-ray threshold map against a uniform 2% on the indirect pass: shadow rays
   and seconds per frame, error (FLIP, mean relative) against a reference frame (many VPLs,
   threshold 0.5%, many spp);
@@ -126,6 +129,9 @@ def section_flicker(base: CrowdConfig, frames: int):
                   f"{flicker(r_, away) / max(flicker(s, away), 1e-12):.1f}×")
 
 
+#: the crowd's defaults that the error_flicker rows vary (spelled out: rows keep their meaning
+#: when a default changes; the light paths are ``--vpls``'s)
+_NOW = dict(direct_spp=16, t_min=0.01, t_max=0.04, clamp=0.01, candidates=4, max_cut=1000)
 #: the error_flicker section's rows: a name and the config's changes from the defaults
 ERROR_FLICKER_ROWS = (
     ("1 spp + MLAA, indirect 2–8% (the defaults before)",
@@ -142,6 +148,19 @@ ERROR_FLICKER_ROWS = (
      dict(direct_spp=4, gather_points=4, t_min=0.01, t_max=0.04)),
     ("direct 64 spp, indirect 0.5–2%, max_cut 4000",
      dict(direct_spp=64, t_min=0.005, t_max=0.02, max_cut=4000)),
+    # the light set and the indirect cut around the defaults (direct 16 spp, indirect 1–4%)
+    ("direct 16 spp, indirect 0.5–2%, max_cut 4000",
+     dict(direct_spp=16, t_min=0.005, t_max=0.02, max_cut=4000)),
+    ("defaults, VPL clamp 0.05", dict(_NOW, clamp=0.05)),
+    ("defaults, 16 candidates per face group", dict(_NOW, candidates=16)),
+    ("defaults, 16,000 light paths", dict(_NOW, vpls=16000)),
+    ("defaults, 16,000 light paths, clamp 0.005", dict(_NOW, vpls=16000, clamp=0.005)),
+    ("defaults, 16,000 light paths, clamp 0.005, max_cut 2000",
+     dict(_NOW, vpls=16000, clamp=0.005, max_cut=2000)),
+    ("defaults, 16,000 light paths, clamp 0.005, max_cut 4000",
+     dict(_NOW, vpls=16000, clamp=0.005, max_cut=4000)),
+    ("direct 64 spp, 16,000 light paths, clamp 0.005, max_cut 4000",
+     dict(_NOW, direct_spp=64, vpls=16000, clamp=0.005, max_cut=4000)),
 )
 
 
@@ -160,22 +179,23 @@ def third_party_scene(folder: str, base: CrowdConfig) -> CrowdConfig:
 
 
 def path_reference(r: FrameRenderer, frame: int, spp: int, seed: int, cache: str | None,
-                   label: str) -> np.ndarray:
-    """Mitsuba's ``path`` (max_depth = the VPL bounces + 2) of ``frame`` as posed, through the
-    camera with an independent sampler; kept in ``cache`` (a folder) between runs."""
+                   label: str, max_depth: int | None = None) -> np.ndarray:
+    """Mitsuba's ``path`` (max_depth: default the VPL bounces + 2; 2 is direct light alone)
+    of ``frame`` as posed, through the camera with an independent sampler; kept in ``cache``
+    (a folder) between runs."""
     import os
 
     c = r.config
+    max_depth = max_depth or c.vpl_max_depth + 2
     name = (f"{label}_{c.width}x{c.height}_a{c.agents}_s{c.seed}_f{frame}_spp{spp}_"
-            f"seed{seed}_d{c.vpl_max_depth + 2}.npy")
+            f"seed{seed}_d{max_depth}.npy")
     path = os.path.join(cache, name) if cache else None
     if path and os.path.exists(path):
         return np.load(path)
     r.crowd.pose(*r.pose(frame))
     r.crowd.set_camera(frame)
     img = np.array(mi.render(r.scene, sensor=r.crowd.reference_sensor(), spp=spp, seed=seed,
-                             integrator=load_dict({"type": "path",
-                                                   "max_depth": c.vpl_max_depth + 2})),
+                             integrator=load_dict({"type": "path", "max_depth": max_depth})),
                    np.float32)[..., :3]
     if path:
         os.makedirs(cache, exist_ok=True)
@@ -183,43 +203,60 @@ def path_reference(r: FrameRenderer, frame: int, spp: int, seed: int, cache: str
     return img
 
 
+#: the split's distance classes: static pixels within 1, 2, 4, 8 px of an agent pixel, farther
+DISTANCE_CLASSES = (1, 2, 4, 8)
+
+
+def agent_distance(masks: list, t: int) -> np.ndarray:
+    """Per static pixel of frames t − 1 and t: the index in DISTANCE_CLASSES of the first
+    (8-neighbourhood) dilation of the agent pixels of either frame that reaches it,
+    len(DISTANCE_CLASSES) beyond them all."""
+    agent = ~masks[t] | ~masks[t - 1]
+    h, w = agent.shape
+    out = np.full(agent.shape, len(DISTANCE_CLASSES))
+    grown = agent
+    for step in range(1, DISTANCE_CLASSES[-1] + 1):
+        p = np.pad(grown, 1)
+        grown = np.zeros_like(agent)
+        for dy in range(3):
+            for dx in range(3):
+                grown |= p[dy:dy + h, dx:dx + w]
+        if step in DISTANCE_CLASSES:
+            out[grown & (out == len(DISTANCE_CLASSES))] = DISTANCE_CLASSES.index(step)
+    return out
+
+
 def near_agents(masks: list, t: int) -> np.ndarray:
     """Static pixels of frames t − 1 and t within one pixel (8-neighbourhood) of a pixel
     that an agent covers in either."""
-    agent = ~masks[t] | ~masks[t - 1]
-    p = np.pad(agent, 1)
-    h, w = agent.shape
-    ring = np.zeros_like(agent)
-    for dy in range(3):
-        for dx in range(3):
-            ring |= p[dy:dy + h, dx:dx + w]
-    return ring & masks[t] & masks[t - 1]
+    return (agent_distance(masks, t) == 0) & masks[t] & masks[t - 1]
 
 
-def error_flicker(ys, refs, masks, where=None) -> float:
+def error_flicker(ys, refs, masks, where=None, of=None) -> float:
     """mean |e_t − e_{t−1}| (e = frame − its reference, luminance) over the pixels no agent
-    covers in either frame, relative to the references' mean there; ``where(t)``: the share
-    of it from those of these pixels that ``where`` selects (the sum stays over all)."""
+    covers in either frame, relative to the mean there of the references ``of`` (default
+    ``refs``: a layer's part is then given as a share of the whole frame); ``where(t)``: the
+    share of it from those of these pixels that ``where`` selects (the sum stays over all)."""
     d, m = [], []
     for t in range(1, len(ys)):
         both = masks[t] & masks[t - 1]
         de = np.abs((ys[t] - refs[t]) - (ys[t - 1] - refs[t - 1]))
         d.append((de * where(t)).sum() / both.sum() if where else de[both].mean())
-        m.append(refs[t][both].mean())
+        m.append((of or refs)[t][both].mean())
     return float(np.mean(d) / np.mean(m))
 
 
 def section_error_flicker(base: CrowdConfig, frames: int, path_spp: int, scenes, cache,
-                          rows=ERROR_FLICKER_ROWS):
+                          rows=ERROR_FLICKER_ROWS, split: bool = False):
     import tempfile
 
     for label in scenes:
         with tempfile.TemporaryDirectory() as folder:
             scene_base = base if label == "box" else third_party_scene(folder, base)
-            _error_flicker_table(label, scene_base, frames, path_spp, cache, rows)
+            _error_flicker_table(label, scene_base, frames, path_spp, cache, rows, split)
 
 
-def _error_flicker_table(label, base, frames, path_spp, cache, rows):
+def _error_flicker_table(label, base, frames, path_spp, cache, rows, split):
     import os
 
     r = FrameRenderer(base)
@@ -229,6 +266,11 @@ def _error_flicker_table(label, base, frames, path_spp, cache, rows):
     # the references' own part: two seeds' frame-to-frame changes (frames 0 and 1)
     other = [mi_lum(path_reference(r, f, path_spp, 2, cache, label)) for f in range(2)]
     noise = error_flicker(other, refs[:2], masks[:2]) / np.sqrt(2)
+    # the split: each layer against its part of the reference (path with max_depth 2: direct
+    # light; the same seed, so that the difference, indirect light, shares its paths)
+    direct_refs = [mi_lum(path_reference(r, f, path_spp, 1, cache, label, 2))
+                   for f in range(frames)] if split else None
+    split_rows = []
     print(f"\n## error flicker against per-frame path references ({label}: {base.agents} "
           f"agents, {base.width}², {frames} frames, path {path_spp} spp, load "
           f"{os.getloadavg()[0]:.1f})")
@@ -253,7 +295,24 @@ def _error_flicker_table(label, base, frames, path_spp, cache, rows):
         rays = np.mean([o.stats["shadow_rays_per_pixel"] for o in out])
         print(f"| {name} | {ef:.3%} | {ring / ef:.0%} | {b:+.2%} | {flip:.4f} | {cpu:.2f} | "
               f"{direct_cpu:.2f} | {rays:.0f} |", flush=True)
+        if split:
+            layer = lambda key: [mi_lum(o.layers[key]) for o in out]
+            by_class = [error_flicker(ys, refs, masks, lambda t, k=k: (agent_distance(
+                masks, t) == k) & masks[t] & masks[t - 1]) for k in range(len(
+                    DISTANCE_CLASSES) + 1)]
+            split_rows.append((name, error_flicker(layer("direct"), direct_refs, masks,
+                                                   of=refs),
+                               error_flicker(layer("indirect"), [a - d for a, d in zip(
+                                   refs, direct_refs)], masks, of=refs), by_class))
     print(f"references' own part (|Δ seed 1 − Δ seed 2|/√2, frames 0–1): {noise:.3%}")
+    if split:
+        print("\nwhere it sits (% of the frame's mean, as above): each layer against its part "
+              "of the reference; the frame's by distance to the nearest agent pixel")
+        print("| run | direct layer | indirect layer | 1 px | 2 px | 3–4 px | 5–8 px | > 8 px |")
+        print("|---|---:|---:|---:|---:|---:|---:|---:|")
+        for name, d, i, by_class in split_rows:
+            print(f"| {name} | {d:.3%} | {i:.3%} | " + " | ".join(f"{v:.3%}" for v in by_class)
+                  + " |")
 
 
 def section_map(base: CrowdConfig, frames: int):
@@ -507,6 +566,9 @@ def main(argv=None):
     ap.add_argument("--ref-cache", metavar="DIR",
                     help="error_flicker: keep the path references in DIR between runs")
     ap.add_argument("--ef-rows", help="error_flicker: which of its rows (indices, e.g. 0,3)")
+    ap.add_argument("--ef-split", action="store_true",
+                    help="error_flicker: also by layer (direct-light path references too) and "
+                         "by distance to the agents")
     ap.add_argument("--thesis-agents", type=int, default=1000)
     ap.add_argument("--thesis-res", type=int, default=512)
     ap.add_argument("--thesis-lights", type=int, default=50_000, help="area-light points")
@@ -522,7 +584,7 @@ def main(argv=None):
         rows = [ERROR_FLICKER_ROWS[int(i)] for i in a.ef_rows.split(",")] if a.ef_rows else \
             ERROR_FLICKER_ROWS
         section_error_flicker(base, a.frames, a.path_spp, a.scenes.split(","), a.ref_cache,
-                              rows)
+                              rows, a.ef_split)
     if "map" in sections:
         section_map(base, a.frames)
     if "accuracy" in sections:
