@@ -36,13 +36,12 @@ TINY_CROWD = ("--res", "16", "--agents", "12", "--vpls", "100", "--scale-agents"
 #: name: (folder, script, command line); "{out}" is the job's own empty folder
 JOBS = {
     # Flicker compares consecutive frames (two needed); the other sections run one frame (the
-    # map section renders its 16-spp reference per frame and config: 60% of the time), the
-    # accuracy section's path references at 16 spp, not 4,096 (its bias column only prints).
+    # map section renders its 16-spp reference per frame and config: 60% of the time).
     "crowd_flicker": ("benchmarks", "crowd_pipeline.py",
                       ("--sections", "flicker", "--frames", "2", *TINY_CROWD)),
     "crowd_sections": ("benchmarks", "crowd_pipeline.py",
                        ("--sections", "map,accuracy,geometry,scale", "--frames", "1",
-                        "--path-spp", "16", *TINY_CROWD)),
+                        *TINY_CROWD)),
     "crowd_error_flicker": ("benchmarks", "crowd_pipeline.py",
                             ("--sections", "error_flicker", "--scenes", "box", "--ef-rows", "0,3",
                              "--frames", "2", "--path-spp", "4", *TINY_CROWD)),
