@@ -180,9 +180,12 @@ def test_the_smooth_bound_detects_a_coarse_light_set(preview_references):
 @pytest.mark.parametrize("bsdf", WITH_DELTA)
 def test_linear_converges_to_path_delta_materials(bsdf, preview_references):
     """Delta chains on a convex ball over a black ground (path, max_depth 16): relMSE at most
-    2.5 × that of path at the same 16 spp (module doc)."""
+    2.5 × that of path at the same 16 spp (module doc). The sky as 256 directional lights,
+    not 1,024: linear's noise here is the chains' and the camera's, and 256 gave every
+    material the same relMSE ratio to path as 1,024 did (0.48, 1.55 vs 1.52, 0.47, 1.00,
+    1.20, 0.83; measured), at 73% of the CPU time."""
     ref = assert_nontrivial(blocks(preview_references(bsdf)))
-    img = _linear_preview(bsdf)
+    img = _linear_preview(bsdf, env_samples=256)
     assert np.isfinite(img).all()
     noisy = render(MATPREVIEW, {"type": "path", "max_depth": 16}, 32, 16, seed=4,
                    **preview_params(bsdf, reference=True))
