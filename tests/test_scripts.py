@@ -20,7 +20,6 @@ import contextlib
 import gc
 import io
 import json
-import os
 import pathlib
 import runpy
 import shutil
@@ -86,7 +85,9 @@ JOBS = {
     "make_glossy_plates": ("scenes", "make_glossy_plates.py", ("--out", "{out}/plates.xml")),
 }
 _DRIVER = """
-import json, sys, traceback
+import json, os, sys, traceback
+if hasattr(os, "nice"):
+    os.nice(10)  # beside the tests, not ahead of them
 sys.path.insert(0, sys.argv[1])
 import test_scripts
 jobs = json.load(open(sys.argv[2]))
@@ -119,8 +120,7 @@ def start_batch() -> dict:
         stderr = open(base / "stderr.txt", "w")
         proc = subprocess.Popen([sys.executable, "-c", _DRIVER, str(ROOT / "tests"),
                                  str(base / "jobs.json"), str(base)], cwd=ROOT,
-                                stdout=subprocess.DEVNULL, stderr=stderr,
-                                preexec_fn=(lambda: os.nice(10)) if hasattr(os, "nice") else None)
+                                stdout=subprocess.DEVNULL, stderr=stderr)
         stderr.close()
         _BATCH.update(base=base, folders=folders, proc=proc)
     return _BATCH
