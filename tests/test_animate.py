@@ -128,8 +128,8 @@ REAL_FRAMES = 8
 
 @pytest.fixture(scope="module")
 def real_serial(tmp_path_factory):
-    """One serial run of REAL_FRAMES real frames of SMALL, the reference of the real kill and
-    cluster runs (a frame does not depend on the total, so a shorter run compares with its
+    """One serial run of REAL_FRAMES real frames of SMALL, the reference of the real kill,
+    cluster and killed-worker runs (a frame does not depend on the total, so a shorter run compares with its
     first frames): one serial animation instead of one per test."""
     if _real_renderer_missing():
         pytest.skip(_real_renderer_missing())
@@ -406,12 +406,14 @@ def test_local_cluster_matches_serial(tmp_path, real_factory, real_serial):
     assert len(workers) == 2 and output.worker_id() not in workers
 
 
-def test_killed_worker_still_yields_every_frame(tmp_path, real_factory):
-    """SIGKILL of a Dask worker process while it renders (real frames)."""
+def test_killed_worker_still_yields_every_frame(tmp_path, real_factory, real_serial):
+    """SIGKILL of a Dask worker process while it renders (real frames, against
+    ``real_serial``; at this size a frame's cost is its fixed part: 4 indirect spp took 7%
+    longer than 1)."""
     from distributed import Client, LocalCluster
 
-    config = dataclasses.replace(SMALL, frames=8, spp=4)
-    out, reference = str(tmp_path / "out"), str(tmp_path / "reference")
+    config = dataclasses.replace(SMALL, frames=REAL_FRAMES)
+    out = str(tmp_path / "out")
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:
         pool = concurrent.futures.ThreadPoolExecutor(1)
@@ -447,9 +449,7 @@ def test_killed_worker_still_yields_every_frame(tmp_path, real_factory):
     assert [r["worker"] for r in rows] == [
         output.read_header(output.frame_path(out, r["frame"], "exr"))["worker"] for r in rows]
     assert len(_video_frames(summary["video"])[1]) == config.frames
-    _bounded(animate, config, reference, workers=1, progress=False,
-             renderer_factory=real_factory)
-    _assert_same_frames(reference, out, config.frames)
+    _assert_same_frames(real_serial, out, config.frames)
 
 
 def _drjit_threads() -> int:
