@@ -161,6 +161,8 @@ ERROR_FLICKER_ROWS = (
      dict(_NOW, vpls=16000, clamp=0.005, max_cut=4000)),
     ("direct 64 spp, 16,000 light paths, clamp 0.005, max_cut 4000",
      dict(_NOW, direct_spp=64, vpls=16000, clamp=0.005, max_cut=4000)),
+    ("direct 16 spp × 4 gather points, 16,000 light paths, clamp 0.005, max_cut 4000",
+     dict(_NOW, gather_points=4, vpls=16000, clamp=0.005, max_cut=4000)),
 )
 
 
