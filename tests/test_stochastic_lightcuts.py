@@ -238,7 +238,8 @@ def test_every_bsdf_mitsuba_ships_renders_unbiased(monkeypatch):
     sphere, point and environment lights: finite, and linear's mean per 4 × 4 block (36
     blocks at 4σ; 16 seeds, since a highlight's pixel can dominate a block's variance and
     leave it few degrees of freedom: with 8 seeds a t-tail reached 4.3σ, measured max 2.5σ
-    with 16)."""
+    with 16). Its ~15 s CPU are those 32 renders' fixed cost (~0.45 s each, the kernels traced
+    through every BSDF; a 4× smaller light set saves ~14%), so only fewer seeds would cut it."""
     monkeypatch.chdir(SCENES.parent)
     s = lightcuts.load_dict(bsdf_grid_scene(res=24, spp=2))
     d, ref = paired_differences(s, {**SLC, "cut_size": 16},
