@@ -14,12 +14,14 @@ RSS) describe the batch process, and they are not asserted. The batch starts whe
 knows it will run these tests (conftest.py, after collection), niced, beside the tests before
 them: the suite keeps 1.4 of the 2-core machine's cores busy on average (7:56 of CPU in a
 5:43 run: Python, tracing and kernel compilation are single-threaded), and the batch (half a
-minute alone on the quiet machine) runs in the idle share instead of after the other tests.
+minute alone on the quiet machine) runs in the idle share instead of after the other tests;
+when its tests are reached it gets normal priority back (on a loaded machine it would starve).
 """
 import contextlib
 import gc
 import io
 import json
+import os
 import pathlib
 import runpy
 import shutil
@@ -136,12 +138,23 @@ def stop_batch() -> None:
         _BATCH.clear()
 
 
+def _full_priority(pid: int) -> None:
+    """Back to normal priority, every thread (Linux's niceness is per thread), now that the
+    tests it ran beside are done; where that is not allowed, it finishes niced."""
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            os.setpriority(os.PRIO_PROCESS, int(tid), 0)
+    except (AttributeError, OSError):
+        pass
+
+
 @pytest.fixture(scope="module")
 def batch():
     """Waits for the batch (:func:`start_batch`); ``batch(name)`` → (what the script printed,
     its folder). A script that failed fails its test with its traceback."""
     started = start_batch()
     base, folders, proc = started["base"], started["folders"], started["proc"]
+    _full_priority(proc.pid)
     try:
         proc.wait(timeout=900)
     except subprocess.TimeoutExpired:
