@@ -233,12 +233,11 @@ def street_table(args):
 
 
 def seen_share(img, ref, seen):
-    """The share of the frame's relMSE in the pixels that see a lamp directly (None without
+    """The share of the frame's relMSE in the pixels that see a lamp directly (NaN without
     that mask)."""
-    if seen is None:
+    if seen is None or not seen.any():
         return math.nan
-    e = ((img[..., :3] - ref) ** 2 / (ref ** 2 + 1e-2)).sum(-1)
-    return float(e[seen].sum() / max(e.sum(), 1e-30))
+    return rel_mse(img[seen], ref[seen]) * seen.mean() / max(rel_mse(img, ref), 1e-30)
 
 
 def share(row):
