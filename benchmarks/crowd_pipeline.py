@@ -32,6 +32,9 @@
   alternating, median of ``--repeats`` (what the default worker count is chosen from).
 
     python benchmarks/crowd_pipeline.py --sections flicker,map,accuracy,geometry,scale --res 128
+
+``--config KEY=VALUE`` (repeatable) sets a field of the base config, e.g. ``--config
+direct_spp=64 --config clamp=0.005``.
 """
 from __future__ import annotations
 
@@ -368,8 +371,12 @@ def bias(img, ref) -> float:
 
 
 def section_accuracy(base: CrowdConfig, frames: int, path_spp: int):
+    import os
+
     print(f"\n## accuracy against linear, same lights and VPLs ({base.agents} agents, "
-          f"{base.width}², indirect criterion {base.criterion!r})")
+          f"{base.width}², indirect criterion {base.criterion!r}, direct {base.direct_spp} spp"
+          f" × {base.gather_points} gather points, {base.vpls} light paths, clamp "
+          f"{base.clamp}, max_cut {base.max_cut}, load {os.getloadavg()[0]:.1f})")
     cfg = dataclasses.replace(base, mlaa=False)
     r = FrameRenderer(cfg)
     linear = linear_indirect(r)
@@ -383,7 +390,9 @@ def section_accuracy(base: CrowdConfig, frames: int, path_spp: int):
         seed = pixel_seed(cfg.seed)
         vpls = r.vpls(f)
         ind, ind_stats = r.render_indirect(vpls, None, seed, integrator=linear)
-        dl, dl_stats = r._render(direct_linear, seed)
+        # at the direct pass's samples (its gather points as samples of their own), so that a
+        # pixel's reference integrates the same footprint (at 1 spp its edges would count)
+        dl, dl_stats = r._render(direct_linear, seed, cfg.direct_spp * cfg.gather_points)
         full, direct = (path_image(r.scene, depth, path_spp) for depth in
                         (cfg.vpl_max_depth + 2, 2))
         # The direct pass refines to `threshold`, the indirect one to the map: a pixel's
@@ -551,6 +560,41 @@ def section_parallel(base: CrowdConfig, frames: int, repeats: int):
               + ", ".join(f"{w:.1f}" for w, _ in t) + " |")
 
 
+def config_overrides(pairs) -> dict:
+    """``KEY=VALUE`` strings as CrowdConfig fields, each value of its field's type (``none``:
+    None where the field allows it; tuples as Python literals)."""
+    import ast
+
+    fields = {f.name: f.type for f in dataclasses.fields(CrowdConfig)}
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"--config {pair!r}: expected KEY=VALUE with KEY a CrowdConfig "
+                             f"field ({', '.join(fields)})")
+        kind = fields[key]
+        if value.lower() == "none" and "None" in kind:
+            out[key] = None
+        elif kind.startswith("bool"):
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(f"--config {key}: {value!r} is not a bool; allowed: true, "
+                                 "false, 1, 0")
+            out[key] = value.lower() in ("true", "1")
+        elif kind.startswith(("int", "float")):
+            try:
+                out[key] = (int if kind.startswith("int") else float)(value)
+            except ValueError:
+                raise ValueError(f"--config {key}: {value!r} is not {kind.split()[0]}") from None
+        elif kind.startswith("tuple"):
+            try:
+                out[key] = ast.literal_eval(value)
+            except (ValueError, SyntaxError):
+                raise ValueError(f"--config {key}: {value!r} is not a Python tuple") from None
+        else:
+            out[key] = value
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sections", default="flicker,map,accuracy,geometry,scale")
@@ -576,9 +620,16 @@ def main(argv=None):
     ap.add_argument("--thesis-lights", type=int, default=50_000, help="area-light points")
     ap.add_argument("--thesis-candidates", type=int, default=4,
                     help="candidate VPLs per face group of an agent")
+    ap.add_argument("--config", action="append", default=[], metavar="KEY=VALUE",
+                    help="a CrowdConfig field of the base config (repeatable; after --res, "
+                         "--vpls, ...): flicker, error_flicker, map, accuracy, parallel")
     a = ap.parse_args(argv)
     base = CrowdConfig(agents=a.agents, width=a.res, height=a.res, frames=a.frames + 1,
                        vpls=a.vpls, area_samples=4096)
+    try:
+        base = dataclasses.replace(base, **config_overrides(a.config)).validate()
+    except (ValueError, FileNotFoundError) as e:
+        ap.error(str(e))
     sections = a.sections.split(",")
     if "flicker" in sections:
         section_flicker(base, a.frames)
