@@ -48,7 +48,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from crowd.config import CrowdConfig
+from crowd.config import LOW_FLICKER, CrowdConfig
 from crowd.frame import FrameRenderer, indirect_integrator, pixel_seed
 from crowd.threshold import primary_hits
 from lightcuts.tools.compare import flip_error
@@ -162,8 +162,8 @@ ERROR_FLICKER_ROWS = (
      dict(_NOW, vpls=16000, clamp=0.005, max_cut=2000)),
     ("defaults, 16,000 light paths, clamp 0.005, max_cut 4000",
      dict(_NOW, vpls=16000, clamp=0.005, max_cut=4000)),
-    ("direct 64 spp, 16,000 light paths, clamp 0.005, max_cut 4000",
-     dict(_NOW, direct_spp=64, vpls=16000, clamp=0.005, max_cut=4000)),
+    ("direct 64 spp, 16,000 light paths, clamp 0.005, max_cut 4000 (`--low-flicker`)",
+     dict(_NOW, **LOW_FLICKER)),
     ("direct 16 spp × 4 gather points, 16,000 light paths, clamp 0.005, max_cut 4000",
      dict(_NOW, gather_points=4, vpls=16000, clamp=0.005, max_cut=4000)),
 )

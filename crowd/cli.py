@@ -12,7 +12,7 @@ import typing
 import warnings
 
 from . import camera, lights
-from .config import CrowdConfig
+from .config import LOW_FLICKER, CrowdConfig
 
 #: CrowdConfig fields that have an option of their own (``--res`` sets width and height)
 _OPTION_FIELDS = ("scene", "agents", "agent_mesh", "agent_up", "agent_height", "region", "up",
@@ -61,6 +61,10 @@ def register(sub) -> None:
                    help="no threshold map: the constant threshold everywhere")
     p.add_argument("--random-vpls", dest="stable", action="store_false", default=None,
                    help="no temporally stable VPLs (no candidates, random representatives)")
+    p.add_argument("--low-flicker", action="store_true",
+                   help="settings whose frames flicker ~3x less than a 1-spp frame's, at ~4x "
+                        "the CPU of the defaults (2.5-2.9x): " + ", ".join(
+                            f"{k}={v}" for k, v in LOW_FLICKER.items()) + "; -P overrides each")
     p.add_argument("-P", dest="params", action="append", default=[], metavar="KEY=VALUE",
                    help="any other CrowdConfig field, e.g. -P t_max=0.08 -P atten_dynamic=0,0,1")
     p.set_defaults(func=run)
@@ -92,12 +96,14 @@ def config_from_args(args) -> CrowdConfig:
         values["camera_path"] = camera.parse(args.camera_path)
     if args.light_paths:
         values["light_paths"] = lights.check([lights.parse(t) for t in args.light_paths])
+    params = {}
     for item in args.params:
         key, value = _parse_param(item)
         if key in values:
             raise ValueError(f"-P {key}: already set by its own option")
-        values[key] = value
-    return CrowdConfig(**values)
+        params[key] = value
+    preset = LOW_FLICKER if getattr(args, "low_flicker", False) else {}
+    return CrowdConfig(**{**preset, **values, **params})
 
 
 def _parse_res(text: str) -> tuple[int, int]:

@@ -26,6 +26,12 @@ AUTO_COVERAGE, AUTO_AGENTS, MAX_AUTO_COVERAGE = 0.12, 36, 0.3
 MIN_AGENT_PIXELS = 3.0
 #: the feelers' default reach, in agent radii: a few neighbours deep into the crowd
 FEELER_RADII = 8.0
+#: ``lightcuts animate --low-flicker``: 4× the light paths with the clamp halved (each VPL
+#: carries a quarter of the flux), a cut allowed to grow to 4,000 nodes, and a direct pass on
+#: an 8×8 grid. On the default box the frame's error flicker against per-frame `path`
+#: references falls 3.0× (128²) to 3.9× (64²) from the 1-spp frame, where the defaults reach
+#: 2.5–2.9×, at about 4× a default frame's CPU (docs/benchmarks.md, the crowd's error flicker)
+LOW_FLICKER = {"vpls": 16000, "clamp": 0.005, "max_cut": 4000, "direct_spp": 64}
 
 
 @dataclasses.dataclass(frozen=True)

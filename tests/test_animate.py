@@ -585,6 +585,14 @@ def test_cli_options_and_typed_params():
                                  camera_path=((0, 0, 1, 3, 0, 0, 0), (8, 1, 1, 3, 0, 0, 0)))
 
 
+def test_cli_low_flicker_sets_its_fields_and_p_overrides_them():
+    base = _parse(["--out", "d"])
+    config = _parse(["--out", "d", "--low-flicker", "-P", "clamp=0.02"])
+    assert (config.vpls, config.max_cut, config.direct_spp, config.clamp) == (16000, 4000, 64, 0.02)
+    assert dataclasses.replace(config, vpls=base.vpls, max_cut=base.max_cut,
+                               direct_spp=base.direct_spp, clamp=base.clamp) == base
+
+
 @pytest.mark.parametrize("argv, match", [
     (["-P", "bogus=1"], "unknown parameter; valid: scene, region, up, obstacles, agents"),
     (["-P", "agents=1.5"], r"agents='1.5': expected int"),
