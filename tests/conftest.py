@@ -35,18 +35,3 @@ def linear_reference():
             cache[key] = img
         return cache[key]
     return get
-
-
-def pytest_collection_finish(session):
-    """test_scripts' batch of benchmark scripts starts now, in the background, when any of its
-    tests will run (test_scripts.py's docstring says why)."""
-    if not session.config.option.collectonly and \
-            any(item.path.name == "test_scripts.py" for item in session.items):
-        import test_scripts
-        test_scripts.start_batch()
-
-
-def pytest_sessionfinish(session):
-    scripts = sys.modules.get("test_scripts")
-    if scripts is not None:
-        scripts.stop_batch()

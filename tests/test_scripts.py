@@ -10,24 +10,16 @@ script saves 3–5 s of imports and Dr.Jit start-up per script; a fresh process,
 process, because the test process slows down as the suite goes on (measured in a full run:
 crowd_pipeline.py 93 s in the test process, 10 s in a fresh one, the other scripts 2–10×).
 What the scripts print is the same; only their process-wide readings (batch_size.py's peak
-RSS) describe the batch process, and they are not asserted. The batch starts when the session
-knows it will run these tests (conftest.py, after collection), niced, beside the tests before
-them: the suite keeps 1.4 of the 2-core machine's cores busy on average (7:56 of CPU in a
-5:43 run: Python, tracing and kernel compilation are single-threaded), and the batch (half a
-minute alone on the quiet machine) runs in the idle share instead of after the other tests;
-when its tests are reached it gets normal priority back (on a loaded machine it would starve).
+RSS) describe the batch process, and they are not asserted.
 """
 import contextlib
 import gc
 import io
 import json
-import os
 import pathlib
 import runpy
-import shutil
 import subprocess
 import sys
-import tempfile
 
 import pytest
 
@@ -87,9 +79,7 @@ JOBS = {
     "make_glossy_plates": ("scenes", "make_glossy_plates.py", ("--out", "{out}/plates.xml")),
 }
 _DRIVER = """
-import json, os, sys, traceback
-if hasattr(os, "nice"):
-    os.nice(10)  # beside the tests, not ahead of them
+import json, sys, traceback
 sys.path.insert(0, sys.argv[1])
 import test_scripts
 jobs = json.load(open(sys.argv[2]))
@@ -104,69 +94,26 @@ for name, (folder, script, args) in jobs.items():
 """
 
 
-_BATCH: dict = {}
-
-
-def start_batch() -> dict:
-    """Starts the batch subprocess, once per process (conftest.py calls it after collection,
-    :func:`batch` in case it did not); its results land in a temporary folder that
-    :func:`stop_batch` removes."""
-    if not _BATCH:
-        base = pathlib.Path(tempfile.mkdtemp(prefix="lightcuts_scripts_"))
-        folders = {name: base / name for name in JOBS}
-        jobs = {}
-        for name, (folder, script, args) in JOBS.items():
-            folders[name].mkdir()
-            jobs[name] = (folder, script, [a.replace("{out}", str(folders[name])) for a in args])
-        (base / "jobs.json").write_text(json.dumps(jobs))
-        stderr = open(base / "stderr.txt", "w")
-        proc = subprocess.Popen([sys.executable, "-c", _DRIVER, str(ROOT / "tests"),
-                                 str(base / "jobs.json"), str(base)], cwd=ROOT,
-                                stdout=subprocess.DEVNULL, stderr=stderr)
-        stderr.close()
-        _BATCH.update(base=base, folders=folders, proc=proc)
-    return _BATCH
-
-
-def stop_batch() -> None:
-    """Ends the batch if it still runs (a session stopped early) and removes its folder."""
-    if _BATCH:
-        if _BATCH["proc"].poll() is None:
-            _BATCH["proc"].kill()
-            _BATCH["proc"].wait()
-        shutil.rmtree(_BATCH["base"], ignore_errors=True)
-        _BATCH.clear()
-
-
-def _full_priority(pid: int) -> None:
-    """Back to normal priority, every thread (Linux's niceness is per thread), now that the
-    tests it ran beside are done; where that is not allowed, it finishes niced."""
-    try:
-        for tid in os.listdir(f"/proc/{pid}/task"):
-            os.setpriority(os.PRIO_PROCESS, int(tid), 0)
-    except (AttributeError, OSError):
-        pass
-
-
 @pytest.fixture(scope="module")
-def batch():
-    """Waits for the batch (:func:`start_batch`); ``batch(name)`` → (what the script printed,
+def batch(tmp_path_factory):
+    """Runs every job of JOBS in one subprocess; ``batch(name)`` → (what the script printed,
     its folder). A script that failed fails its test with its traceback."""
-    started = start_batch()
-    base, folders, proc = started["base"], started["folders"], started["proc"]
-    _full_priority(proc.pid)
-    try:
-        proc.wait(timeout=900)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    base = tmp_path_factory.mktemp("scripts")
+    folders = {name: base / name for name in JOBS}
+    jobs = {}
+    for name, (folder, script, args) in JOBS.items():
+        folders[name].mkdir()
+        jobs[name] = (folder, script, [a.replace("{out}", str(folders[name])) for a in args])
+    (base / "jobs.json").write_text(json.dumps(jobs))
+    proc = subprocess.run([sys.executable, "-c", _DRIVER, str(ROOT / "tests"),
+                           str(base / "jobs.json"), str(base)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=900)
 
     def get(name):
         result = base / f"{name}.json"
         if not result.exists():
-            stderr = (base / "stderr.txt").read_text()
             pytest.fail(f"the batch stopped before {name} finished (exit {proc.returncode}): "
-                        f"{stderr[-3000:]}")
+                        f"{proc.stderr[-3000:]}")
         r = json.loads(result.read_text())
         if not r["ok"]:
             pytest.fail(f"{JOBS[name][1]} failed:\n{r['out']}")
