@@ -52,7 +52,7 @@ from lightcuts.lights.visibility import ShadowRays
 from lightcuts.materials.bounds import MaterialTable
 from lightcuts.tree.cluster import ClusterGeometry
 from lightcuts.tree.descent import choice_probabilities, descend
-from lightcuts.tree.forest import REP, RECORD, LightForest, NodeRecord, children
+from lightcuts.tree.forest import LightForest, NodeRecord, children, representative
 
 #: Share of every split handed out uniformly among the children of non-zero importance (the
 #: rest ∝ importance). It keeps every probability of a child that can contribute ≥ FLOOR/2,
@@ -230,9 +230,7 @@ class StochasticCut:
 
         leaf, q, _, _ = descend(node, u, m, step, lambda node: ~f.is_leaf(node))
         p = p * q
-        # The leaf's light: one float of its record, not the whole record.
-        light = dr.reinterpret_array(mi.UInt32,
-                                     dr.gather(mi.Float, f.record, leaf * RECORD + REP, m))
+        light = representative(f, leaf, m)
         s = sample_any(f.lights, light, self.si, m, self.atten)
         fval = self.bsdf.eval(self.ctx, self.si, self.si.to_local(s.wo), m)
         c = dr.select(m & (p > 0), fval * s.g * s.intensity / p, 0.0)

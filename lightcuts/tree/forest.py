@@ -52,6 +52,13 @@ class NodeRecord:
         self.other = dr.reinterpret_array(mi.UInt32, v[OTHER])
 
 
+def representative(forest: "LightForest", node, m):
+    """Each lane's node's representative light (global index) where ``m``: one float of its
+    record, for a walk that needs only that (a descent's leaf), not the whole 64 bytes."""
+    return dr.reinterpret_array(mi.UInt32, dr.gather(mi.Float, forest.record,
+                                                     node * RECORD + REP, m))
+
+
 #: floats per child-pair record (two 64-byte lines) and the offsets of a child's fields in its
 #: half: box, intensity, cone, its node id (float bits) and its spot angles
 PAIR = 32
