@@ -102,7 +102,7 @@ def config_from_args(args) -> CrowdConfig:
         if key in values:
             raise ValueError(f"-P {key}: already set by its own option")
         params[key] = value
-    preset = LOW_FLICKER if getattr(args, "low_flicker", False) else {}
+    preset = LOW_FLICKER if args.low_flicker else {}
     return CrowdConfig(**{**preset, **values, **params})
 
 

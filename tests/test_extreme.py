@@ -317,8 +317,8 @@ def test_max_cut_smaller_than_the_number_of_trees():
 
 def test_batch_shrinks_to_the_memory_available(monkeypatch):
     # As if a sample took 1/128 of the available memory: half of it holds 64 samples. The
-    # available memory is fixed too: other processes (the suite's background script batch)
-    # change the machine's between two readings.
+    # available memory is fixed too: other processes change the machine's between two
+    # readings.
     monkeypatch.setattr(memory, "available_bytes", lambda: 1 << 30)
     monkeypatch.setattr(memory, "BYTES_PER_SAMPLE", (1 << 30) // 128)
     d = scene({"type": "lightcuts", "batch_size": 1 << 20, "area_samples": 256},
