@@ -30,7 +30,7 @@ from lightcuts.cut.refine import CutResult, CutStore, StoppingRule, VplClamp, _S
 from lightcuts.lights.evaluate import Attenuation, sample_any
 from lightcuts.lights.light_set import Kind
 from lightcuts.lights.visibility import MAX_CROSSINGS, ShadowRays
-from lightcuts.materials.bounds import MaterialBound, _LaneSlot
+from lightcuts.materials.bounds import TRANSMIT_BIT, MaterialBound, _LaneSlot
 from lightcuts.tree.cluster import ClusterGeometry
 from lightcuts.tree.forest import LightForest, NodeRecord
 from lightcuts.tree.geometric_bound import widen
@@ -58,8 +58,6 @@ G_BMIN, G_BMAX, G_W, G_N, G_NCOS, G_R, G_RCOS, G_B, G_BCOS, G_KD, G_COSI, G_REP,
     0, 3, 6, 9, 12, 13, 16, 17, 20, 21, 24, 25, 26
 #: flag bits: the cluster has no bound (its points differ in BSDF); it has no points
 MIXED, EMPTY = 1, 2
-#: transmission bit of a lobe code (materials.bounds: kind + 16·transmit + 32·fresnel)
-TRANSMIT_CODE = 16
 
 
 def _spread_bits(x):
@@ -152,7 +150,7 @@ class GatherTree:
         for sl in mat.slots:
             key = key * 1000003 + mi.UInt64(sl.code) * 0x9E3779B1 + \
                 mi.UInt64(dr.reinterpret_array(mi.UInt32, sl.eta))
-            transmit |= (sl.code != 255) & ((sl.code & TRANSMIT_CODE) != 0)
+            transmit |= (sl.code != 255) & ((sl.code & TRANSMIT_BIT) != 0)
         # Evaluated once: each gather below would evaluate its unevaluated source alone.
         dr.eval(si, mat.n, mat.kd, mat.r, mat.back, mat.cos_i, w, act, key, transmit,
                 *[(sl.code, sl.eta) for sl in mat.slots])

@@ -379,9 +379,13 @@ def registry_id(bsdf) -> int:
     return int(dr.reinterpret_array(mi.UInt32, mi.BSDFPtr(bsdf))[0])
 
 
+#: bits of a lobe's code above its kind (:func:`_lobe_code`)
+TRANSMIT_BIT, FRESNEL_BIT = 16, 32
+
+
 def _lobe_code(kind, transmit, fresnel):
     """A lobe's code in :attr:`_Slot.code` (scalars or numpy arrays alike)."""
-    return kind + 16 * transmit + 32 * fresnel
+    return kind + TRANSMIT_BIT * transmit + FRESNEL_BIT * fresnel
 
 
 @dataclasses.dataclass
