@@ -70,11 +70,12 @@ traced together.
      up to ``max_cut`` × ⌈√G⌉ pairs (at most 16384), or ``max_cut`` while it has found no
      light; ``rms`` counts every pair of a gather cluster (their errors are often
      most of their bounds), and where a light cluster's error can be most of its bound
-     (wide cones, glossy lobes, sky directions) a pair's key is its bound ×
+     (wide cones, glossy lobes, sky directions, VPLs) a pair's key is its bound ×
      √(group weight / gather cluster's weight), so that splitting the gather side alone
      does not end the cut; ``max`` is the per-pair rule alone (fewer rays, the criterion
-     against ``linear`` not held: docs). Needs a box reconstruction filter; not with
-     ``vpls`` or ``reconstruction``. ``stats`` adds the AOV ``gather_points``.
+     against ``linear`` not held: docs). With VPLs, ``clamp`` caps each gather point's leaf
+     VPLs against that point's own total, as ``linear`` does. Needs a box reconstruction
+     filter; not with ``reconstruction``. ``stats`` adds the AOV ``gather_points``.
  * - area_samples, env_samples, seed, vpls, vpl_max_depth, indirect_only, atten_a, atten_b,
      atten_c, atten_dynamic_a/b/c, max_depth, hide_emitters, emission_spp, batch_size, progress,
      samples_per_pass, timeout
@@ -130,12 +131,10 @@ class LightcutsIntegrator(ManyLightIntegrator):
             self.follow_delta) if self.reconstruction else None
         self.gather_points = p.int("gather_points", 1, 1, MAX_GATHER)
         if self.gather_points > 1:
-            missing = [what for what, on in (("vpls > 0", self.vpls > 0),
-                                             ("reconstruction=true", self.reconstruction)) if on]
-            if missing:
-                raise ValueError(f"lightcuts: gather_points > 1 is not supported with "
-                                 f"{' or '.join(missing)} (multidimensional cuts clamp no VPLs "
-                                 "and borrow no visibility); use gather_points=1")
+            if self.reconstruction:
+                raise ValueError("lightcuts: gather_points > 1 is not supported with "
+                                 "reconstruction=true (multidimensional cuts borrow no "
+                                 "visibility); use gather_points=1")
             self.STATS_AOVS = LightcutsIntegrator.STATS_AOVS + ("gather_points",)
         self._gather_waves = 0
         self.threshold_map_path = p.string("threshold_map", "")
@@ -257,7 +256,7 @@ class LightcutsIntegrator(ManyLightIntegrator):
                             G)
         points = dr.block_sum(dr.select(active & dr.any(weight > 0), 1.0, 0.0), G)
         res = refine_pairs(graph, points > 0, threshold, self.max_cut, base, self.criterion,
-                           seed=self.seed * 7919 + self._gather_waves)
+                           seed=self.seed * 7919 + self._gather_waves, clamp=self.clamp)
         group = dr.arange(mi.UInt32, n) // G
         stats = [dr.gather(mi.Float, v, group) for v in
                  (mi.Float(res.cut_size), mi.Float(res.shadow_rays), points)]

@@ -1,6 +1,7 @@
 """Multidimensional lightcuts (``gather_points``): the product graph's error bound covers every
-member pair, the estimate meets the criterion against ``linear`` over the same gather points,
-and ``gather_points=1`` renders today's images bit for bit."""
+member pair, the estimate meets the criterion against ``linear`` over the same gather points
+(with VPLs too, clamped per gather point as ``linear`` clamps them), and ``gather_points=1``
+renders today's images bit for bit."""
 
 import subprocess
 import sys
@@ -261,6 +262,51 @@ def test_sky_and_lamp_take_their_own_keys():
     assert (~within).sum() <= 1, f"{(~within).sum()} of {lit.sum()} lit pixels beyond 2t"
 
 
+def gi_box(res: int):
+    return lightcuts.load_file(str(ROOT / "scenes/cornell_box.xml"), res=res, spp=1)
+
+
+def render_gi(scene, kind: str, spp: int, **params):
+    integ = lightcuts.load_dict({"type": kind, **params})
+    return np.array(lightcuts.render(scene, integrator=integ, spp=spp))[..., :3] @ LUMINANCE
+
+
+@pytest.mark.parametrize("G", [4, 16])
+def test_threshold_zero_with_vpls_is_linear_clamped_per_gather_point(G):
+    """At threshold 0 the cut holds single (point, light) pairs, and each gather point's leaf
+    VPLs are clamped against its own total: the GI box (60 light paths, 8²) is ``linear``'s
+    image at G spp with the same clamp, to float rounding, clamped (0.01) and unclamped; the
+    clamp matters there (it changes ``linear`` by more than 10% in 58–62% of the lit pixels),
+    so no clamp would fail, and so did a clamp against the group's mean total instead of
+    each point's (measured)."""
+    scene = gi_box(8)
+    p = dict(vpls=60, area_samples=16)
+    out = {}
+    for clamp in (0.0, 0.01):
+        img = render_gi(scene, "lightcuts", 1, threshold=0.0, gather_points=G, clamp=clamp, **p)
+        ref = assert_nontrivial(render_gi(scene, "linear", G, clamp=clamp, **p), min_lit=50)
+        assert np.allclose(img, ref, rtol=2e-4, atol=1e-6), (clamp, np.abs(img - ref).max())
+        out[clamp] = ref
+    lit = out[0.0] > 0
+    change = np.abs(out[0.01] - out[0.0])[lit] / out[0.0][lit]
+    assert np.mean(change > 0.1) > 0.4, np.mean(change > 0.1)
+
+
+@pytest.mark.parametrize("G", [4, 16])
+def test_vpls_meet_the_criterion_against_linear(G):
+    """The GI box at 16² with 1,000 light paths (clamp 0.01, the default) at 2%: ≥ 99% of the
+    lit pixels within 2t of ``linear`` over the same gather points and VPLs with the same
+    clamp (of 255 lit pixels at most 2 may fail; measured 1 at 4 points, 0 at 16, the 1-spp
+    cut 0 of 239). Without the VPLs' gather share in their keys 28 failed at 16 points,
+    the error +1.4%."""
+    scene = gi_box(16)
+    img = render_gi(scene, "lightcuts", 1, threshold=T, gather_points=G, vpls=1000)
+    ref = assert_nontrivial(render_gi(scene, "linear", G, vpls=1000), min_lit=200)
+    lit = ref > 1e-4 * ref.max()
+    within = np.abs(img - ref)[lit] <= 2 * T * ref[lit]
+    assert within.mean() >= 0.99, f"{within.mean():.4f} of {lit.sum()} lit pixels within 2t"
+
+
 def test_statistics_aovs(room):
     """With ``stats=true`` each pixel reports its cut's pairs, its shadow rays and its gather
     points: at most G (fewer where some see the background), the shadow rays per pixel
@@ -289,7 +335,6 @@ def test_gather_points_one_renders_today_bit_for_bit():
 @pytest.mark.parametrize("params,needle", [
     ({"gather_points": 0}, "'gather_points' = 0"),
     ({"gather_points": 65}, "'gather_points' = 65"),
-    ({"gather_points": 4, "vpls": 100}, "vpls > 0"),
     ({"gather_points": 4, "reconstruction": True}, "reconstruction=true"),
 ])
 def test_bad_gather_points_are_refused(params, needle):

@@ -10,7 +10,8 @@ pair and splits its gather or its light side (the paper's rule: the side that is
 their distance), in the lock-step batches and per-lane heaps of :mod:`lightcuts.cut.refine` (one
 lane per camera sample, pairs packed into heap words), with the same stopping rules over pairs,
 whose keys carry the gather cluster's share of the group where the light kind's errors can be
-most of their bounds (:meth:`ProductGraph.key`). A gather cluster whose points differ in BSDF
+most of their bounds (:meth:`ProductGraph.key`), and VPL clamping per gather point
+(:class:`_PairClamp`). A gather cluster whose points differ in BSDF
 (or, with a transmission lobe, hold more than one point) has no bound here: it is split first,
 so those points get cuts of their own (never a wrong image). The gather tree is a balanced
 binary tree over the points sorted by BSDF and Morton code, built on the device once per
@@ -26,8 +27,8 @@ import mitsuba as mi
 import numpy as np
 
 from lightcuts.arrays import uints
-from lightcuts.cut.refine import CutResult, CutStore, StoppingRule, VplClamp, _State
-from lightcuts.lights.evaluate import Attenuation, sample_any
+from lightcuts.cut.refine import CLAMP_KEY, CutResult, CutStore, StoppingRule, VplClamp, _State
+from lightcuts.lights.evaluate import Attenuation, clamp_excess, sample_any
 from lightcuts.lights.light_set import Kind
 from lightcuts.lights.visibility import MAX_CROSSINGS, ShadowRays
 from lightcuts.materials.bounds import TRANSMIT_BIT, MaterialBound, _LaneSlot
@@ -324,8 +325,14 @@ class ProductGraph:
         self.group = dr.arange(mi.UInt32, tree.n_groups) * tree.TP
         self.root_y = dr.gather(mi.Float, tree.weight_y, self.group + 1)
         #: the light kinds whose pairs' keys carry the gather share: those whose clusters can
-        #: err by most of their bound (the ``rms`` rule's own choice of what it sums)
-        self.shared_kinds = StoppingRule.kinds(forest, tree.mat, [])
+        #: err by most of their bound (the ``rms`` rule's own choice of what it sums: VPLs
+        #: too). Without VPLs among them (cornell_box, 16², 16 points): 500 VPLs unclamped
+        #: 94.5% of the lit pixels within 2t (99.2% with them); 1,000 VPLs, clamp 0.01, 89.1%,
+        #: the error +1.4% on average (a VPL cluster left in the cut is not clamped: the
+        #: pairs of one cluster err the same way, by the excess of members ``linear`` clamps;
+        #: 100% with them, at 1.25× the rays)
+        self.shared_kinds = StoppingRule.kinds(forest, tree.mat,
+                                               [k for k in forest.kinds if k.is_vpl])
 
     def shared(self, lnode):
         """Whether each lane's light node is of :attr:`shared_kinds` (a Python bool where the
@@ -456,17 +463,111 @@ class _PairRule(StoppingRule):
 
 @dataclasses.dataclass
 class _PairState(_State):
-    """:class:`_State` and, per slot, the leaf of the pair's representative gather point."""
+    """:class:`_State` and, per slot, the leaf of the pair's representative gather point; with
+    VPL clamping (:class:`_PairClamp`) the spike's share of the group's weight and, per gather
+    node, the cut's radiance at unit weight of the pairs on that node, or ()."""
 
     leaf_of: dr.Local = None
+    spike_share: mi.Float = None
+    acc: dr.Local = ()
+
+
+class _PairClamp(VplClamp):
+    """VPL clamping (thesis 4.2.1) per gather point, as ``linear`` clamps each of them: once
+    the cut is final, each leaf VPL's contribution at each gather point is capped at ``clamp``
+    × that point's own total, its radiance from every pair of the cut that holds it (the
+    pairs partition the product of points and lights, so these are the point's own cut;
+    accumulated per gather node during refinement, :meth:`add`). A pair (leaf point, leaf VPL)
+    is exact and stays in the heap with :data:`CLAMP_KEY`; a pair (gather cluster, leaf VPL)
+    keeps its bound as key and may still split on the gather side (a VPL's 1/d² spike near a
+    surface is where the points differ), and where it stays in the cut every point of the
+    cluster is clamped with the representative's M·G·V. The stopping rule subtracts the
+    largest leaf-VPL pair's excess over ``clamp`` × its gather cluster's weight share of the
+    group's total (the per-point totals are known only at the end; where the spike's own
+    point is brighter than the group's average, as where the spike dominates it, this excess
+    is the larger one, so the rule refines more rather than less)."""
+
+    def __init__(self, graph: "ProductGraph", clamp: float):
+        super().__init__(graph.forest, clamp)
+        self.graph = graph
+
+    def pair_entry(self, s: _PairState, lnode, leaf_g, leaf_l, key, grec, mgv, intensity, m):
+        """(heap key, whether the pair enters the heap) where ``m``; records the spike."""
+        keep = m & (key > 0)
+        if not self.on:
+            return key, keep
+        candidate = m & leaf_l & self.f.in_kinds(lnode, self.vpl_kinds) & dr.any(mgv > 0)
+        w = mi.luminance(grec.w)
+        y = w * mi.luminance(intensity * mgv)
+        bigger = candidate & (y > s.spike)
+        s.spike = dr.select(bigger, y, s.spike)
+        s.spike_share = dr.select(bigger, w / dr.maximum(self.graph.root_y, 1e-30),
+                                  s.spike_share)
+        exact = candidate & leaf_g
+        return dr.select(exact, CLAMP_KEY, key), keep | exact
+
+    def total(self, s: _PairState, total):
+        if not self.on:
+            return total
+        return total - dr.maximum(s.spike - self.clamp * s.spike_share * total, 0.0)
+
+    def add(self, s: _PairState, k, radiance, m):
+        """Adds the unit-weight ``radiance`` to gather node ``k``'s share of the cut."""
+        if self.on:
+            s.acc.write(s.acc.read(k, m) + radiance, k, m)
+
+    def finish(self, store: CutStore, s: _PairState, active, n):
+        """The group's estimate less every gather point's clamped excess (each point's leaf
+        VPLs against its own, unclamped total)."""
+        graph, f, clamp = self.graph, self.f, self.clamp
+        tree = graph.tree
+        TP, levels = tree.TP, tree.levels
+
+        # A point's total: the shares of the nodes above its leaf (heap order: a parent's
+        # index is below its children's, so one pass pushes every share down).
+        def down(acc, k):
+            m = active & (k < TP)
+            acc.write(acc.read(k, m) + acc.read(k >> 1, m), k, m)
+            return acc, k + 1
+
+        acc, _ = dr.while_loop((s.acc, dr.zeros(mi.UInt32, n) + 2),
+                               lambda acc, k: active & (k < TP), down,
+                               label="multidim_totals")
+
+        def visit(key, low, node_of, mgv_of, carry, m):
+            excess, acc = carry
+            lnode, k = graph.split_id(store.words.node(low, node_of, m))
+            vpl = m & f.is_leaf(lnode) & f.in_kinds(lnode, self.vpl_kinds)
+            c = NodeRecord(f, lnode, vpl).intensity * mgv_of.read(store.words.slot(low), vpl)
+            # The leaves below k (k is 0 on masked lanes: no shift past the word there).
+            below = levels - dr.minimum(31 - dr.lzcnt(dr.maximum(k, 1)), levels)
+            first = k << below
+
+            def point(acc, j, excess):
+                mj = vpl & (j < first + (1 << below))
+                w = mi.Color3f([dr.gather(mi.Float, tree.record,
+                                          (graph.group + j) * G_RECORD + G_W + i, mj)
+                                for i in range(3)])
+                excess[mj] = excess + w * clamp_excess(c, acc.read(j, mj), clamp)
+                return acc, j + 1, excess
+
+            acc, _, excess = dr.while_loop(
+                (acc, first, excess), lambda acc, j, excess: vpl & (j < first + (1 << below)),
+                point, label="multidim_clamp_points")
+            return excess, acc
+
+        excess, s.acc = store.entries(s, "multidim_clamp", visit,
+                                      (dr.zeros(mi.Color3f, n), acc), active)
+        return s.L - excess
 
 
 def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None,
-                 criterion: str = "rms", seed: int = 0) -> CutResult:
+                 criterion: str = "rms", seed: int = 0, clamp: float = 0.0) -> CutResult:
     """Refines each active group's cut in the product graph (one lane per group) up to
     ``max_cut`` × ⌈√G⌉ pairs (at most :data:`MAX_PAIRS`), or ``max_cut`` while it has found
     no light; ``base``: the group's weighted emission, which counts in the stopping
-    criterion. The cap: groups of deep penumbra refine on (their total is tiny) and a
+    criterion; ``clamp`` > 0: leaf VPLs clamped per gather point (:class:`_PairClamp`). The
+    cap: groups of deep penumbra refine on (their total is tiny) and a
     lock-step packet waits for its longest cut; at 16 points on cornell_box (24²) × 4
     took 338 rays/px and 98.5% of the lit pixels within 2t, × 16 more rays for the
     criterion (99.4% at 32², 485 rays, twice the time), × 1 266 rays and 97.8%. On
@@ -477,11 +578,14 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
     n = tree.n_groups
     cap = max(min(max_cut * math.isqrt(tree.G - 1) + max_cut, MAX_PAIRS), len(f.roots))
     store = CutStore(f, cap, n_ids=f.n_nodes << graph.shift)
-    clamping = VplClamp(f, 0.0)
+    clamping = _PairClamp(graph, clamp)
     rule = _PairRule(graph, f, tree.mat, criterion, clamping, threshold, cap, base)
     rule.dark_cut = max_cut
     s = _PairState(**vars(_State.start(store, rule, n)),
-                   leaf_of=dr.alloc_local(mi.UInt32, store.cap))
+                   leaf_of=dr.alloc_local(mi.UInt32, store.cap),
+                   spike_share=dr.zeros(mi.Float, n),
+                   acc=dr.alloc_local(mi.Color3f, tree.TP, mi.Color3f(0.0))
+                   if clamping.on else ())
     seed = dr.opaque(mi.UInt32, seed * 65536)
     one = dr.full(mi.UInt32, 1, n)
     root = graph.gather(one, active)
@@ -495,10 +599,12 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
         trace = active & dr.any(mg * lrec.intensity > 0)
         c = ShadowRays.apply(mg, graph.shadow(ray, trace))
         s.L += root.w * lrec.intensity * c
+        clamping.add(s, one, lrec.intensity * c, active)
         s.rays += dr.select(trace, 1, 0)
-        b = graph.key(root, lnode, graph.bound(root, lnode, lrec, leaf_g, f.is_leaf(lnode),
-                                               active))
-        keep = active & (b > 0)
+        leaf_l = f.is_leaf(lnode)
+        b = graph.key(root, lnode, graph.bound(root, lnode, lrec, leaf_g, leaf_l, active))
+        b, keep = clamping.pair_entry(s, lnode, leaf_g, leaf_l, b, root, c, lrec.intensity,
+                                      active)
         rule.enter(s, b, rule.counts(graph.pair(lnode, one), keep))
         s.leaf_of.write(leaf, s.count, keep)
         store.push(s, graph.pair(lnode, one), b, c, keep)
@@ -507,19 +613,21 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
     seed = seed + len(f.roots)
 
     def body(s: _PairState):
-        _pair_step(graph, store, rule, s, seed)
+        _pair_step(graph, store, rule, clamping, s, seed)
         s.go = rule.should_refine(s, active)
         return (s,)
 
     s, = dr.while_loop((s,), lambda s: s.go, body, label="multidim_refine")
-    res = CutResult(dr.maximum(s.L, 0.0), s.cut, s.rays)
+    L = clamping.finish(store, s, active, n) if clamping.on else s.L
+    res = CutResult(dr.maximum(L, 0.0), s.cut, s.rays)
     # The caller gathers these per gather point, and a gather evaluates its source alone:
     # unevaluated, the loop would run once per array (five times: L's channels, cut, rays).
     dr.eval(res.L, res.cut_size, res.shadow_rays)
     return res
 
 
-def _pair_step(graph: ProductGraph, store: CutStore, rule: StoppingRule, s: _PairState, seed):
+def _pair_step(graph: ProductGraph, store: CutStore, rule: StoppingRule, clamping: _PairClamp,
+               s: _PairState, seed):
     """Pops each lane's worst pair and replaces it by the two pairs of the side it splits:
     the child that holds both representatives keeps the M·G·V, the other draws a gather
     point of its own (:meth:`ProductGraph.draw`) and traces one ray."""
@@ -548,16 +656,27 @@ def _pair_step(graph: ProductGraph, store: CutStore, rule: StoppingRule, s: _Pai
     s.rays[trace] = s.rays + 1
     s.L[go] = s.L + g_s.w * r_s.intensity * parent_mgv + g_o.w * r_o.intensity * other_mgv \
         - g.w * lrec.intensity * parent_mgv
+    clamping.add(s, k, -lrec.intensity * parent_mgv, go)
+    clamping.add(s, k_s, r_s.intensity * parent_mgv, go)
+    clamping.add(s, k_o, r_o.intensity * other_mgv, live)
 
-    b_s = graph.key(g_s, l_s, graph.bound(g_s, l_s, r_s, k_s >= tree.P, f.is_leaf(l_s), go))
-    b_o = graph.key(g_o, l_o, graph.bound(g_o, l_o, r_o, k_o >= tree.P, f.is_leaf(l_o), live))
-    in_s, in_o = go & (b_s > 0), live & (b_o > 0)
+    gleaf_s, gleaf_o, lleaf_s, lleaf_o = k_s >= tree.P, k_o >= tree.P, f.is_leaf(l_s), \
+        f.is_leaf(l_o)
+    b_s, in_s = clamping.pair_entry(
+        s, l_s, gleaf_s, lleaf_s,
+        graph.key(g_s, l_s, graph.bound(g_s, l_s, r_s, gleaf_s, lleaf_s, go)), g_s,
+        parent_mgv, r_s.intensity, go)
+    b_o, in_o = clamping.pair_entry(
+        s, l_o, gleaf_o, lleaf_o,
+        graph.key(g_o, l_o, graph.bound(g_o, l_o, r_o, gleaf_o, lleaf_o, live)), g_o,
+        other_mgv, r_o.intensity, live)
     p_s, p_o = graph.pair(l_s, k_s), graph.pair(l_o, k_o)
     if rule.rms:
         rule.leave(s, popped, rule.counts(pid, go))
         rule.enter(s, b_s, rule.counts(p_s, in_s))
         rule.enter(s, b_o, rule.counts(p_o, in_o))
     store.replace_top(s, slot, (p_s, b_s, in_s, None), (p_o, b_o, in_o, other_mgv),
-                      reorder=not rule.rms, m=go, side=((s.leaf_of, leaf_o),))
+                      reorder=not (rule.rms or clamping.on), m=go,
+                      side=((s.leaf_of, leaf_o),))
     s.cut[go] = s.cut + 1
     rule.settle(store, s, go)
