@@ -2,15 +2,17 @@
 by stochastic lightcuts (a light drawn below each cut node, Yuksel 2019 §3) and
 ``light_tree_path``'s emitter tree (pbrt-v4's BVHLightSampler): at each inner node the left
 child is taken with probability :func:`choice_probabilities` of the two children's importances,
-with *one* uniform number rescaled at every level (as pbrt-v4's light samplers do), so that a
-stratified or low-discrepancy sample stays stratified across the choice and, rescaled once more,
-can serve the chosen light's own position sample. Float32 carries 24 bits and the whole descent
-spends log2(1/p) of them for a light chosen with probability p, whatever the depth (the emitter
-trees of the 1,000- and 10,000-lamp streets are 15 and 19 levels deep): what is left is what
-Mitsuba's own emitter choice leaves (a uniform choice among N spends log2 N). The two users
-differ only by parameters: the importance (read
-by their ``step`` from their child-pair records) and the floor policy — the share of every
-choice that does not follow the importance (``floor``, given as ``shares``):
+with *one* uniform number for the whole descent, so that a stratified or low-discrepancy sample
+stays stratified across the choice and, rescaled within the chosen light's share, can serve the
+light's own position sample. pbrt-v4's light samplers rescale the number at every level; here
+the part of [0, 1) that leads to the current node is tracked instead and the number rescaled
+once, at the end — the same choices up to rounding, without a division per level. Float32
+carries 24 bits and the whole descent spends log2(1/p) of them for a light chosen with
+probability p, whatever the depth (the emitter trees of the 1,000- and 10,000-lamp streets are
+15 and 19 levels deep): what is left is what Mitsuba's own emitter choice leaves (a uniform
+choice among N spends log2 N). The two users differ only by parameters: the importance (read by
+their ``step`` from their child-pair records) and the floor policy — the share of every choice
+that does not follow the importance (``floor``, given as ``shares``):
 
 - stochastic lightcuts' importance is Lightcuts' conservative bound, exactly 0 only for a
   cluster that cannot contribute, so its floor (:data:`lightcuts.cut.stochastic.FLOOR`) goes
@@ -57,17 +59,17 @@ def choice_probabilities(weights: list, floor: float, shares: list | None = None
 
 
 def _two_probabilities(wa, wb, floor, shares) -> list:
-    """:func:`choice_probabilities` of two options (every level of a descent) with two
-    divisions instead of four: the smaller weight over the larger, a ratio in [0, 1] that
-    cannot overflow; equal weights (both 0 or both +inf included) split evenly, which is also
-    what the shares give where both are 0."""
-    hi, lo = dr.maximum(wa, wb), dr.minimum(wa, wb)
-    q = dr.select(lo == hi, 1.0, lo / hi)
-    p_hi = 1.0 / (1.0 + q)
-    p_lo = q * p_hi
-    a_first = wa >= wb
-    return [(1.0 - floor) * dr.select(a_first, p_hi, p_lo) + floor * shares[0],
-            (1.0 - floor) * dr.select(a_first, p_lo, p_hi) + floor * shares[1]]
+    """:func:`choice_probabilities` of two options (every level of a descent) with one
+    division and no minimum or maximum (each several instructions on x86): ``wa / (wa + wb)``,
+    both halved where their sum overflows; equal weights (both 0 or both +inf included) split
+    evenly, which is also what the shares give where both are 0, and an infinite weight
+    against a finite one takes the whole proportional part."""
+    total = wa + wb
+    huge = total == dr.inf
+    ratio = dr.select(huge, 0.5 * wa, wa) / dr.select(huge, 0.5 * wa + 0.5 * wb, total)
+    pa = dr.select(wa == wb, 0.5, dr.select(wa == dr.inf, 1.0, ratio))
+    return [(1.0 - floor) * pa + floor * shares[0],
+            (1.0 - floor) * (1.0 - pa) + floor * shares[1]]
 
 
 def positive_shares(weights: list) -> list:
@@ -83,33 +85,37 @@ def positive_shares(weights: list) -> list:
             for nz in positive]
 
 
-def rescale(u, p, first):
-    """u, uniform in [0, 1), rescaled to [0, 1) within the part it fell in: [0, p) where
-    ``first``, else [p, 1). One division, the lanes' operands selected first."""
-    u = dr.select(first, u, u - p) / dr.select(first, p, 1.0 - p)
-    return dr.clip(u, 0.0, dr.one_minus_epsilon(mi.Float))
-
-
 @dr.syntax
 def descend(node, u, active, step, inner, stop=None):
     """(node reached, probability of the path to it, u rescaled within the last choice, whether
     the descent stopped early) from ``node`` with the uniform number ``u``, through the inner
     nodes (``inner(node)``); ``step(node, m)`` gives each lane's (left child, right child,
     probability of the left) with one read of the node's child-pair record. ``stop(p_left)``:
-    end at the first node where it holds (returned with the probability of reaching it)."""
+    end at the first node where it holds (returned with the probability of reaching it).
+
+    u itself is not rescaled at every level: the part of [0, 1) that leads to the current
+    node, [lo, lo + prob), is tracked instead and split at ``lo + prob·p_left`` (no division
+    in the loop, which a level's dependent chain waits on); u is rescaled once, at the end.
+    Either way a choice resolves u to its float spacing within the node's part."""
     node = mi.UInt32(node)
     prob = dr.full(mi.Float, 1.0, dr.width(u))
+    lo = dr.zeros(mi.Float, dr.width(u))
     stopped = dr.zeros(mi.Bool, dr.width(u))
     active = mi.Bool(active) & inner(node)
     while active:
         left, right, pl = step(node, active)
         if dr.hint(stop is not None, mode="scalar"):
             stopped = stop(pl)
-        go_left = u < pl
-        u = dr.select(stopped, u, rescale(u, pl, go_left))
+        cut = dr.fma(prob, pl, lo)
+        # pl = 1: the right child has probability 0, never taken, even where rounding left u
+        # past the node's part (u >= lo always holds: a 0-probability left is never taken).
+        go_left = (u < cut) | (pl == 1.0)
+        lo = dr.select(stopped | go_left, lo, cut)
         prob = dr.select(stopped, prob, prob * dr.select(go_left, pl, 1.0 - pl))
         node = dr.select(stopped, node, dr.select(go_left, left, right))
         active &= ~stopped & inner(node)
+    u = dr.clip((u - lo) / dr.select(prob > 0, prob, 1.0), 0.0,
+                dr.one_minus_epsilon(mi.Float))
     return node, prob, u, stopped
 
 
