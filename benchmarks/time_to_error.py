@@ -19,8 +19,16 @@ lights at each ``--lc`` ``spp:emission_spp[:gather_points[:threshold]]`` (and
 does), interleaved so that load drifts hit all alike; seconds are process CPU time by default
 (``--clock``). Path's relMSE is fitted as c/spp and its frame time as a + b·spp (b ≥ 0); each
 lightcuts row is set against path's time from those fits at the same relMSE (medians over
-seeds; a '*' marks spp beyond the measured ones). Prints the table; writes CSV, JSON and a
-log-log plot of relMSE against seconds.
+seeds; a '*' marks spp beyond the measured ones). ``--ref-check M`` renders a second,
+independent reference of M spp: its relMSE against the first measures the reference's own
+noise, a floor in every row's relMSE alike, which path's fit (c/spp + floor) and the rows then
+take out, so that rows compare errors against the reference's expectation (the plain c/spp
+speed-ups are printed beside them). ``--split`` splits each lightcuts row's relMSE into the
+directly seen emission's and the shading's: the frame rendered again, untimed, with
+``hide_emitters`` (the same shading samples, without the emission samples) against a `path`
+``max_depth`` 1 image of the seen emission. ``--lc`` rows may carry their own parameters
+(``1:256:16:0.05/criterion=max``). Prints the table; writes CSV, JSON and a log-log plot of
+relMSE against seconds.
 """
 from __future__ import annotations
 
@@ -55,17 +63,20 @@ def street(scale: int, out: pathlib.Path) -> pathlib.Path:
 
 
 def reference(scene, file: pathlib.Path, res: int, spp: int, out: pathlib.Path,
-              max_depth: int = 2) -> np.ndarray:
-    cached = out / (f"{file.stem}_ref_{res}_{spp}" +
+              max_depth: int = 2, kind: str = "light_tree_path", tag: str = "ref",
+              seed: int = 1000) -> np.ndarray:
+    """``kind`` at ``max_depth``, ``spp`` samples in passes of PASS_SPP seeded from ``seed``,
+    cached in ``out`` under ``tag``."""
+    cached = out / (f"{file.stem}_{tag}_{res}_{spp}" +
                     (f"_d{max_depth}" if max_depth != 2 else "") + ".exr")
     if cached.exists():
         return np.array(mi.Bitmap(str(cached)))[..., :3]
     passes = max(1, spp // PASS_SPP)
     acc = 0.0
     for k in range(passes):
-        integ = lightcuts.load_dict({"type": "light_tree_path", "max_depth": max_depth})
+        integ = lightcuts.load_dict({"type": kind, "max_depth": max_depth})
         acc = acc + np.array(lightcuts.render(scene, integrator=integ, spp=min(spp, PASS_SPP),
-                                              seed=1000 + k))[..., :3]
+                                              seed=seed + k))[..., :3]
     ref = (acc / passes).astype(np.float32)
     mi.Bitmap(ref).write(str(cached))
     return ref
@@ -74,21 +85,41 @@ def reference(scene, file: pathlib.Path, res: int, spp: int, out: pathlib.Path,
 def configurations(args) -> dict:
     cfgs = {f"path spp={s}": ({"type": "path", "max_depth": args.max_depth}, s)
             for s in args.path_spp}
-    for spp, emission, gather, threshold in args.lc:
+    for spp, emission, gather, threshold, extra in args.lc:
         name = f"lightcuts spp={spp} emission_spp={emission}" + \
             (f" gather_points={gather}" if gather > 1 else "") + \
-            (f" threshold={threshold:g}" if threshold != 0.02 else "")
+            (f" threshold={threshold:g}" if threshold != 0.02 else "") + \
+            "".join(f" {k}={v}" for k, v in extra.items())
         cfgs[name] = ({"type": "lightcuts", "threshold": threshold,
                        "area_samples": args.area_samples, "emission_spp": emission,
-                       "gather_points": gather, "progress": False, **args.lc_params}, spp)
+                       "gather_points": gather, "progress": False, **args.lc_params, **extra},
+                      spp)
     return cfgs
 
 
-def measure(scene, ref, cfgs: dict, seeds: int, clock: str = "cpu") -> dict:
-    runs = {k: {"relmse": [], "seconds": [], "wall": []} for k in cfgs}
+def hidden(d: dict) -> dict:
+    """A lightcuts row without the directly seen emission: the same shading samples."""
+    return {**d, "hide_emitters": True, "emission_spp": 0}
+
+
+def split_error(img, shading, ref, ref_emission) -> tuple[float, float]:
+    """relMSE's two parts (over the same denominators as :func:`rel_mse`): the directly seen
+    emission's (``img - shading`` against ``ref_emission``) and the shading's."""
+    den = ref[..., :3] ** 2 + 1e-2
+    e = img[..., :3] - shading[..., :3] - ref_emission
+    s = shading[..., :3] - (ref[..., :3] - ref_emission)
+    return float(np.mean(e ** 2 / den)), float(np.mean(s ** 2 / den))
+
+
+def measure(scene, ref, cfgs: dict, seeds: range, clock: str = "cpu",
+            ref_emission=None) -> dict:
+    """Every configuration once per seed, interleaved; with ``ref_emission`` each lightcuts
+    frame is rendered again, untimed, without the directly seen emission (:func:`split_error`)."""
+    runs = {k: {"relmse": [], "seconds": [], "wall": [], "emission": [], "shading": []}
+            for k in cfgs}
     for d, spp in cfgs.values():  # warm-up: kernels compiled once
         lightcuts.render(scene, integrator=lightcuts.load_dict(d), spp=spp)
-    for seed in range(seeds):
+    for seed in seeds:
         for k, (d, spp) in cfgs.items():
             integ = lightcuts.load_dict(d)
             t, c = time.perf_counter(), time.process_time()
@@ -97,17 +128,33 @@ def measure(scene, ref, cfgs: dict, seeds: int, clock: str = "cpu") -> dict:
             runs[k]["seconds"].append(cpu if clock == "cpu" else wall)
             runs[k]["wall"].append(wall)
             runs[k]["relmse"].append(rel_mse(img, ref))
-            print(f"  seed {seed} {k}: relMSE {runs[k]['relmse'][-1]:.4g}, CPU {cpu:.2f} s, "
-                  f"wall {wall:.2f} s", flush=True)
+            part = ""
+            if ref_emission is not None and d["type"] == "lightcuts":
+                shading = np.array(lightcuts.render(scene, integrator=lightcuts.load_dict(
+                    hidden(d)), spp=spp, seed=seed))
+                e, s = split_error(img, shading, ref, ref_emission)
+                runs[k]["emission"].append(e)
+                runs[k]["shading"].append(s)
+                part = f", seen emission {e:.4g}, shading {s:.4g}"
+            if d["type"] == "lightcuts":  # where the frame's time went (wall seconds)
+                st = integ.stats
+                part += (f", {st['mean_shadow_rays']:.0f} shadow rays/sample, light set and "
+                         f"trees {st['build_seconds']:.2f} s, render {st['render_seconds']:.2f} s")
+            print(f"  seed {seed} {k}: relMSE {runs[k]['relmse'][-1]:.4g}, "
+                  f"CPU {cpu:.2f} s, wall {wall:.2f} s{part}", flush=True)
     return runs
 
 
-def rows(cfgs: dict, runs: dict) -> tuple[list[dict], float, float, float]:
+def rows(cfgs: dict, runs: dict, floor: float = 0.0) -> tuple[list[dict], float, float, float]:
+    """The table's rows and path's fits (c, a, b). ``floor``: the reference's own noise, the
+    same in every image's relMSE; path's relMSE is then fitted as c/spp + floor and each
+    lightcuts row set against path at the same relMSE, i.e. the same error against the
+    reference's expectation (0: c/spp)."""
     med = {k: (statistics.median(v["relmse"]), statistics.median(v["seconds"]))
            for k, v in runs.items()}
     path = [(cfgs[k][1], *med[k]) for k in cfgs if k.startswith("path")]
     spp = np.array([p[0] for p in path], float)
-    c = float(np.median([p[0] * p[1] for p in path]))  # relMSE ≈ c / spp
+    c = float(np.median([p[0] * (p[1] - floor) for p in path]))  # relMSE ≈ c / spp + floor
     seconds = [p[2] for p in path]
     b, a = np.polyfit(spp, seconds, 1) if len(path) > 1 else (0.0, seconds[0])
     if b < 0:  # noise at fixed-cost-bound spp: no per-sample cost measured, path's time flat
@@ -117,22 +164,33 @@ def rows(cfgs: dict, runs: dict) -> tuple[list[dict], float, float, float]:
         e, s = med[k]
         row = {"configuration": k, "relmse": e, "seconds": s, "relmse_runs": runs[k]["relmse"],
                "seconds_runs": runs[k]["seconds"], "wall_runs": runs[k]["wall"]}
+        if runs[k]["emission"]:
+            row["emission_relmse"] = statistics.median(runs[k]["emission"])
+            row["shading_relmse"] = statistics.median(runs[k]["shading"])
         if not k.startswith("path"):
-            row["path_spp_equal"] = c / e
+            # Below the floor no path spp matches: infinitely many, shown as inf.
+            row["path_spp_equal"] = c / (e - floor) if e > floor else float("inf")
             # Outside the measured spp the fit extrapolates (marked in the table).
-            row["extrapolated"] = not spp.min() <= c / e <= spp.max()
-            row["path_seconds_equal"] = float(a + b * c / e)
+            row["extrapolated"] = not spp.min() <= row["path_spp_equal"] <= spp.max()
+            row["path_seconds_equal"] = float(a + b * row["path_spp_equal"]) if b else a
             row["speedup"] = row["path_seconds_equal"] / s
         out.append(row)
     return out, c, float(a), float(b)
 
 
 def table(rows: list[dict]) -> str:
+    split = any("emission_relmse" in r for r in rows)
+    raw = any("speedup_raw" in r for r in rows)
     lines = [f"{'configuration':58} {'relMSE':>9} {'s':>7} {'path spp same err':>18} "
-             f"{'path s':>7} {'path s / s':>10}"]
+             f"{'path s':>7} {'path s / s':>10}" + (f" {'(no floor)':>10}" if raw else "") +
+             (f" {'seen emission':>13} {'shading':>9}" if split else "")]
     for r in rows:
         extra = (f"{r['path_spp_equal']:17,.0f}{'*' if r['extrapolated'] else ' '} "
                  f"{r['path_seconds_equal']:7.2f} {r['speedup']:10.2f}") if "speedup" in r else ""
+        if "speedup_raw" in r:
+            extra += f" {r['speedup_raw']:10.2f}"
+        if "emission_relmse" in r:
+            extra += f" {r['emission_relmse']:13.4g} {r['shading_relmse']:9.4g}"
         lines.append(f"{r['configuration']:58} {r['relmse']:9.4g} {r['seconds']:7.2f} {extra}")
     return "\n".join(lines)
 
@@ -158,16 +216,19 @@ def plot(rows: list[dict], path: pathlib.Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def parse_lc(text: str) -> list[tuple[int, int, int, float]]:
-    """``spp:emission_spp[:gather_points[:threshold]]``, comma-separated."""
+def parse_lc(text: str) -> list[tuple[int, int, int, float, dict]]:
+    """``spp:emission_spp[:gather_points[:threshold]][/name=value…]``, comma-separated; the
+    ``/name=value`` parameters are the row's own (``criterion``, ``max_cut``, …)."""
     out = []
     for tok in text.split(","):
-        f = tok.split(":")
-        if not 2 <= len(f) <= 4:
-            raise argparse.ArgumentTypeError(f"--lc: {tok!r} is not "
-                                             "spp:emission_spp[:gather_points[:threshold]]")
+        head, *extra = tok.split("/")
+        f = head.split(":")
+        if not 2 <= len(f) <= 4 or not all("=" in e for e in extra):
+            raise argparse.ArgumentTypeError(
+                f"--lc: {tok!r} is not spp:emission_spp[:gather_points[:threshold]]"
+                "[/name=value…]")
         out.append((int(f[0]), int(f[1]), int(f[2]) if len(f) > 2 else 1,
-                    float(f[3]) if len(f) > 3 else 0.02))
+                    float(f[3]) if len(f) > 3 else 0.02, parse_params(",".join(extra))))
     return out
 
 
@@ -192,12 +253,15 @@ def main(argv=None):
     ap.add_argument("--ref-spp", type=int, default=32768,
                     help="reference samples per pixel (default: 32768)")
     ap.add_argument("--seeds", type=int, default=5, help="render seeds (default: 5)")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="the first render seed (default: 0; seeds first … first + seeds - 1)")
     ap.add_argument("--path-spp", default="1024,4096,16384",
                     type=lambda s: [int(x) for x in s.split(",")],
                     help="path's samples per pixel (default: 1024,4096,16384)")
     ap.add_argument("--lc", default="4:256,4:1024", type=parse_lc,
-                    help="lightcuts spp:emission_spp[:gather_points[:threshold]] "
-                         "(default: 4:256,4:1024; gather_points 1, threshold 0.02)")
+                    help="lightcuts spp:emission_spp[:gather_points[:threshold]]"
+                         "[/name=value…] (default: 4:256,4:1024; gather_points 1, threshold "
+                         "0.02; /name=value: that row's own parameters, e.g. /criterion=max)")
     ap.add_argument("--lc-params", default="", type=parse_params,
                     help="further lightcuts parameters for every --lc row, name=value,… "
                          "(e.g. vpls=10000,vpl_max_depth=5)")
@@ -210,22 +274,50 @@ def main(argv=None):
     ap.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
                     help="seconds as process CPU time (all threads; default: other jobs on the "
                          "machine count less) or wall time")
+    ap.add_argument("--split", action="store_true",
+                    help="split each lightcuts row's relMSE into the directly seen emission's "
+                         "and the shading's (against `path` max_depth 1 at --ref-spp, cached; "
+                         "each frame rendered again, untimed, with hide_emitters)")
+    ap.add_argument("--ref-check", type=int, default=0,
+                    help="spp of a second, independent reference render (cached): its relMSE "
+                         "against the reference measures the reference's own noise, which is "
+                         "then taken out of every row (default: 0, off)")
     ap.add_argument("--out", default="/tmp/bench_out/time_to_error", help="output folder")
     args = ap.parse_args(argv)
-    if args.scale < 1 or args.seeds < 1 or args.ref_spp < 1:
-        ap.error("--scale, --seeds and --ref-spp must be >= 1")
+    if args.scale < 1 or args.seeds < 1 or args.ref_spp < 1 or min(args.ref_check,
+                                                                   args.first_seed) < 0:
+        ap.error("--scale, --seeds and --ref-spp must be >= 1, --ref-check and --first-seed "
+                 ">= 0")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     file = pathlib.Path(args.scene).resolve() if args.scene else street(args.scale, out)
     scene = lightcuts.load_file(str(file), res=args.res, spp=4)
     ref = reference(scene, file, args.res, args.ref_spp, out, args.max_depth)
+    floor = 0.0
+    if args.ref_check:
+        check = reference(scene, file, args.res, args.ref_check, out, args.max_depth,
+                          tag="refcheck", seed=5000)
+        # E relMSE(check, ref) = c/M + c/N for spp M and N: the reference's share is c/N.
+        floor = rel_mse(check, ref) * args.ref_check / (args.ref_check + args.ref_spp)
+    ref_emission = reference(scene, file, args.res, args.ref_spp, out, 1, kind="path",
+                             tag="emission") if args.split else None
     cfgs = configurations(args)
-    result, c, a, b = rows(cfgs, measure(scene, ref, cfgs, args.seeds, args.clock))
+    runs = measure(scene, ref, cfgs, range(args.first_seed, args.first_seed + args.seeds),
+                   args.clock, ref_emission)
+    result, c, a, b = rows(cfgs, runs, floor)
+    if floor:  # the same rows without the reference's noise taken out, beside them
+        for r, raw in zip(result, rows(cfgs, runs)[0]):
+            if "speedup" in raw:
+                r["speedup_raw"] = raw["speedup"]
     what = file.name if args.scene else \
         f"many-lamps street x{args.scale} ({1000 * args.scale:,} lamps)"
     text = (f"{what}, {args.res}², reference light_tree_path max_depth {args.max_depth} "
-            f"{args.ref_spp} spp; medians over {args.seeds} seeds; seconds: {args.clock}\n"
-            f"path: relMSE ≈ {c:.4g}/spp, seconds ≈ {a:.3f} + {1000 * b:.4f} ms × spp\n"
+            f"{args.ref_spp} spp; medians over {args.seeds} seeds from {args.first_seed}; "
+            f"seconds: {args.clock}\n"
+            f"path: relMSE ≈ {c:.4g}/spp" + (f" + {floor:.3g} (the reference's own noise, "
+                                              f"from --ref-check {args.ref_check})"
+                                              if args.ref_check else "") +
+            f", seconds ≈ {a:.3f} + {1000 * b:.4f} ms × spp\n"
             + table(result)
             + ("\n* path's spp at that relMSE lies outside the measured --path-spp: "
                "extrapolated from the fits" if any(r.get("extrapolated") for r in result)
@@ -235,7 +327,8 @@ def main(argv=None):
     (out / "time_to_error.json").write_text(json.dumps(result, indent=1))
     with open(out / "time_to_error.csv", "w", newline="") as f:
         keys = ["configuration", "relmse", "seconds", "path_spp_equal", "extrapolated",
-                "path_seconds_equal", "speedup"]
+                "path_seconds_equal", "speedup", "speedup_raw", "emission_relmse",
+                "shading_relmse"]
         w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
         w.writeheader()
         w.writerows(result)

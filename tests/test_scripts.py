@@ -50,8 +50,8 @@ JOBS = {
                         "2,4", "--out", "{out}")),
     "time_to_error": ("benchmarks", "time_to_error.py",
                       ("--scale", "1", "--res", "8", "--ref-spp", "64", "--seeds", "1",
-                       "--path-spp", "4,16", "--lc", "1:4", "--area-samples", "1024",
-                       "--out", "{out}")),
+                       "--path-spp", "4,16", "--lc", "1:4/criterion=max", "--area-samples",
+                       "1024", "--split", "--ref-check", "16", "--out", "{out}")),
     "tree_build": ("benchmarks", "tree_build.py",
                    ("--sizes", "1000", "--repeats", "1", "--greedy-sizes", "100", "--windows",
                     "4", "--window-lights", "200")),
@@ -201,7 +201,8 @@ def test_reconstruction_benchmark_runs(batch):
 
 def test_time_to_error_benchmark_runs(batch):
     out, folder = batch("time_to_error")
-    assert "lightcuts spp=1 emission_spp=4" in out and "path s / s" in out
+    assert "lightcuts spp=1 emission_spp=4 criterion=max" in out and "path s / s" in out
+    assert "seen emission" in out and "the reference's own noise" in out
     for ext in ("txt", "csv", "json", "png"):
         assert (folder / f"time_to_error.{ext}").stat().st_size > 0
     assert "nan" not in out.lower()
