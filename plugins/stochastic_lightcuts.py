@@ -79,9 +79,9 @@ class StochasticLightcutsIntegrator(ManyLightIntegrator):
         return self.env_sampling == "light_set"
 
     def prepare_lights(self, scene, lights):
-        self.table = ImportanceTable(scene)
         # An environment-lit scene without other lights leaves the trees empty.
         self.forest = LightForest(lights, seed=self.seed) if len(lights) else None
+        self.table = ImportanceTable(scene, self.forest)
         self.environment = None if self.environment_in_light_set() else \
             EnvironmentSampler(self.env_rays)
 

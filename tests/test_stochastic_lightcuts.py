@@ -22,8 +22,9 @@ import pytest
 import lightcuts
 from lightcuts.integrators.base import ManyLightIntegrator
 from lightcuts.lights.evaluate import sample_any
-from scenes import (area_rect, bsdf_grid_scene, diffuse, directional_light, envmap,
-                    objects_on_floor, perspective, point_light, register_user_bsdf, scene,
+from lightcuts.cut import stochastic
+from scenes import (area_rect, assert_nontrivial, bsdf_grid_scene, diffuse, directional_light,
+                    envmap, objects_on_floor, perspective, point_light, register_user_bsdf, scene,
                     smooth_envmap, spot_light)
 
 SCENES = pathlib.Path(__file__).parents[1] / "scenes"
@@ -274,3 +275,23 @@ def test_two_way_choice_probabilities_follow_the_formula():
     least = FLOOR / 2 * (1 - 1e-6)  # in float32
     assert (pa[wa > 0] >= least).all() and (pb[wb > 0] >= least).all()
     assert (pa[wa == 0] == 0).sum() == 2 and (pb[wb == 0] == 0).sum() == 1  # no light there
+
+
+def test_one_orientation_gives_the_same_image_to_the_bit(monkeypatch):
+    """Where every cone of the forest is one direction (the Cornell box's one area light), the
+    importance takes it as a constant (lightcuts.cut.stochastic.shared_orientation): the same
+    bound, so the same image, bit for bit, as with each node's cone read from its record; a
+    scene whose lights face different ways (area and spot) keeps the records' cones."""
+    s = cornell(res=16, spp=4)
+    fast = lightcuts.load_dict({**SLC, "cut_size": 8})
+    img = np.asarray(lightcuts.render(s, integrator=fast, seed=3))
+    assert fast.table.orientation is not None
+    monkeypatch.setattr(stochastic, "shared_orientation", lambda forest: None)
+    slow = lightcuts.load_dict({**SLC, "cut_size": 8})
+    ref = assert_nontrivial(np.asarray(lightcuts.render(s, integrator=slow, seed=3)))
+    assert slow.table.orientation is None
+    assert np.array_equal(img, ref)
+    monkeypatch.undo()
+    mixed = lightcuts.load_dict(SLC)
+    lightcuts.render(all_kinds(res=4, spp=1), integrator=mixed)
+    assert mixed.table.orientation is None

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from lightcuts.cut.heap import Heap, pack_entry, unpack_entry
 from lightcuts.cut.refine import HEAP_ARITY
@@ -68,11 +69,13 @@ SPLIT_STEPS_PER_NODE = 4
 
 
 class ImportanceTable:
-    """The material bounds of the scene's BSDFs that Lightcuts can bound, and which BSDFs (by
-    registry id) those are; the others get the geometric importance alone."""
+    """What the importance needs of a scene and its light forest, found once: the material
+    bounds of the BSDFs that Lightcuts can bound, and which BSDFs (by registry id) those are
+    (the others get the geometric importance alone); the forest's :func:`shared_orientation`."""
 
-    def __init__(self, scene):
+    def __init__(self, scene, forest: LightForest | None = None):
         self.materials = MaterialTable(scene, skip_unbounded=True)
+        self.orientation = shared_orientation(forest) if forest is not None else None
 
     def at(self, si, bsdf, active):
         """(MaterialBound or None, per-lane Bool: the lane's BSDF has a material bound)."""
@@ -86,17 +89,38 @@ class ImportanceTable:
         return m.at(si, bsdf, known), known
 
 
+def shared_orientation(forest: LightForest):
+    """The one axis of every node of the forest's trees with a cone, where each of their cones
+    is that single direction (cos 1: lights on one plane, or parallel ones), else None."""
+    c = forest.columns
+    rows = [slice(lo, hi) for k, lo, hi in forest.kind_ranges if k.has_axis]
+    if not rows:
+        return None
+    axes = np.concatenate([c["axis"][r] for r in rows])
+    cos = np.concatenate([c["cos"][r] for r in rows])
+    if (cos != 1.0).any() or (axes != axes[0]).any():
+        return None
+    return tuple(float(a) for a in axes[0])
+
+
 class Importance:
     """Luminance of M^bound·G^bound·I of a node's cluster at each lane's shading point: 0
     only where no light of the cluster can contribute, +inf where the point is inside the
-    cluster's box."""
+    cluster's box. Where every cone of the forest is one direction
+    (:func:`shared_orientation`), the records' cones are replaced by that constant: the same
+    bound to the bit, without building each node's axis frame and widening by a zero angle
+    (in the kernel the frame and the widening fold into constants)."""
 
     def __init__(self, forest: LightForest, table: ImportanceTable, si, bsdf, active,
                  atten: Attenuation):
         self.forest, self.si, self.atten = forest, si, atten
         self.mat, self.known = table.at(si, bsdf, active)
+        axis = table.orientation
+        self.cone = None if axis is None else (mi.Frame3f(mi.Vector3f(*axis)), mi.Float(1.0))
 
     def __call__(self, node, active, record=None):
+        if record is not None and self.cone is not None:
+            record.axis, record.cone_cos = self.cone
         c = ClusterGeometry(self.forest, self.si.p, node, active, self.atten, record=record)
         y = mi.luminance(c.intensity)
         if self.mat is not None:
