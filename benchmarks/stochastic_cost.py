@@ -18,14 +18,23 @@ the two estimate the same image; its relMSE and stochastic lightcuts' are agains
 ``--per-sample``: stochastic lightcuts' marginal cost per camera sample on the shipped
 area-light scenes instead, process CPU time (all threads) ``(t(16 spp) − t(4 spp)) / (12 ·
 pixels)``, medians (and minima) of ``--repeats`` renders after a warm-up: what a sample costs
-without the per-render fixed cost (tracing the kernels). Comparing two versions of the code:
-run it from both checkouts, alternating, on the same machine.
+without the per-render fixed cost (tracing the kernels). ``--compare PYTHON …`` compares
+versions of the code: each interpreter (a checkout's venv, whose ``lightcuts`` is that
+checkout) runs ``--per-sample`` in a process of its own, one after the other, ``--rounds``
+times with the order rotating, on this file's scenes; the table gives per scene and version
+the median over rounds and its ratio to the first version's (a shared machine's load drifts
+within a round: the ratio of the medians over rounds is what counts).
+
+    .venv/bin/python benchmarks/stochastic_cost.py --per-sample --res 64 --repeats 5 \
+        --compare OLD/.venv/bin/python .venv/bin/python --rounds 5
 """
 from __future__ import annotations
 
 import argparse
 import pathlib
 import statistics
+import subprocess
+import sys
 import time
 
 import lightcuts
@@ -47,10 +56,11 @@ PER_SAMPLE = ("cornell_box", "many_lights", "textured_light", "room")
 
 def marginal_cost(args):
     print(f"stochastic_lightcuts, cut_size {args.cut_size}, {args.res}², process CPU time, "
-          f"{args.repeats} renders per spp; `uptime`: {open('/proc/loadavg').read().split()[0]}")
+          f"{args.repeats} renders per spp; `uptime`: {open('/proc/loadavg').read().split()[0]}; "
+          f"lightcuts from {pathlib.Path(lightcuts.__file__).parent}")
     print("| scene | µs per sample (median) | (min) |")
     print("|---|---:|---:|")
-    for name in PER_SAMPLE:
+    for name in args.per_sample_scenes:
         scene = lightcuts.load_file(str(ROOT / "scenes" / f"{name}.xml"), res=args.res, spp=4)
         integ = lightcuts.load_dict({"type": "stochastic_lightcuts", "cut_size": args.cut_size})
         cpu = {}
@@ -66,6 +76,43 @@ def marginal_cost(args):
         print(f"| {name} | {us[0]:.2f} | {us[1]:.2f} |", flush=True)
 
 
+def compare(args):
+    """--compare: --per-sample in one process per interpreter, alternating (module doc)."""
+    runs = {py: {name: [] for name in args.per_sample_scenes} for py in args.compare}
+    loads = []
+    for r in range(args.rounds):
+        k = r % len(args.compare)
+        for py in args.compare[k:] + args.compare[:k]:
+            cmd = [py, __file__, "--per-sample", "--res", str(args.res), "--repeats",
+                   str(args.repeats), "--cut-size", str(args.cut_size),
+                   "--per-sample-scenes", *args.per_sample_scenes]
+            out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+            loads.append(float(out.split("`uptime`: ")[1].split(";")[0]))
+            for line in out.splitlines():
+                cells = [c.strip() for c in line.strip("|").split("|")]
+                if cells[0] in runs[py]:
+                    runs[py][cells[0]].append(float(cells[1]))
+        print(f"round {r + 1}: " + "; ".join(
+            f"{name} " + " / ".join(f"{runs[py][name][-1]:.2f}" for py in args.compare)
+            for name in args.per_sample_scenes), flush=True)
+    print(f"\nµs per sample, medians over {args.rounds} rounds ({args.res}², {args.repeats} "
+          f"renders per spp; load {min(loads):.1f}–{max(loads):.1f}); ratio: the first "
+          f"version's median over this one's (rounds' range)")
+    print("| scene | " + " | ".join(args.compare) + " |")
+    print("|---|" + "---:|" * len(args.compare))
+    for name in args.per_sample_scenes:
+        base = runs[args.compare[0]][name]
+        cells = []
+        for py in args.compare:
+            v = runs[py][name]
+            ratios = [b / x for b, x in zip(base, v)]
+            cells.append(f"{statistics.median(v):.2f}" + (
+                "" if py == args.compare[0] else
+                f" (**{statistics.median(base) / statistics.median(v):.2f}×**, "
+                f"{min(ratios):.2f}–{max(ratios):.2f})"))
+        print(f"| {name} | " + " | ".join(cells) + " |")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
@@ -77,7 +124,14 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--per-sample", action="store_true",
                     help="stochastic lightcuts' marginal CPU time per sample (module doc)")
+    ap.add_argument("--per-sample-scenes", nargs="+", default=list(PER_SAMPLE),
+                    choices=list(PER_SAMPLE))
+    ap.add_argument("--compare", nargs="+", metavar="PYTHON",
+                    help="with --per-sample: interpreters (checkouts' venvs) to alternate")
+    ap.add_argument("--rounds", type=int, default=5, help="with --compare")
     args = ap.parse_args(argv)
+    if args.per_sample and args.compare:
+        return compare(args)
     if args.per_sample:
         return marginal_cost(args)
     print(f"{'scene':<12} {'integrator':<22} {'spp':>5} {'s/render':>9} {'us/sample':>10} "
