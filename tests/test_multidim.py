@@ -296,9 +296,9 @@ def test_threshold_zero_with_vpls_is_linear_clamped_per_gather_point(G):
 def test_vpls_meet_the_criterion_against_linear(G):
     """The GI box at 16² with 1,000 light paths (clamp 0.01, the default) at 2%: ≥ 99% of the
     lit pixels within 2t of ``linear`` over the same gather points and VPLs with the same
-    clamp (of 255 lit pixels at most 2 may fail; measured 1 at 4 points, 0 at 16, the 1-spp
-    cut 0 of 239). Without the VPLs' gather share in their keys 28 failed at 16 points,
-    the error +1.4%."""
+    clamp (of 255–256 lit pixels at most 2 may fail; measured 1 at 4 points, 0 at 16, the
+    1-spp cut 0 of 239). Without the VPLs' gather share in their keys 28 failed at 16
+    points, the error +1.4%."""
     scene = gi_box(16)
     img = render_gi(scene, "lightcuts", 1, threshold=T, gather_points=G, vpls=1000)
     ref = assert_nontrivial(render_gi(scene, "linear", G, vpls=1000), min_lit=200)
