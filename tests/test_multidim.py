@@ -64,7 +64,7 @@ BOUND_CASES = [(Kind.OMNI, "diffuse"), (Kind.COSINE, "diffuse"), (Kind.SPOT, "di
                (Kind.DIRECTIONAL, "diffuse"), (Kind.COSINE, "roughplastic_ggx"),
                (Kind.OMNI, "phong"), (Kind.COSINE, "roughconductor_beckmann_aniso"),
                (Kind.DIRECTIONAL, "roughplastic_ggx"), (Kind.OMNI, "twosided"),
-               (Kind.COSINE, "bumpmap")]
+               (Kind.COSINE, "bumpmap"), (Kind.VPL, "diffuse"), (Kind.VPL, "roughplastic_ggx")]
 
 
 @pytest.mark.parametrize("kind,bsdf", BOUND_CASES, ids=[f"{k.label}-{b}" for k, b in BOUND_CASES])
