@@ -81,9 +81,13 @@ _SCENES: dict = {}
 
 @pytest.fixture(scope="module", autouse=True)
 def _scenes_of_this_module():
-    """:func:`render` loads each configuration once for the module (loading matpreview, its
-    sky and tessellated ball, cost as much as one of these small renders, and most tests render
-    one configuration with several integrators or sample counts); freed after the module."""
+    """:func:`render` keeps the configuration it loaded last (loading matpreview, its sky and
+    tessellated ball, costs as much as one of these small renders, and most tests render one
+    configuration with several integrators or sample counts, one after the other) — only that
+    one: every scene alive slows every later render, whose virtual calls trace every live BSDF,
+    emitter and shape (threshold_zero[mask] 0.6 s CPU alone, 3.1 s with 13 other matpreview
+    scenes alive; this module 80 s with all its configurations kept, 29 s with one; measured).
+    Freed after the module."""
     yield
     _SCENES.clear()
 
@@ -92,6 +96,7 @@ def render(path: pathlib.Path, integrator: dict, res: int, spp: int, seed: int =
            **params) -> np.ndarray:
     key = (path, res, tuple(sorted(params.items())))
     if key not in _SCENES:
+        _SCENES.clear()  # one scene alive at a time (see _scenes_of_this_module)
         _SCENES[key] = lightcuts.load_file(str(path), res=res, spp=spp, **params)
     img = lightcuts.render(_SCENES[key], integrator=lightcuts.load_dict(integrator), spp=spp,
                            seed=seed)
