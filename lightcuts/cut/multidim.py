@@ -465,7 +465,8 @@ class _PairRule(StoppingRule):
 class _PairState(_State):
     """:class:`_State` and, per slot, the leaf of the pair's representative gather point; with
     VPL clamping (:class:`_PairClamp`) the spike's share of the group's weight and, per gather
-    node, the cut's radiance at unit weight of the pairs on that node, or ()."""
+    node, the unit-weight radiance its points' totals have beyond those of the node above, or
+    ()."""
 
     leaf_of: dr.Local = None
     spike_share: mi.Float = None
@@ -476,8 +477,10 @@ class _PairClamp(VplClamp):
     """VPL clamping (thesis 4.2.1) per gather point, as ``linear`` clamps each of them: once
     the cut is final, each leaf VPL's contribution at each gather point is capped at ``clamp``
     × that point's own total, its radiance from every pair of the cut that holds it (the
-    pairs partition the product of points and lights, so these are the point's own cut;
-    accumulated per gather node during refinement, :meth:`add`). A pair (leaf point, leaf VPL)
+    pairs partition the product of points and lights, so these are the point's own cut).
+    Each step adds the change it makes to the gather node whose points it changes
+    (:meth:`add`), so a point's total is the sum over the nodes above its leaf. A pair (leaf
+    point, leaf VPL)
     is exact and stays in the heap with :data:`CLAMP_KEY`; a pair (gather cluster, leaf VPL)
     keeps its bound as key and may still split on the gather side (a VPL's 1/d² spike near a
     surface is where the points differ), and where it stays in the cut every point of the
@@ -512,7 +515,7 @@ class _PairClamp(VplClamp):
         return total - dr.maximum(s.spike - self.clamp * s.spike_share * total, 0.0)
 
     def add(self, s: _PairState, k, radiance, m):
-        """Adds the unit-weight ``radiance`` to gather node ``k``'s share of the cut."""
+        """Adds the unit-weight ``radiance`` to the totals of gather node ``k``'s points."""
         if self.on:
             s.acc.write(s.acc.read(k, m) + radiance, k, m)
 
@@ -523,8 +526,8 @@ class _PairClamp(VplClamp):
         tree = graph.tree
         TP, levels = tree.TP, tree.levels
 
-        # A point's total: the shares of the nodes above its leaf (heap order: a parent's
-        # index is below its children's, so one pass pushes every share down).
+        # A point's total: the sum over the nodes above its leaf (heap order: a parent's
+        # index is below its children's, so one pass down the tree sums them all).
         def down(acc, k):
             m = active & (k < TP)
             acc.write(acc.read(k, m) + acc.read(k >> 1, m), k, m)
@@ -534,30 +537,54 @@ class _PairClamp(VplClamp):
                                lambda acc, k: active & (k < TP), down,
                                label="multidim_totals")
 
+        # The dimmest total below each node (leaves up): a pair whose VPL is below the cap of
+        # that point clamps none of its points.
+        def up(acc, low_y, k):
+            m = active & (k > 0)
+            leaf = m & (k >= tree.P)
+            y = dr.select(leaf, mi.luminance(acc.read(k, leaf)),
+                          dr.minimum(low_y.read(2 * k, m & ~leaf),
+                                     low_y.read(2 * k + 1, m & ~leaf)))
+            low_y.write(y, k, m)
+            return acc, low_y, k - 1
+
+        acc, low_y, _ = dr.while_loop(
+            (acc, dr.alloc_local(mi.Float, TP), dr.zeros(mi.UInt32, n) + (TP - 1)),
+            lambda acc, low_y, k: active & (k > 0), up, label="multidim_dimmest")
+
+        def point(acc, j, c, m):
+            """Gather leaf j's weighted excess of the unit-weight contribution ``c``."""
+            w = mi.Color3f([dr.gather(mi.Float, tree.record,
+                                      (graph.group + j) * G_RECORD + G_W + i, m)
+                            for i in range(3)])
+            return dr.select(m, w * clamp_excess(c, acc.read(j, m), clamp), 0.0)
+
         def visit(key, low, node_of, mgv_of, carry, m):
-            excess, acc = carry
+            excess, acc, low_y = carry
             lnode, k = graph.split_id(store.words.node(low, node_of, m))
             vpl = m & f.is_leaf(lnode) & f.in_kinds(lnode, self.vpl_kinds)
             c = NodeRecord(f, lnode, vpl).intensity * mgv_of.read(store.words.slot(low), vpl)
+            # Pairs of one point (keys CLAMP_KEY) need no loop, nor do those of a cluster whose
+            # dimmest point clamps nothing (a loop over every cluster's points cost a sixth
+            # of a 16-point render).
+            excess += point(acc, k, c, vpl & (k >= tree.P))
+            cluster = vpl & (k < tree.P)
+            cluster &= mi.luminance(c) > clamp * low_y.read(k, cluster)
             # The leaves below k (k is 0 on masked lanes: no shift past the word there).
             below = levels - dr.minimum(31 - dr.lzcnt(dr.maximum(k, 1)), levels)
             first = k << below
 
-            def point(acc, j, excess):
-                mj = vpl & (j < first + (1 << below))
-                w = mi.Color3f([dr.gather(mi.Float, tree.record,
-                                          (graph.group + j) * G_RECORD + G_W + i, mj)
-                                for i in range(3)])
-                excess[mj] = excess + w * clamp_excess(c, acc.read(j, mj), clamp)
+            def body(acc, j, excess):
+                excess += point(acc, j, c, cluster & (j < first + (1 << below)))
                 return acc, j + 1, excess
 
             acc, _, excess = dr.while_loop(
-                (acc, first, excess), lambda acc, j, excess: vpl & (j < first + (1 << below)),
-                point, label="multidim_clamp_points")
-            return excess, acc
+                (acc, first, excess), lambda acc, j, excess: cluster & (j < first + (1 << below)),
+                body, label="multidim_clamp_points")
+            return excess, acc, low_y
 
-        excess, s.acc = store.entries(s, "multidim_clamp", visit,
-                                      (dr.zeros(mi.Color3f, n), acc), active)
+        excess, s.acc, _ = store.entries(s, "multidim_clamp", visit,
+                                         (dr.zeros(mi.Color3f, n), acc, low_y), active)
         return s.L - excess
 
 
@@ -656,9 +683,11 @@ def _pair_step(graph: ProductGraph, store: CutStore, rule: StoppingRule, clampin
     s.rays[trace] = s.rays + 1
     s.L[go] = s.L + g_s.w * r_s.intensity * parent_mgv + g_o.w * r_o.intensity * other_mgv \
         - g.w * lrec.intensity * parent_mgv
-    clamping.add(s, k, -lrec.intensity * parent_mgv, go)
-    clamping.add(s, k_s, r_s.intensity * parent_mgv, go)
-    clamping.add(s, k_o, r_o.intensity * other_mgv, live)
+    # The points' totals change below k (a light split) or below the other child alone (a
+    # gather split: the shared child's points keep the parent's value): one write.
+    i_o = r_o.intensity * other_mgv - lrec.intensity * parent_mgv
+    clamping.add(s, dr.select(split_g, k_o, k),
+                 dr.select(split_g, i_o, i_o + r_s.intensity * parent_mgv), go)
 
     gleaf_s, gleaf_o, lleaf_s, lleaf_o = k_s >= tree.P, k_o >= tree.P, f.is_leaf(l_s), \
         f.is_leaf(l_o)
