@@ -480,15 +480,14 @@ class _PairClamp(VplClamp):
     pairs partition the product of points and lights, so these are the point's own cut).
     Each step adds the change it makes to the gather node whose points it changes
     (:meth:`add`), so a point's total is the sum over the nodes above its leaf. A pair (leaf
-    point, leaf VPL)
-    is exact and stays in the heap with :data:`CLAMP_KEY`; a pair (gather cluster, leaf VPL)
-    keeps its bound as key and may still split on the gather side (a VPL's 1/d² spike near a
-    surface is where the points differ), and where it stays in the cut every point of the
-    cluster is clamped with the representative's M·G·V. The stopping rule subtracts the
-    largest leaf-VPL pair's excess over ``clamp`` × its gather cluster's weight share of the
-    group's total (the per-point totals are known only at the end; where the spike's own
-    point is brighter than the group's average, as where the spike dominates it, this excess
-    is the larger one, so the rule refines more rather than less)."""
+    point, leaf VPL) is exact and stays in the heap with :data:`CLAMP_KEY`; a pair (gather
+    cluster, leaf VPL) keeps its bound as key and may still split on the gather side (a VPL's
+    1/d² spike near a surface is where the points differ), and where it stays in the cut
+    every point of the cluster is clamped with the representative's M·G·V. The stopping rule
+    subtracts the largest leaf-VPL pair's excess over ``clamp`` × its gather cluster's weight
+    share of the group's total (the per-point totals are known only at the end; where the
+    spike's own point is brighter than the group's average, as where the spike dominates it,
+    this excess is the larger one, so the rule refines more rather than less)."""
 
     def __init__(self, graph: "ProductGraph", clamp: float):
         super().__init__(graph.forest, clamp)
