@@ -79,6 +79,7 @@ def marginal_cost(args):
 def compare(args):
     """--compare: --per-sample in one process per interpreter, alternating (module doc)."""
     runs = {py: {name: [] for name in args.per_sample_scenes} for py in args.compare}
+    mins = {py: {name: [] for name in args.per_sample_scenes} for py in args.compare}
     loads = []
     for r in range(args.rounds):
         k = r % len(args.compare)
@@ -92,14 +93,16 @@ def compare(args):
                 cells = [c.strip() for c in line.strip("|").split("|")]
                 if cells[0] in runs[py]:
                     runs[py][cells[0]].append(float(cells[1]))
+                    mins[py][cells[0]].append(float(cells[2]))
         print(f"round {r + 1}: " + "; ".join(
             f"{name} " + " / ".join(f"{runs[py][name][-1]:.2f}" for py in args.compare)
             for name in args.per_sample_scenes), flush=True)
     print(f"\nµs per sample, medians over {args.rounds} rounds ({args.res}², {args.repeats} "
           f"renders per spp; load {min(loads):.1f}–{max(loads):.1f}); ratio: the first "
-          f"version's median over this one's (rounds' range)")
-    print("| scene | " + " | ".join(args.compare) + " |")
-    print("|---|" + "---:|" * len(args.compare))
+          f"version's median over this one's (rounds' range); least: the smallest per-round "
+          f"minimum and its ratio (the least disturbed renders)")
+    print("| scene | " + " | ".join(args.compare) + " | least |")
+    print("|---|" + "---:|" * (len(args.compare) + 1))
     for name in args.per_sample_scenes:
         base = runs[args.compare[0]][name]
         cells = []
@@ -110,7 +113,10 @@ def compare(args):
                 "" if py == args.compare[0] else
                 f" (**{statistics.median(base) / statistics.median(v):.2f}×**, "
                 f"{min(ratios):.2f}–{max(ratios):.2f})"))
-        print(f"| {name} | " + " | ".join(cells) + " |")
+        least = [min(mins[py][name]) for py in args.compare]
+        print(f"| {name} | " + " | ".join(cells) + " | " + " / ".join(
+            f"{x:.2f}" + ("" if i == 0 else f" ({least[0] / x:.2f}×)")
+            for i, x in enumerate(least)) + " |")
 
 
 def main(argv=None):
