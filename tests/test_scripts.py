@@ -72,7 +72,7 @@ JOBS = {
     "mlaa": ("benchmarks", "mlaa.py",
              ("--res", "24", "--ref-spp", "4", "--time-sizes", "32", "--repeats", "1")),
     "support_matrix": ("benchmarks", "support_matrix.py",
-                       ("--only", "diffuse,mask,instance (shapegroup),homogeneous", "--res", "8",
+                       ("--only", "diffuse,homogeneous", "--res", "8",
                         "--ref-spp", "16", "--out", "{out}/matrix.md")),
     "power_sampling_error": ("benchmarks", "power_sampling_error.py", ("64",)),
     "make_assets": ("scenes", "make_assets.py", ("--out", "{out}")),
@@ -262,16 +262,19 @@ def test_mlaa_benchmark_runs(batch):
 
 
 def test_support_matrix_runs(batch):
-    """Every integrator renders the diffuse case, the instance and the mask; the light-set
-    integrators refuse the medium with its one line (Mitsuba's volpath is the reference)."""
+    """Every integrator renders the diffuse case; the light-set integrators refuse the medium
+    with its one line (Mitsuba's volpath is the reference). A rendered row and a refused one
+    are the script's two paths; the other plugins are each checked against a reference by
+    every integrator elsewhere (instances: test_instances.py; the mask: test_material_scenes,
+    the BSDF grids of test_stochastic_lightcuts and test_light_tree_path) — two more rows
+    here cost 4.5 s CPU of the batch (measured 6.1–7.3 s vs 1.7 s)."""
     out, folder = batch("support_matrix")
     table = (folder / "matrix.md").read_text()
     rows = {line.split("|")[1].strip(): line.split("|")[2:-1] for line in table.splitlines()
             if line.startswith("| `")}
-    assert set(rows) == {"`diffuse`", "`mask`", "`instance (shapegroup)`", "`homogeneous`"}
-    for name in ("`diffuse`", "`mask`", "`instance (shapegroup)`"):
-        assert rows[name][0].strip().startswith("mean ")
-        assert all("relMSE" in cell for cell in rows[name][1:]), rows[name]
+    assert set(rows) == {"`diffuse`", "`homogeneous`"}
+    assert rows["`diffuse`"][0].strip().startswith("mean ")
+    assert all("relMSE" in cell for cell in rows["`diffuse`"][1:]), rows["`diffuse`"]
     assert all("participating medium" in cell for cell in rows["`homogeneous`"][1:])
     assert "nan" not in out.lower()
 
