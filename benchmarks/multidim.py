@@ -12,7 +12,9 @@ one markdown row: shadow rays per pixel and render CPU time (median of ``--repea
 time, so other load on the machine counts less), both also as a ratio to G = 1; the error
 against ``linear`` over the same gather points (``linear`` at G spp samples the very same
 camera positions: the pixel's average of the exact sums) as the share of lit pixels within
-2 × threshold and the mean relative error; and the relMSE against a high-spp ``path``
+2 × threshold (lit: every pixel > 0; and, as the tests count them, pixels brighter than 1%
+of the image's mean, which leaves out the deep penumbra where a cut stops at ``max_cut``)
+and the mean relative error; and the relMSE against a high-spp ``path``
 reference (``max_depth=2``: emission and direct light, what the light set holds; 7 for the GI
 box, whose VPLs carry up to five bounces), beside
 linear's own (the floor that camera sampling leaves at G samples). ``--time-only``: rays
@@ -77,8 +79,9 @@ def main():
     print(f"res {args.res}², 1 spp, threshold {t}, criterion {args.criterion}; CPU s: median "
           f"of {args.repeats} (process time); path reference {args.ref_spp} spp")
     print("| scene | G | rays/px | × G=1 | CPU s | × G=1 | within 2t of linear | "
-          "mean rel. err. | relMSE vs path | linear's relMSE vs path |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "same, pixels > 1% of the mean | mean rel. err. | relMSE vs path | "
+          "linear's relMSE vs path |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.scenes.split(","):
         path, lights, depth = SCENES[name]
         scene = lightcuts.load_file(str(ROOT / path), res=args.res, spp=1)
@@ -95,11 +98,12 @@ def main():
             y, r = luminance(img), luminance(lin)
             lit = r > 0
             rel = np.abs(y - r)[lit] / r[lit]
+            bright = r[lit] > 0.01 * r.mean()
             if base is None:
                 base = (rays, cpu)
             print(f"| {name} | {g} | {rays:.1f} | {rays / base[0]:.2f} | {cpu:.2f} | "
                   f"{cpu / base[1]:.2f} | {100 * np.mean(rel <= 2 * t):.2f}% | "
-                  f"{rel.mean():.4f} | {rel_mse(img, ref):.3e} | {rel_mse(lin, ref):.3e} |",
+                  f"{100 * np.mean(rel[bright] <= 2 * t):.2f}% | {rel.mean():.4f} | {rel_mse(img, ref):.3e} | {rel_mse(lin, ref):.3e} |",
                   flush=True)
 
 
