@@ -48,9 +48,12 @@ SPP = {"light_tree_path": 256, "linear": 16, "ward": 16, "lightcuts": 16,
        "stochastic_lightcuts": 64}
 REF_SPP = 1024
 #: Area samples of the light-set integrators: ``linear`` and ``ward`` evaluate every light at
-#: every sample, so they get fewer (1,024 points on a 0.8 × 0.8 lamp one unit away still leave
-#: their discretisation far below BIAS; 4,096 made them 60% of this file's time).
-AREA_SAMPLES = {"linear": 1024, "ward": 1024}
+#: every sample, so they get fewer: 256 points on a 0.8 × 0.8 lamp one unit away still leave
+#: their discretisation far below BIAS (measured on obj, ply, serialized: the worst block at
+#: 0.31–0.41 of its tolerance, 1,024 points: 0.28–0.34; image means within 0.3% of path's;
+#: an image scaled by 0.9 fails at 1.7–1.9× the tolerance with either), and ward's renders
+#: cost a third of their CPU at 1,024 (1.0–3.0 s → 0.5–1.1 s a case).
+AREA_SAMPLES = {"linear": 256, "ward": 256}
 
 
 def pyramid(flip=False):
