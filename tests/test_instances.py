@@ -16,9 +16,9 @@ power: the comparison is on 4 × 4-pixel block means of a 24² frame (16 pixels 
 each, 16 spp for the point-light integrators, 128 for ``light_tree_path``); the reference's
 relative standard error per block is below 1%, an integrator's below 3% on the lit blocks;
 the tolerance, 12% of the block's value plus 2% of the frame's brightest block, is several
-standard errors plus the light set's discretisation (4096 points on the lamp) and lightcuts'
-2% threshold, and an instanced shape shaded with a zero bound is off by 30–100% on its blocks
-(measured before the fix: see the module's commit).
+standard errors plus the light set's discretisation (4096 points on the lamp, 1024 for
+``linear`` and ``ward``) and lightcuts' 2% threshold, and an instanced shape shaded with a
+zero bound is off by 30–100% on its blocks (measured before the fix: see the module's commit).
 """
 from __future__ import annotations
 
@@ -34,6 +34,10 @@ T = mi.ScalarTransform4f
 RES, BLOCK = 24, 4
 SPP = {"light_tree_path": 128}
 LIGHTS = {"area_samples": 4096}
+#: linear and ward evaluate every light at every sample: 1,024 points on the lamp for them
+#: (measured: the worst block at 0.21 / 0.23 of its tolerance with 1,024 or 4,096 points, an
+#: image scaled by 0.85 fails at 1.08 / 1.13 with either; 0.6 / 1.4 s -> 0.2 / 0.6 s CPU)
+FEWER_LIGHTS = {"linear": {"area_samples": 1024}, "ward": {"area_samples": 1024}}
 
 
 def write_tetrahedron(path):
@@ -94,7 +98,7 @@ def test_instanced_shapes_match_mitsuba(integrator, references, tmp_path):
     """Every integrator renders the instanced group's shapes (glossy sphere, OBJ) and the
     floor they shadow as Mitsuba does (tolerance: module doc)."""
     params = {"type": integrator} if integrator == "light_tree_path" else \
-        {"type": integrator, **LIGHTS}
+        {"type": integrator, **FEWER_LIGHTS.get(integrator, LIGHTS)}
     if integrator == "light_tree_path":
         params["max_depth"] = 2
     ref = references["path" if integrator == "light_tree_path" else "direct"]
