@@ -242,6 +242,25 @@ def test_gather_splits_do_not_hide_a_light_clusters_error():
     assert (~within).sum() <= 1, f"{(~within).sum()} of {lit.sum()} lit pixels beyond 2t"
 
 
+def test_points_pairs_count_in_the_root_sum_square():
+    """The pairs of one light cluster with single gather points share its representative
+    light, so their errors lean the same way; counted only as a single point's clusters are
+    (by the largest bound, on the diffuse Cornell box), a few points' cuts drift. 24², 4
+    gather points, against ``linear`` over the same points: of 434 lit pixels at most 4 may
+    be beyond 2t (none is) and the mean relative error at most 0.005 (0.0035); counted by
+    light kind 7 were beyond and the mean 0.0065."""
+    scene = lightcuts.load_file(str(ROOT / "scenes/cornell_box.xml"), res=24, spp=1)
+    ref = lightcuts.render(scene, integrator=lightcuts.load_dict({"type": "linear"}), spp=4)
+    ref = assert_nontrivial(np.array(ref), min_lit=400)
+    img = np.array(lightcuts.render(scene, integrator=lightcuts.load_dict(
+        {"type": "lightcuts", "threshold": T, "gather_points": 4}), spp=1))
+    y, r = img[..., :3] @ LUMINANCE, ref[..., :3] @ LUMINANCE
+    lit = r > 0.01 * r.mean()
+    rel = np.abs(y - r)[lit] / r[lit]
+    assert (rel > 2 * T).sum() <= 4, f"{(rel > 2 * T).sum()} of {lit.sum()} lit pixels beyond 2t"
+    assert rel.mean() <= 0.005, f"mean relative error {rel.mean():.4f}"
+
+
 def test_sky_and_lamp_take_their_own_keys():
     """A diffuse room under a lamp and a sky: the sky's directions carry the gather share in
     their keys and the lamp's points do not (one kernel, the kind chosen per pair); ≥ 99% of
