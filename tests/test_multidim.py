@@ -376,5 +376,5 @@ def test_benchmark_script_runs(mode):
                           *mode], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-2000:]
     rows = [l for l in out.stdout.splitlines() if l.startswith("| cornell_box")]
-    assert len(rows) == 2 and all(len(r.split("|")) == (9 if mode else 12) for r in rows), \
+    assert len(rows) == 2 and all(len(r.split("|")) == (9 if mode else 13) for r in rows), \
         out.stdout
