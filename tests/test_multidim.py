@@ -224,6 +224,17 @@ def test_estimate_meets_the_criterion_against_linear(room, representative):
     assert within.mean() >= 0.99, f"{within.mean():.4f} of {lit.sum()} lit pixels within 2t"
 
 
+def _luminances_against_linear(path: str, res: int, g: int, min_lit: int):
+    """(lightcuts' luminance at 1 spp × ``g`` gather points, ``linear``'s over the same
+    camera samples, non-trivial) for the scene file ``path`` at ``res``²."""
+    scene = lightcuts.load_file(str(ROOT / path), res=res, spp=1)
+    ref = lightcuts.render(scene, integrator=lightcuts.load_dict({"type": "linear"}), spp=g)
+    ref = assert_nontrivial(np.array(ref), min_lit=min_lit)
+    img = np.array(lightcuts.render(scene, integrator=lightcuts.load_dict(
+        {"type": "lightcuts", "threshold": T, "gather_points": g}), spp=1))
+    return img[..., :3] @ LUMINANCE, ref[..., :3] @ LUMINANCE
+
+
 def test_gather_splits_do_not_hide_a_light_clusters_error():
     """The pairs of one light cluster with the gather clusters of a group share its
     representative light, so their errors add up; keys that carry each gather cluster's
@@ -231,12 +242,7 @@ def test_gather_splits_do_not_hide_a_light_clusters_error():
     300 boxes, whose clusters err by most of their bound). 12², 16 gather points: of 119 lit
     pixels at most one may fail (none does); with the plain bounds as keys 15 failed, the
     error leaning positive."""
-    scene = lightcuts.load_file(str(ROOT / "scenes/stress/many_lamps.xml"), res=12, spp=1)
-    ref = lightcuts.render(scene, integrator=lightcuts.load_dict({"type": "linear"}), spp=16)
-    ref = assert_nontrivial(np.array(ref), min_lit=100)
-    img = np.array(lightcuts.render(scene, integrator=lightcuts.load_dict(
-        {"type": "lightcuts", "threshold": T, "gather_points": 16}), spp=1))
-    y, r = img[..., :3] @ LUMINANCE, ref[..., :3] @ LUMINANCE
+    y, r = _luminances_against_linear("scenes/stress/many_lamps.xml", 12, 16, min_lit=100)
     lit = r > 0
     within = np.abs(y - r)[lit] <= 2 * T * r[lit]
     assert (~within).sum() <= 1, f"{(~within).sum()} of {lit.sum()} lit pixels beyond 2t"
@@ -249,12 +255,7 @@ def test_points_pairs_count_in_the_root_sum_square():
     gather points, against ``linear`` over the same points: of 434 lit pixels at most 4 may
     be beyond 2t (none is) and the mean relative error at most 0.005 (0.0035); counted by
     light kind 7 were beyond and the mean 0.0065."""
-    scene = lightcuts.load_file(str(ROOT / "scenes/cornell_box.xml"), res=24, spp=1)
-    ref = lightcuts.render(scene, integrator=lightcuts.load_dict({"type": "linear"}), spp=4)
-    ref = assert_nontrivial(np.array(ref), min_lit=400)
-    img = np.array(lightcuts.render(scene, integrator=lightcuts.load_dict(
-        {"type": "lightcuts", "threshold": T, "gather_points": 4}), spp=1))
-    y, r = img[..., :3] @ LUMINANCE, ref[..., :3] @ LUMINANCE
+    y, r = _luminances_against_linear("scenes/cornell_box.xml", 24, 4, min_lit=400)
     lit = r > 0.01 * r.mean()
     rel = np.abs(y - r)[lit] / r[lit]
     assert (rel > 2 * T).sum() <= 4, f"{(rel > 2 * T).sum()} of {lit.sum()} lit pixels beyond 2t"
