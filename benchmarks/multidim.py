@@ -103,8 +103,8 @@ def main():
                 base = (rays, cpu)
             print(f"| {name} | {g} | {rays:.1f} | {rays / base[0]:.2f} | {cpu:.2f} | "
                   f"{cpu / base[1]:.2f} | {100 * np.mean(rel <= 2 * t):.2f}% | "
-                  f"{100 * np.mean(rel[bright] <= 2 * t):.2f}% | {rel.mean():.4f} | {rel_mse(img, ref):.3e} | {rel_mse(lin, ref):.3e} |",
-                  flush=True)
+                  f"{100 * np.mean(rel[bright] <= 2 * t):.2f}% | {rel.mean():.4f} | "
+                  f"{rel_mse(img, ref):.3e} | {rel_mse(lin, ref):.3e} |", flush=True)
 
 
 def time_only(args):

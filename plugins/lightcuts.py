@@ -68,8 +68,8 @@ traced together.
      that share one cut in the product of their gather tree and the light trees
      (``lightcuts/cut/multidim.py``); 1: one cut per sample (default: 1). A cut then holds
      up to ``max_cut`` × ⌈√G⌉ pairs (at most 16384), or ``max_cut`` while it has found no
-     light; ``rms`` counts every pair of a gather cluster (their errors are often
-     most of their bounds), and where a light cluster's error can be most of its bound
+     light; ``rms`` counts every pair (a gather cluster's errors are often most of their
+     bounds, and the pairs of one light cluster with single points err alike), and where a light cluster's error can be most of its bound
      (wide cones, glossy lobes, sky directions, VPLs) a pair's key is its bound ×
      √(group weight / gather cluster's weight), so that splitting the gather side alone
      does not end the cut; ``max`` is the per-pair rule alone (fewer rays, the criterion

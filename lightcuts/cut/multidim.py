@@ -449,10 +449,8 @@ class _PairRule(StoppingRule):
     point's clusters are, 98.5% of the lit pixels within 2t at 2 and 4 points; counted, 99.6–
     100% at 2–64, at 2.1× / 1.34× / 1.08× the rays at 4 / 16 / 64)."""
 
-    def __init__(self, graph: ProductGraph, f: LightForest, mat: MaterialBound, criterion,
-                 *args):
+    def __init__(self, f: LightForest, mat: MaterialBound, criterion, *args):
         super().__init__(f, mat, criterion, *args)
-        self.graph = graph
         self.rms = criterion == "rms"
 
     def should_refine(self, s: _State, active):
@@ -609,7 +607,7 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
     cap = max(min(max_cut * math.isqrt(tree.G - 1) + max_cut, MAX_PAIRS), len(f.roots))
     store = CutStore(f, cap, n_ids=f.n_nodes << graph.shift)
     clamping = _PairClamp(graph, clamp)
-    rule = _PairRule(graph, f, tree.mat, criterion, clamping, threshold, cap, base)
+    rule = _PairRule(f, tree.mat, criterion, clamping, threshold, cap, base)
     rule.dark_cut = max_cut
     s = _PairState(**vars(_State.start(store, rule, n)),
                    leaf_of=dr.alloc_local(mi.UInt32, store.cap),
