@@ -107,7 +107,7 @@ class Importance:
     """Luminance of M^bound·G^bound·I of a node's cluster at each lane's shading point: 0
     only where no light of the cluster can contribute, +inf where the point is inside the
     cluster's box. Where every cone of the forest is one direction
-    (:func:`shared_orientation`), the records' cones are replaced by that constant: the same
+    (:func:`shared_orientation`), that constant stands for the records' cones: the same
     bound to the bit, without building each node's axis frame and widening by a zero angle
     (in the kernel the frame and the widening fold into constants)."""
 
@@ -119,9 +119,8 @@ class Importance:
         self.cone = None if axis is None else (mi.Frame3f(mi.Vector3f(*axis)), mi.Float(1.0))
 
     def __call__(self, node, active, record=None):
-        if record is not None and self.cone is not None:
-            record.axis, record.cone_cos = self.cone
-        c = ClusterGeometry(self.forest, self.si.p, node, active, self.atten, record=record)
+        c = ClusterGeometry(self.forest, self.si.p, node, active, self.atten, record=record,
+                            cone=self.cone)
         y = mi.luminance(c.intensity)
         if self.mat is not None:
             y = dr.select(self.known, mi.luminance(self.mat.bound(c.dmin, c.dmax) * c.intensity),

@@ -18,16 +18,19 @@ class ClusterGeometry:
     G^bound (per kind, selected per lane) and the box of light directions ``[dmin, dmax]`` the
     material bound takes. Read from ``record`` (the node's :class:`NodeRecord`, or its
     :class:`lightcuts.tree.forest.ChildRecord` in its parent's pair record), or one gather of
-    the node's record where ``m``."""
+    the node's record where ``m``. ``cone`` (axis or its ``Frame3f``, cos), where given, is
+    the one cone every node of the forest has: a constant in the kernel instead of the
+    record's fields (the same bound in fewer instructions; see
+    :func:`lightcuts.cut.stochastic.shared_orientation`)."""
 
     def __init__(self, f: LightForest, x, node, m, atten: Attenuation, intensity=None,
-                 record=None):
+                 record=None, cone=None):
         r = NodeRecord(f, node, m) if record is None else record
         self.bmin, self.bmax = r.bmin, r.bmax
         self.kind = f.kind_of(node) if len(f.kinds) > 1 else None
         axis = self.cone = None
         if any(k.has_axis for k in f.kinds):
-            axis, self.cone = r.axis, r.cone_cos
+            axis, self.cone = (r.axis, r.cone_cos) if cone is None else cone
         beam = cutoff = None
         if f.has_spot:
             # A child's record (forest.ChildRecord) carries its spot angles; a node's does not.
