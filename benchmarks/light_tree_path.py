@@ -11,7 +11,8 @@ box, and relMSE at equal time on the many-lamps street (issue 18, part 4).
     full paths (``max_depth`` -1, Russian roulette from depth 5, Mitsuba's defaults).
 (b) The street of ``scenes/make_many_lamps.py`` at ``--scale`` K (K × 1,000 spherical lamps;
     K > 1 is written to ``--out``) at ``--res``², ``--max-depth`` as given to both (default
-    -1: full paths); light_tree_path once per ``--split`` value (adaptive splitting);
+    -1: full paths); light_tree_path once per ``--split`` value (adaptive splitting), and
+    with the first split value once per ``--emission-spp`` value (its emission rays a pixel);
     ``--hide-emitters`` gives both (and the reference) ``hide_emitters``: camera rays that
     hit sub-pixel lamps carry a pixel-coverage noise that both integrators share, that
     next-event estimation cannot lower and that a reference of a few times the frames' spp
@@ -192,8 +193,10 @@ def street_table(args):
           f"reference light_tree_path {args.ref_spp} spp{apart} "
           f"({time.perf_counter() - t0:.0f} s or cached); {len(args.seeds)} seed(s); "
           f"`uptime`: {load()}")
-    # path, then light_tree_path with each --split value
-    configs = [("path", {})] + [("light_tree_path", {"split": v}) for v in args.split]
+    # path, then light_tree_path with each --split value, then with each --emission-spp
+    configs = [("path", {})] + [("light_tree_path", {"split": v}) for v in args.split] + \
+        [("light_tree_path", {"split": args.split[0], "emission_spp": m})
+         for m in args.emission_spp]
     integs = [mi.load_dict({"type": t, "max_depth": args.max_depth,
                             "hide_emitters": args.hide_emitters, **p}) for t, p in configs]
     if args.freeze_path:
@@ -221,11 +224,11 @@ def street_table(args):
         for c in range(1, len(configs)):
             q = rows[c][k]
             e, extra = path_at_time(spps, rows[0], q[0])
-            ratios.setdefault(configs[c][1]["split"], []).append(None if e is None
-                                                                 else e / q[1])
+            label = " ".join(f"{k}={v}" for k, v in configs[c][1].items())
+            ratios.setdefault(label, []).append(None if e is None else e / q[1])
             eq = "— (below path's per-frame cost) | —" if e is None else \
                 f"{e:.4g}{'*' if extra else ''} | {e / q[1]:.1f}"
-            print(f"| {spp} | light_tree_path split={configs[c][1]['split']} | {q[0]:.2f} | "
+            print(f"| {spp} | light_tree_path {label} | {q[0]:.2f} | "
                   f"{q[1]:.4g} | {p[1] / q[1]:.1f} | {eq} | {p[0] * p[1] / (q[0] * q[1]):.1f} | "
                   f"{share(q)} |")
     print(f"\n`uptime` after: {load()}\n")
@@ -264,6 +267,9 @@ def main(argv=None):
     ap.add_argument("--max-depth", type=int, default=-1)
     ap.add_argument("--split", type=lambda s: [float(v) for v in s.split(",")],
                     default=[0.0, 0.25], help="light_tree_path split values to compare")
+    ap.add_argument("--emission-spp", type=lambda s: [int(v) for v in s.split(",")],
+                    default=[], help="light_tree_path emission_spp values to compare (with "
+                                     "the first split value)")
     ap.add_argument("--cb-res", type=int, default=128)
     ap.add_argument("--cb-spp", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=5)
@@ -285,6 +291,7 @@ def main(argv=None):
         args.res, args.spp, args.seeds, args.ref_spp = 8, [4], [1], 16
         args.cb_res, args.cb_spp, args.repeats = 8, 4, 1
         args.split, args.warm, args.ref_emission_spp = [0.0], 0, 16
+        args.emission_spp = [16]
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.skip_cornell:
         cornell(args)

@@ -40,6 +40,14 @@ larger part of a small frame's time. The expected image is the same as ``path``'
    - Adaptive tree splitting, in [0, 0.5]: the first node of the descent whose children both
      have probability ≥ ``split`` gets one next-event sample below each child (at most two
      per vertex; :meth:`LightTreeSampler.sample_split`); 0 = off, one sample (default: 0).
+ * - emission_spp
+   - |int|
+   - Extra camera rays per pixel that evaluate only the emission they hit, in [0, 65536],
+     as lightcuts' ``emission_spp`` (:mod:`lightcuts.integrators.base`): the emission seen
+     directly comes from them and the ``spp`` paths leave it out. A sub-pixel lamp's
+     coverage noise then falls with these cheap rays (one intersection each) instead of
+     with whole paths. RGB variants; ignored with ``hide_emitters`` and by renders that do
+     not develop the film (default: 0, off).
 """
 from __future__ import annotations
 
@@ -49,12 +57,15 @@ import drjit as dr
 import mitsuba as mi
 
 from lightcuts import errors
-from lightcuts.integrators.base import refuse_media
+from lightcuts.integrators.base import (EMISSION_STREAM, MAX_EMISSION_SPP, SampleGrid,
+                                        camera_ray, refuse_media)
 from lightcuts.integrators.scene_cache import SceneCache
 from lightcuts.tree.emitter_tree import LightTreeSampler, facing_normal
 from lightcuts.params import Params, check_hide_emitters
 
 _UNBOUNDED = 0xFFFFFFFF
+#: lanes a pixel position of the emission samples, each looping over its share of them
+_EMISSION_LANES = 64
 
 
 class LightTreePathIntegrator(mi.SamplingIntegrator):
@@ -70,6 +81,10 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         self.mix = p.float("mix", 0.01, 0.0, 1.0)
         self.split = p.float("split", 0.0, 0.0, 0.5)
         p.bool("hide_emitters", False)
+        self.emission_spp = p.int("emission_spp", 0, 0, MAX_EMISSION_SPP)
+        if self.emission_spp and (mi.is_spectral or mi.is_polarized):
+            raise ValueError(f"{self.PLUGIN}: parameter 'emission_spp' needs an RGB variant "
+                             f"(this is {mi.variant()})")
         p.known.update({"samples_per_pass", "timeout"})  # read by mi.SamplingIntegrator
         p.check_unknown()
         self._trees = SceneCache()
@@ -130,20 +145,66 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
 
     def _render_frame(self, scene, sensor, seed, spp, tree_state):
         self._in_frame = True
+        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         try:
-            img = super().render(scene, sensor, seed, spp, True, True)
+            if not self._emission_apart():
+                img = super().render(scene, sensor, seed, spp, True, True)
+            else:
+                super().render(scene, sensor, seed, spp, False, True)
+                self._put_emission(scene, sensor, seed, spp or sensor.sampler().sample_count())
+                img = sensor.film().develop()
         finally:
             self._in_frame = False
         # The sampler's state after the frame is a lazy function of the whole path loop; a
         # frozen function evaluates the state it leaves, which would run the loop a second
         # time. Every frame seeds the sampler anew, so the state left is a fresh one.
-        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         sensor.sampler().seed(0, 1)
         return img
 
+    def _emission_apart(self) -> bool:
+        """Whether the frame being traced takes its directly seen emission from the emission
+        samples (only frames that develop, all of which run in :meth:`_render_frame`)."""
+        return self._in_frame and self.emission_spp > 0 and not self.hide_emitters
+
+    def _put_emission(self, scene, sensor, seed, spp: int) -> None:
+        """Splats ``emission_spp`` camera rays a pixel, each the emission it hits, into the
+        film the paths filled. Their weight channel gets nothing and each value is scaled by
+        spp / emission_spp, so the film's normalisation by the paths' weights leaves the
+        paths' mean plus the emission rays' mean (exact for the box filter, whose weights
+        are the sample counts). Lanes: ``_EMISSION_LANES`` a pixel, each looping over its
+        share, which bounds memory."""
+        film = sensor.film()
+        grid = SampleGrid.of(film)
+        lanes = min(self.emission_spp, _EMISSION_LANES)
+        n = grid.count * lanes
+        sampler = sensor.sampler().clone()
+        sampler.set_sample_count(lanes)
+        sampler.set_samples_per_wavefront(lanes)
+        sampler.seed(mi.sample_tea_32(mi.UInt32(seed), EMISSION_STREAM)[0], n)
+        lane = dr.arange(mi.UInt32, n)
+        index = lane // lanes
+        per, extra = divmod(self.emission_spp, lanes)
+        share = per + dr.select(lane % lanes < extra, 1, 0)
+        block = film.create_block()
+        zeros = [mi.Float(0.0)] * (block.channel_count() - 3)
+        scale = spp / self.emission_spp
+
+        def body(sampler, j):
+            go = j < share
+            ray, weight, splat = camera_ray(sensor, sampler, index, go, grid)
+            si = scene.ray_intersect(ray, go)
+            value = si.emitter(scene, go).eval(si, go) * weight * scale
+            block.put(splat, [c for c in value] + zeros, go)
+            return sampler, j + 1
+
+        dr.while_loop((sampler, dr.zeros(mi.UInt32, n)), lambda s, j: j < share, body,
+                      label="emission_spp")
+        film.put_block(block)
+
     def to_string(self) -> str:
         return (f"LightTreePathIntegrator[max_depth={self.max_depth}, "
-                f"rr_depth={self.rr_depth}, mix={self.mix}, split={self.split}]")
+                f"rr_depth={self.rr_depth}, mix={self.mix}, split={self.split}, "
+                f"emission_spp={self.emission_spp}]")
 
     @dr.syntax
     def sample(self, scene, sampler, ray, medium=None, active=True):
@@ -177,6 +238,8 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
             shown = mi.Bool(active)
             if dr.hint(self.hide_emitters, mode="scalar"):
                 shown &= ~((depth == 0) & ~si.is_valid())
+            elif dr.hint(self._emission_apart(), mode="scalar"):
+                shown &= depth > 0  # the emission samples' (_put_emission)
             ds = mi.DirectionSample3f(scene, si=si, ref=si_prev)
             em_pdf = tree.pdf_emitter_direction(si_prev, ds, shown & ~bsdf_delta_prev,
                                                 one_sided_prev)

@@ -124,9 +124,9 @@ def omni_scene():
 
 
 def test_omnidirectional_tree_drops_the_cone_term_exactly():
-    """A tree whose emitters all shine every way reads only its records' first half and
-    leaves the cone term out: its pmf equals the full importance's (the same tree with the
-    cone term forced on) at every point, sums to one and equals the descent's probability."""
+    """A tree whose emitters all shine every way leaves the cone term out: its pmf equals the
+    full importance's (the same tree with the cone term forced on) at every point, sums to one
+    and equals the descent's probability."""
     scene = mi.load_dict(omni_scene())
     fast = LightTreeSampler(scene, mix=0.01)
     full = LightTreeSampler(scene, mix=0.01)
@@ -274,11 +274,12 @@ def test_render_traces_its_loop_once(kinds_scene):
     assert len(calls) == 1
 
 
-def test_frozen_frames_replay_the_seed_they_are_given(kinds_scene):
+@pytest.mark.parametrize("params", [{}, {"emission_spp": 8}])
+def test_frozen_frames_replay_the_seed_they_are_given(kinds_scene, params):
     """Frames are recorded once (dr.freeze) and then replayed without tracing: every frame,
     recorded or replayed, is the image that an unfrozen render of its seed gives, and frames
-    of other seeds differ."""
-    integ = mi.load_dict({"type": "light_tree_path"})
+    of other seeds differ (the emission rays' seed too)."""
+    integ = mi.load_dict({"type": "light_tree_path", **params})
     seeds = (3, 4, 5, 6)
     with dr.scoped_set_flag(dr.JitFlag.KernelFreezing, False):
         want = [np.array(mi.render(kinds_scene, integrator=integ, spp=2, seed=k)) for k in seeds]
@@ -299,6 +300,10 @@ def test_bad_parameters():
         lightcuts.load_dict({"type": "light_tree_path", "max_detph": 4})
     with pytest.raises(ValueError, match="'split' = 0.6"):
         lightcuts.load_dict({"type": "light_tree_path", "split": 0.6})
+    with pytest.raises(ValueError, match="'emission_spp' = -1"):
+        lightcuts.load_dict({"type": "light_tree_path", "emission_spp": -1})
+    with pytest.raises(ValueError, match="'emission_spp' = 70000 .*65536"):
+        lightcuts.load_dict({"type": "light_tree_path", "emission_spp": 70000})
 
 
 # -- same expected image as Mitsuba's path ------------------------------------------------------
@@ -345,8 +350,9 @@ def assert_same_expectation(scene, max_depth=6, seeds=16, block=8, ours_params=N
     a = _block_means(scene, ours, range(seeds), block)
     b = _block_means(scene, path, range(1000, 1000 + seeds), block)
     se = np.sqrt(a.var(0, ddof=1) / seeds + b.var(0, ddof=1) / seeds)
-    live = se > 0
-    # Blocks with no variance in either are exact in both: they must agree to rounding.
+    # Blocks with no variance in either beyond rounding (a sky seen directly, summed from
+    # emission_spp rays) are exact in both: they must agree to rounding.
+    live = se > 1e-6 * np.maximum(np.abs(a.mean(0)), np.abs(b.mean(0)))
     np.testing.assert_allclose(a.mean(0)[~live], b.mean(0)[~live], rtol=1e-5, atol=1e-7)
     t = np.abs(a.mean(0) - b.mean(0))[live] / se[live]
     crit = _t_critical(FAMILY_ALPHA / max(live.sum(), 1), 2 * seeds - 2)
@@ -408,6 +414,61 @@ def test_every_bsdf_matches_path(repo, monkeypatch):
 
 def test_hide_emitters_matches_path(kinds_scene):
     assert_same_expectation(kinds_scene, seeds=8, hide_emitters=True)
+
+
+def tiny_lamps(res=16, spp=4):
+    """A floor under a dim rectangle light, seen with two bright sphere lamps that each cover
+    a few percent of a pixel (the street's sub-pixel lamps) and a sky (emission the camera
+    rays miss into)."""
+    return {"type": "scene", "sensor": perspective(res, origin=(0, 1.0, 3.0), target=(0, 0.6, 0),
+                                                   spp=spp, fov=40),
+            "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(3),
+                      "bsdf": diffuse()},
+            "lamp_a": _area([400, 300, 200], {"type": "sphere", "center": [0.3, 0.8, 0],
+                                              "radius": 0.015}),
+            "lamp_b": _area([200, 300, 500], {"type": "sphere", "center": [-0.4, 0.5, -0.5],
+                                              "radius": 0.02}),
+            "panel": _area([1, 1, 1], {"type": "rectangle", "to_world": T().translate(
+                [0, 2.5, 0]).rotate([1, 0, 0], 90).scale(0.5)}),
+            "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.1, 0.2, 0.3]}}}
+
+
+def test_emission_spp_matches_path():
+    """With ``emission_spp`` the directly seen emission comes from the extra camera rays and
+    the paths leave it out: the expected image is still path's (Welch's t per 4² block, as
+    above; a scale error or emission counted twice moves the lamps' blocks by ≥ 100%, ~10
+    standard errors at 8 seeds), and the lamp pixels' variance across seeds falls: 64
+    emission rays against 4 paths a pixel should cut the coverage noise ~16×; asserted > 4×."""
+    scene = mi.load_dict(tiny_lamps())
+    ref = np.array(mi.render(scene, integrator=mi.load_dict({"type": "path"}), spp=256))
+    scene.sensors()[0].sampler().set_sample_count(4)  # mi.render's spp stays in the sampler
+    assert_nontrivial(ref)
+    lamps = ref.max(-1) > 5 * np.median(ref.max(-1))
+    assert 1 <= lamps.sum() <= 8, lamps.sum()  # sub-pixel lamps, each in a pixel or two
+    assert_same_expectation(scene, seeds=8, block=4, ours_params={"emission_spp": 64})
+    variances = []
+    for params in ({}, {"emission_spp": 64}):
+        integ = mi.load_dict({"type": "light_tree_path", **params})
+        imgs = np.stack([np.array(img) for img in _renders(scene, integ, range(16))])
+        variances.append(imgs[:, lamps].var(0).sum())
+    assert variances[1] < variances[0] / 4, variances
+
+
+def test_emission_spp_off_with_hidden_emitters_and_undeveloped_frames(kinds_scene):
+    """``hide_emitters`` leaves nothing for the emission rays (the image is the one without
+    them, bit for bit), and a render that does not develop keeps the paths' own emission."""
+    plain = mi.load_dict({"type": "light_tree_path", "hide_emitters": True})
+    extra = mi.load_dict({"type": "light_tree_path", "hide_emitters": True, "emission_spp": 16})
+    a, b = (np.array(mi.render(kinds_scene, integrator=i, spp=2, seed=3)) for i in (plain, extra))
+    assert_nontrivial(a)
+    np.testing.assert_array_equal(a, b)
+    integ = mi.load_dict({"type": "light_tree_path", "emission_spp": 16})
+    film = kinds_scene.sensors()[0].film()
+    integ.render(kinds_scene, seed=3, spp=2, develop=False)
+    mine = np.array(film.develop())
+    ref = mi.load_dict({"type": "light_tree_path"})
+    ref.render(kinds_scene, seed=3, spp=2, develop=False)
+    np.testing.assert_array_equal(mine, np.array(film.develop()))
 
 
 def test_projector_matches_path():
