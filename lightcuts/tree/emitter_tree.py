@@ -20,13 +20,14 @@ BVHLightSampler, Cycles' light tree) on the engine's light-tree builder (:mod:`l
   diagonal / 16 was measured 18% worse in relMSE on scenes/stress/many_lamps.xml, whose
   sphere lamps all add the constant 4c² that swamps their distances.) Node bounds are the
   builder's (boxes and cones rounded outwards to float32), Φ summed, θ_e the largest.
-- **Node records**: per inner node one pair record of 32 floats (both children's bounding
-  sphere, cone, power and θ_e, their ids, the node's parent, the ``mix`` share), read with one
-  packet gather per level of the descent and of the walk up. Where every emitter shines every
-  way (point lights, spheres: θ_o = π, so cos θ' = 1) the cone term is left out and only the
-  record's first half (64 bytes: spheres, powers, ids, share) is read: the same
-  probabilities with half the bytes gathered and one square root less per child (the gathers
-  and the roots are most of a descent's time).
+- **Node records**: per inner node one child-pair record of the engine's one node layout
+  (:mod:`lightcuts.tree.node_record`, the forest's too): per child its box, cone (axis,
+  cos θ_o, sin θ_o), power Φ, cos θ_e, id and share of the node's emitters (the ``mix``
+  term), and the node's parent, read with one packet gather per level of the descent and of
+  the walk up. As pbrt-v4 keeps a box and a cone per node and derives the bounding sphere in
+  ``Importance``, the sphere (centre, radius) is derived from the box at every level. Where
+  every emitter shines every way (point lights, spheres: θ_o = π, so cos θ' = 1) the cone
+  term is left out.
 - **Importance** of a node at a shading point x with normal n is pbrt-v4's
   ``LightBounds::Importance``: Φ · cos θ' · cos θ_i' / d², θ' = max(0, θ_w − θ_o − θ_b), zero
   beyond θ_e; d² is clamped below by the squared radius of the node's bounding sphere (so a
@@ -72,6 +73,8 @@ import numpy as np
 from lightcuts.arrays import floats, uints
 from lightcuts.tree.builder import build_tree, reduce_up
 from lightcuts.tree.descent import choice_probabilities, descend, path_probability
+from lightcuts.tree.node_record import (AXIS, BMAX, BMIN, COS, COS_E, HALF, P_ID, PAIR, PHI,
+                                        SHARE, SIN_O, UP, node_rows, pair_records)
 
 #: Samples of ``emitter.sample_ray`` per non-area emitter for its power (only steers sampling).
 RAY_SAMPLES = 1024
@@ -80,20 +83,6 @@ UV_GRID = 8
 #: Widening (radians) of a measured normal cone: covers float rounding of the normals.
 _CONE_SLACK = 1e-4
 _NONE = 0xFFFFFFFF
-#: Floats per inner node's pair record (128 bytes, read with one packet gather). Its first
-#: half (HALF floats, 64 bytes) holds what the importance of emitters that
-#: shine every way needs: per child (CHILD floats at 0 and CHILD) its bounding sphere's
-#: centre and radius, its power, 1 / radius²; then the children's ids and the node's parent
-#: (as float bits) and the left child's share of the emitters below the node (the ``mix``
-#: term). The second half holds per child (CONE floats at HALF and HALF + CONE) the emission
-#: cone: axis, cos and sin of θ_o, cos θ_e. A tree whose emitters all shine every way (point
-#: lights, spheres: θ_o = π) reads only the first half (see :func:`_importance`). The radius
-#: and its inverse square are stored so that the importance takes no root of them and no
-#: division.
-PAIR, HALF, CHILD, CONE = 32, 16, 6, 6
-C, R, PHI, INV_R2 = 0, 3, 4, 5
-LEFT, RIGHT, PARENT, SHARE = 12, 13, 14, 15
-AXIS, COS_O, SIN_O, COS_E = 0, 3, 4, 5
 #: Cap of one node's importance: the sum of two stays far from float32's overflow.
 _MAX_IMPORTANCE = 1e30
 #: Floor of the squared distance in the importance (a point light's own position stays finite).
@@ -171,7 +160,8 @@ class LightTreeSampler:
         #: host copies of every node's bounds (leaves, then inner nodes), for tests
         self.node_bounds = dict(lo=tree.bbox_min, hi=tree.bbox_max, axis=tree.cone_axis,
                                 cos_o=tree.cone_cos, cos_e=cos_e, phi=phi, count=count)
-        self._record = floats(_pair_records(tree, phi, count, cos_e))
+        self._record = floats(pair_records(_node_rows(tree, phi, count, cos_e),
+                                           tree.left[n:], tree.right[n:]))
         # θ_o = π everywhere: cos θ' = 1 and the θ_e test passes, the cone term is exactly 1
         self._cones = bool(np.any(tree.cone_cos > -1.0) or np.any(cos_e >= 1.0))
         parent = np.where(tree.parent[:n] < 0, self.root, tree.parent[:n])
@@ -180,12 +170,10 @@ class LightTreeSampler:
 
     # -- per node (device) ------------------------------------------------------------------
     def _pair(self, node, active):
-        """The pair record of inner ``node`` (one packet gather, see :func:`_pair_records`),
-        only its first half where no emitter has a cone."""
-        k = node - self._n_leaves
-        if self._cones:
-            return dr.gather(mi.ArrayXf, self._record, k, active, shape=(PAIR, dr.width(node)))
-        return dr.gather(mi.ArrayXf, self._record, 2 * k, active, shape=(HALF, dr.width(node)))
+        """The child-pair record of inner ``node`` (one packet gather, see
+        :func:`_node_rows`)."""
+        return dr.gather(mi.ArrayXf, self._record, node - self._n_leaves, active,
+                         shape=(PAIR, dr.width(node)))
 
     def _p_left(self, v, x, n):
         """Probability of going to the left child of the node whose pair record is v; n is a
@@ -193,7 +181,7 @@ class LightTreeSampler:
         every emitter below the node (:mod:`lightcuts.tree.descent`)."""
         share = v[SHARE]
         # importances are capped at _MAX_IMPORTANCE: their sum cannot overflow
-        pl, _ = choice_probabilities([_importance(v, c, x, n, self._cones) for c in (0, 1)],
+        pl, _ = choice_probabilities([_importance(v, c, x, n, self._cones) for c in (0, HALF)],
                                      self.mix, [share, 1.0 - share], bounded=True)
         return pl
 
@@ -214,8 +202,8 @@ class LightTreeSampler:
 
         def step(node, m):
             v = self._pair(node, m)
-            return (dr.reinterpret_array(mi.UInt32, v[LEFT]),
-                    dr.reinterpret_array(mi.UInt32, v[RIGHT]), self._p_left(v, x, n))
+            return (dr.reinterpret_array(mi.UInt32, v[P_ID]),
+                    dr.reinterpret_array(mi.UInt32, v[HALF + P_ID]), self._p_left(v, x, n))
 
         return descend(node, u, active, step, lambda node: node >= self._n_leaves,
                        self._splits if to_split else None)
@@ -232,8 +220,8 @@ class LightTreeSampler:
 
         def step_up(parent, m):
             v = self._pair(parent, m)
-            return (dr.reinterpret_array(mi.UInt32, v[LEFT]), self._p_left(v, x, n),
-                    dr.reinterpret_array(mi.UInt32, v[PARENT]))
+            return (dr.reinterpret_array(mi.UInt32, v[P_ID]), self._p_left(v, x, n),
+                    dr.reinterpret_array(mi.UInt32, v[UP]))
 
         prob = path_probability(leaf, parent, self.root, valid, step_up,
                                 self._splits if self.split > 0 else None)
@@ -295,8 +283,8 @@ class LightTreeSampler:
         node, p, u, split = self._descend(x, n, u, active, to_split=True)
         split &= active
         v = self._pair(node, split)
-        start_a = dr.select(split, dr.reinterpret_array(mi.UInt32, v[LEFT]), node)
-        start_b = dr.reinterpret_array(mi.UInt32, v[RIGHT])
+        start_a = dr.select(split, dr.reinterpret_array(mi.UInt32, v[P_ID]), node)
+        start_b = dr.reinterpret_array(mi.UInt32, v[HALF + P_ID])
         leaf_a, p_a, u_a, _ = self._descend(x, n, u, active, start_a)
         leaf_b, p_b, u_b, _ = self._descend(x, n, u_b, split, start_b)
         scale = (1.0 - self.p_infinite) * p
@@ -384,79 +372,61 @@ def _in_dr_order(scene, ids):
     return [by_id[int(i)] for i in ids]
 
 
-def _pair_records(tree, phi, count, cos_e) -> np.ndarray:
-    """(max(n − 1, 1), PAIR) float32 pair records of the inner nodes, in node order (inner
-    node n + k is row k; see PAIR). A child's sphere (centre, radius) contains its box: the
-    centre is rounded to float32 and the radius covers that rounding, rounded up."""
+def _node_rows(tree, phi, count, cos_e) -> np.ndarray:
+    """Every node's half of a child-pair record (:func:`lightcuts.tree.node_record.node_rows`):
+    its box and cone as the builder rounded them, Φ, sin θ_o, cos θ_e, its id, its share of
+    its parent's emitters and its parent's parent (the root's parent counts as the root).
+    Inner node n + k's record is then row k of the children's rows side by side."""
     n = tree.n_lights
-    lo = tree.bbox_min.astype(np.float64)
-    hi = tree.bbox_max.astype(np.float64)
-    c64 = 0.5 * (lo + hi)
-    c32 = c64.astype(np.float32)
-    r = 0.5 * np.linalg.norm(hi - lo, axis=1) + np.linalg.norm(c32 - c64, axis=1)
-    r32 = r.astype(np.float32)
-    r32 = np.where(r32 < r, np.nextafter(r32, np.float32(np.inf)), r32)
+    parent = np.where(tree.parent < 0, tree.root, tree.parent)
     cos_o = tree.cone_cos.astype(np.float64)
-    sphere = np.zeros((2 * n - 1, CHILD), np.float32)
-    sphere[:, C:C + 3] = c32
-    sphere[:, R] = r32
-    sphere[:, PHI] = np.minimum(phi, np.finfo(np.float32).max)
-    sphere[:, INV_R2] = 1.0 / np.maximum(r * r, _MIN_DIST2)
-    cone = np.zeros((2 * n - 1, CONE), np.float32)
-    cone[:, AXIS:AXIS + 3] = tree.cone_axis
-    cone[:, COS_O] = tree.cone_cos
-    cone[:, SIN_O] = np.sqrt(np.maximum(1.0 - cos_o * cos_o, 0.0))
-    cone[:, COS_E] = cos_e
-    rec = np.zeros((max(n - 1, 1), PAIR), np.float32)
-    if n > 1:
-        left, right = tree.left[n:], tree.right[n:]
-        for k, ids in enumerate((left, right)):
-            rec[:, k * CHILD:(k + 1) * CHILD] = sphere[ids]
-            rec[:, HALF + k * CONE:HALF + (k + 1) * CONE] = cone[ids]
-        parent = np.where(tree.parent[n:] < 0, tree.root, tree.parent[n:])
-        for col, ids in ((LEFT, left), (RIGHT, right), (PARENT, parent)):
-            rec[:, col] = ids.astype(np.uint32).view(np.float32)
-        rec[:, SHARE] = count[left] / count[n:]
-    return rec
+    columns = dict(bmin=tree.bbox_min, bmax=tree.bbox_max, axis=tree.cone_axis,
+                   cos=tree.cone_cos)
+    return node_rows(columns, HALF, {
+        PHI: np.minimum(phi, np.finfo(np.float32).max), SHARE: count / count[parent],
+        SIN_O: np.sqrt(np.maximum(1.0 - cos_o * cos_o, 0.0)), COS_E: cos_e,
+        P_ID: np.arange(2 * n - 1, dtype=np.uint32), UP: parent[parent].astype(np.uint32)})
 
 
-def _importance(v, child, x, n, cones=True):
-    """pbrt-v4's LightBounds::Importance at point x with normal n of child 0 or 1 of the pair
-    record v (see module doc). The receiver's term cos(max(θ_i − θ_b, 0)) / d² is taken in
-    lengths, |d|² times each cosine and sine (|d| cos θ_b = √(d² − r²), |d| sin θ_b = r), so it
-    costs two square roots and one division and no normalisation (the transcendental
-    operations are most of a descent's time). Without ``cones`` (every emitter shines every
-    way, θ_o = π) the cone term, exactly 1 then, is left out and v may be the record's first
-    half alone; with them it adds a reciprocal square root and one root."""
-    k, j = child * CHILD, HALF + child * CONE
-    c = mi.Point3f(v[k + C], v[k + C + 1], v[k + C + 2])
-    r = v[k + R]
-    d = x - c
+def _importance(v, base, x, n, cones=True):
+    """pbrt-v4's LightBounds::Importance at point x with normal n of the child whose half of
+    the pair record v starts at ``base`` (0 or HALF; see module doc). The bounding sphere is
+    the box's (centre, half its diagonal), as pbrt-v4 derives it. The receiver's term
+    cos(max(θ_i − θ_b, 0)) / d² is taken in lengths (|d| cos θ_b = √(d² − r²),
+    sin² θ_b = r² / d²), so it costs two square roots and one division and no normalisation
+    (the transcendental operations are most of a descent's time). Without ``cones`` (every
+    emitter shines every way, θ_o = π) the cone term, exactly 1 then, is left out; with them
+    it adds a reciprocal square root and two roots."""
+    lo = mi.Point3f(v[base + BMIN], v[base + BMIN + 1], v[base + BMIN + 2])
+    hi = mi.Point3f(v[base + BMAX], v[base + BMAX + 1], v[base + BMAX + 2])
+    d = dr.fma(lo + hi, -0.5, x)
     dist2 = dr.squared_norm(d)
-    r2 = r * r
+    r2 = 0.25 * dr.squared_norm(hi - lo)
     outside = dist2 > r2
-    inv2 = 1.0 / dr.maximum(dist2, _MIN_DIST2)
+    # 1 / max(d², r²): d is clamped below by the radius so that a point inside is finite
+    inv2 = 1.0 / dr.maximum(dr.maximum(dist2, r2), _MIN_DIST2)
+    sin2_b = r2 * inv2
     nrm, one_sided = n
     # d points from the light to x: a light in front of a one-sided surface has dot < 0
     dn = dr.dot(d, nrm)
     d_cos_i = dr.select(one_sided, -dn, dr.abs(dn))
     d_cos_b = dr.safe_sqrt(dist2 - r2)
-    d_sin_i = dr.safe_sqrt(dist2 - d_cos_i * d_cos_i)
-    # θ_i within θ_b, or x inside the sphere (θ_b = π): the factor is 1
+    # θ_i within θ_b, or x inside the sphere (θ_b = π): the factor is 1; else
+    # cos θ_i cos θ_b + sin θ_i sin θ_b, the sines in one root (no product exceeds |d|²)
     cos_ip = dr.select(~outside | (d_cos_i > d_cos_b), 1.0,
-                       (d_cos_i * d_cos_b + r * d_sin_i) * inv2)
-    # 1 / max(d², r²): d is clamped below by the radius so that a point inside is finite
-    imp = v[k + PHI] * cos_ip * dr.select(outside, inv2, v[k + INV_R2])
+                       dr.fma(d_cos_i * d_cos_b, inv2,
+                              dr.safe_sqrt(sin2_b * (dist2 - d_cos_i * d_cos_i) * inv2)))
+    imp = v[base + PHI] * cos_ip * inv2
     if cones:
         inv = dr.rsqrt(dr.maximum(dist2, _MIN_DIST2))
-        sin_b = dr.select(outside, r * inv, 0.0)
+        sin_b = dr.select(outside, dr.safe_sqrt(sin2_b), 0.0)
         cos_b = dr.select(outside, d_cos_b * inv, -1.0)
-        axis = mi.Vector3f(v[j + AXIS], v[j + AXIS + 1], v[j + AXIS + 2])
+        axis = mi.Vector3f(v[base + AXIS], v[base + AXIS + 1], v[base + AXIS + 2])
         cos_w = dr.dot(axis, d) * inv
-        cos_x, sin_x = _sub_clamped(cos_w, dr.safe_sqrt(1.0 - cos_w * cos_w), v[j + COS_O],
-                                    v[j + SIN_O])
+        cos_x, sin_x = _sub_clamped(cos_w, dr.safe_sqrt(1.0 - cos_w * cos_w), v[base + COS],
+                                    v[base + SIN_O])
         cos_p, _ = _sub_clamped(cos_x, sin_x, cos_b, sin_b)
-        imp = dr.select(cos_p > v[j + COS_E], imp * cos_p, 0.0)
+        imp = dr.select(cos_p > v[base + COS_E], imp * cos_p, 0.0)
     # Finite even at a point light's own position, so that I_L / (I_L + I_R) is no NaN.
     return dr.clip(imp, 0.0, _MAX_IMPORTANCE)
 

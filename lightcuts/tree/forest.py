@@ -3,8 +3,9 @@ ch. 3–4.1; Walter et al. 2005 §4): one tree per light kind present (a kind th
 builds nothing), their nodes concatenated so that a node id is global.
 
 A node is one record of 16 floats (64 bytes, one cache line, 64-byte aligned; read with
-:class:`NodeRecord`): the bounding box of its lights' positions (directions for directional
-lights), the RGB intensity, the bounding cone (axis, cosine) and, as float bits, the
+:class:`NodeRecord`; the layout, which the emitter tree shares, is
+:mod:`lightcuts.tree.node_record`'s): the bounding box of its lights' positions (directions
+for directional lights), the RGB intensity, the bounding cone (axis, cosine) and, as float bits, the
 representative light (a global light index, see ``LightSet.offsets``), the child that shares
 the representative and the other child (``INVALID`` for leaves). Dr.Jit reads a power-of-two
 run of contiguous floats with packet loads, so a node costs one gather instead of up to 14
@@ -27,12 +28,11 @@ import numpy as np
 from lightcuts.arrays import floats
 from lightcuts.lights.light_set import Kind, LightSet
 from lightcuts.tree.builder import build_tree, reduce_up
+from lightcuts.tree.node_record import (AXIS, BMAX, BMIN, COS, HALF, INTENSITY, OTHER,
+                                         P_BEAM, P_CUTOFF, P_ID, PAIR, RECORD, REP, SHARED,
+                                         node_rows, pair_records)
 
 INVALID = 0xFFFFFFFF
-
-#: floats per node record (a 64-byte cache line) and the offsets of its fields
-RECORD = 16
-BMIN, BMAX, INTENSITY, AXIS, COS, REP, SHARED, OTHER = 0, 3, 6, 9, 12, 13, 14, 15
 
 
 class NodeRecord:
@@ -59,12 +59,6 @@ def representative(forest: "LightForest", node, m):
                                                      node * RECORD + REP, m))
 
 
-#: floats per child-pair record (two 64-byte lines) and the offsets of a child's fields in its
-#: half: box, intensity, cone, its node id (float bits) and its spot angles
-PAIR = 32
-P_ID, P_BEAM, P_CUTOFF = 13, 14, 15
-
-
 class ChildRecord:
     """One child of an inner node, read from the node's child-pair record: the fields a cluster
     bound needs (as in :class:`NodeRecord`), its node id and its spot angles."""
@@ -87,19 +81,7 @@ def children(forest: "LightForest", node, m):
     level, and one 128-byte read replaces three 64-byte ones (parent, then each child)."""
     v = dr.gather(mi.ArrayXf, forest.pairs(), forest.inner_index(node), m,
                   shape=(PAIR, dr.width(node)))
-    return ChildRecord(v, 0), ChildRecord(v, PAIR // 2)
-
-
-def _bounds_rows(columns, width: int) -> np.ndarray:
-    """float32 rows of ``width`` floats holding each node's box, intensity and cone at the
-    record offsets (BMIN … COS), the rest 0: the part node and child records share."""
-    rec = np.zeros((columns["rep"].size, width), np.float32)
-    rec[:, BMIN:BMIN + 3] = columns["bmin"]
-    rec[:, BMAX:BMAX + 3] = columns["bmax"]
-    rec[:, INTENSITY:INTENSITY + 3] = columns["intensity"]
-    rec[:, AXIS:AXIS + 3] = columns["axis"]
-    rec[:, COS] = columns["cos"]
-    return rec
+    return ChildRecord(v, 0), ChildRecord(v, HALF)
 
 
 class LightForest:
@@ -163,10 +145,9 @@ class LightForest:
         self.wide_cones = any(t.cone_cos is not None and bool((t.cone_cos < 0).any())
                               for k, t in self.trees.items() if not k.is_vpl)
         #: every node's bound data in one record of RECORD floats (see the module doc)
-        rec = _bounds_rows(cat, RECORD)
-        for col, name in ((REP, "rep"), (SHARED, "shared"), (OTHER, "other")):
-            rec[:, col] = cat[name].astype(np.uint32).view(np.float32)
-        self.record = floats(rec)
+        self.record = floats(node_rows(cat, RECORD, {
+            INTENSITY: cat["intensity"], REP: cat["rep"], SHARED: cat["shared"],
+            OTHER: cat["other"]}))
         #: the spot trees' (beam, cutoff) per node, as a record of two floats
         self.spot_angles = floats(np.stack([cat["beam"], cat["cutoff"]], 1)) \
             if self.has_spot else None
@@ -186,15 +167,11 @@ class LightForest:
         indexed by :meth:`inner_index`; built once, on first use."""
         if self._pairs is None:
             c = self.columns
-            rec = _bounds_rows(c, PAIR // 2)
-            rec[:, P_ID] = np.arange(self.n_nodes, dtype=np.uint32).view(np.float32)
-            rec[:, P_BEAM] = c["beam"]
-            rec[:, P_CUTOFF] = c["cutoff"]
+            rows = node_rows(c, HALF, {INTENSITY: c["intensity"],
+                                       P_ID: np.arange(self.n_nodes, dtype=np.uint32),
+                                       P_BEAM: c["beam"], P_CUTOFF: c["cutoff"]})
             inner = np.concatenate([np.arange(first, hi) for _, first, hi, _ in self._inner])
-            shared, other = c["shared"][inner], c["other"][inner]
-            pairs = np.concatenate([rec[shared], rec[other]], 1)
-            # Trees of one light have no inner node; a kernel still traces the gather.
-            self._pairs = floats(pairs if len(pairs) else np.zeros((1, PAIR), np.float32))
+            self._pairs = floats(pair_records(rows, c["shared"][inner], c["other"][inner]))
             dr.eval(self._pairs)
         return self._pairs
 
