@@ -166,6 +166,46 @@ def test_gather_cones_hold_every_member_direction(bsdf):
     assert_nontrivial(np.array(tree.weight_y))
 
 
+def test_draw_picks_each_point_by_its_weight():
+    """A pair's representative point (:meth:`ProductGraph.draw`, one uniform number rescaled
+    down the tree) is each point below the gather node with probability its weight's
+    luminance over the node's: counts of 256 draws per group and node (root and both its
+    children, 64 groups of 6 points, two empty leaves each) against the input weights, a
+    chi-square over all cells within 5 standard deviations of its degrees of freedom (a
+    descent that reused the number unscaled, or a share off by a level, is off by hundreds)."""
+    rng = np.random.default_rng(7)
+    scene = plane_scene(_textures(BSDFS["diffuse"]))
+    groups, G, draws = 64, 6, 256
+    si = scene.ray_intersect(gather_points(scene, groups, G, rng))
+    active = si.is_valid()
+    mat = MaterialTable(scene).at(si, si.bsdf(), active)
+    w = rng.uniform(0.05, 1.0, (3, groups * G)).astype(np.float32)
+    weight = mi.Color3f(*[mi.Float(c) for c in w])
+    tree = GatherTree(si, mat, weight, active, G)
+    lights = random_lights(Kind.OMNI, 4, rng)
+    forest = LightForest(LightSet({Kind.OMNI: lights}, ["test"],
+                                  (np.full(3, -2.0), np.full(3, 2.0))), seed=1)
+    graph = ProductGraph(scene, forest, tree)
+    y = np.where(np.array(active), LUMINANCE @ w, 0.0)[tree.perm]  # (groups, leaf)
+    assert (y > 0).mean() > 0.9
+    x2, dof = 0.0, 0
+    for node, first, last in ((1, 0, G), (2, 0, 4), (3, 4, G)):
+        k = dr.full(mi.UInt32, node, groups)
+        counts = np.zeros((groups, G))
+        for seed in range(draws):
+            leaf = np.array(graph.draw(k, dr.opaque(mi.UInt32, 1000 * node + seed),
+                                       dr.full(mi.Bool, True, groups)))
+            assert np.all((leaf >= first) & (leaf < last))
+            np.add.at(counts, (np.arange(groups), leaf), 1)
+        p = y[:, first:last] / y[:, first:last].sum(1, keepdims=True)
+        some = p > 0
+        assert np.all(counts[:, first:last][~some] == 0)
+        e = draws * p[some]
+        x2 += np.sum((counts[:, first:last][some] - e) ** 2 / e)
+        dof += some.sum() - groups
+    assert abs(x2 - dof) < 5 * np.sqrt(2 * dof), (x2, dof)
+
+
 def glossy_room(res: int, spp: int = 1, **integrator):
     """A diffuse floor, a rough-plastic ball and a diffuse cube (shadows, a glossy lobe, edges
     between materials) under a tilted area light and a point light."""

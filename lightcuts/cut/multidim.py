@@ -42,16 +42,34 @@ MAX_GATHER = 64
 #: most pairs in one cut: the per-lane heap's local memory (as refine's largest max_cut)
 MAX_PAIRS = 16384
 
-#: weight of the gather side's size in the choice of the side to split: 3 measured 25% fewer
-#: shadow rays than 1 at 16 gather points (cornell_box, many_lights, 32²), ≥ 99.4% of the lit
-#: pixels still within 2 × threshold of linear; 10 lost the criterion (94% on cornell_box)
-GATHER_SIDE = 3.0
+#: weight of the gather side's size in the choice of the side to split. Re-tuned once every
+#: pair counted in the rms sum (cornell_box, many_lights, 32², 16 / 64 points, both
+#: representatives): 1.5–8 take the same rays within 3%, the error falls towards the light-side
+#: rule (mean relative error at 64 points 0.0141 at 1.5, 0.0162 at 3, 0.0209 at 8; 8 lost
+#: many_lights at 64, 94.4% of the lit pixels within 2t); the lower error is what
+#: :data:`PAIR_RMS_FACTOR` spends
+GATHER_SIDE = 1.5
 #: the same for pairs of the kinds whose keys carry the gather share (:meth:`ProductGraph.key`),
 #: where a gather split lowers the key by less: light side first. At 16 / 64 gather points
-#: (many_lamps, glossy_plates, 32²) 0.03 took 3.0–8.5× the 1-spp cut's rays and 0.3 4.8–12×,
-#: ≥ 99.7% of the lit pixels within 2t; 0 lost glossy_plates (98.7% at 16); 1 (24²) 5.6–13×
-#: and lost many_lamps at 64 (96.8%)
-GATHER_SIDE_SHARED = 0.03
+#: (many_lamps, glossy_plates, cornell_box_gi, 32², keys' exponent 0.5) 0.01 took 3–9% fewer
+#: rays than 0.03 and 0.1 4–39% more, all ≥ 99.2% within 2t; 0.003 lost glossy_plates at 16
+#: (98.6%)
+GATHER_SIDE_SHARED = 0.01
+
+#: exponent of the gather share in the keys of those kinds (:meth:`ProductGraph.key`): 0.5
+#: keeps the root-sum-square of n equal pairs of one light cluster at the one pair's bound, as
+#: if their errors were equal; they are not quite (each pair draws its own representative
+#: point), and 0.35 took 10–30% fewer rays at 64 points (32², both representatives: many_lamps
+#: 2,547 → 1,794 rays, glossy_plates 2,048 → 1,673, cornell_box_gi 1,590 → 1,405) with ≥ 99.2%
+#: of the lit pixels within 2t; 0.3 lost glossy_plates at 16 points (98.7%, brightest)
+SHARE_EXPONENT = 0.35
+#: the ``rms`` rule's k over pairs in scenes whose keys carry no gather share (the refine
+#: module's 3 elsewhere): every pair there is counted, more of them than a point's clusters, and
+#: the light-side-first split above leaves less error per pair. 3.5 took 15–23% fewer rays than 3
+#: (cornell_box 470 → 394 at 16 points, 614 → 515 at 64; many_lights 377 → 290, 433 → 334;
+#: 32²), ≥ 99.2% of the lit pixels within 2t at both representatives; 3.75 (another 8–10%
+#: fewer) 99.1%, 4 lost cornell_box at 64 points (98.2%, brightest)
+PAIR_RMS_FACTOR = 3.5
 
 #: floats per gather-node record and the offsets of its fields
 G_RECORD = 32
@@ -232,7 +250,13 @@ class GatherTree:
         # Node 0 of a group is unused: empty.
         dr.scatter(self.record, dr.reinterpret_array(mi.Float, mi.UInt32(EMPTY)),
                    dr.arange(mi.UInt32, ng) * (TP * G_RECORD) + G_FLAGS)
-        dr.eval(self.record)
+        # Each inner node's left child's share of its weight: one read per level of a draw.
+        k = dr.arange(mi.UInt32, ng * TP)
+        inner = (k & (TP - 1)) < self.P
+        y = dr.gather(mi.Float, self.weight_y, k, inner)
+        left = dr.gather(mi.Float, self.weight_y, k + (k & (TP - 1)), inner)
+        self.left_share = dr.select(inner & (y > 0), left / dr.maximum(y, 1e-30), 0.0)
+        dr.eval(self.record, self.left_share)
 
     def _write(self, node: _Nodes, m: int):
         """Scatters a level's records (heap order: the level of m nodes at k ∈ [m, 2m)) as
@@ -343,21 +367,23 @@ class ProductGraph:
         return self.forest.in_kinds(lnode, kinds)
 
     def key(self, grec: GatherRecord, lnode, bound):
-        """A pair's heap key, which both stopping rules read: its bound, × sqrt(W / w) for
+        """A pair's heap key, which both stopping rules read: its bound, × (W / w)^e for
         the light kinds of :attr:`shared_kinds` (W the group's weight, w the gather
-        cluster's). The pairs of one light cluster with the gather clusters that partition a
-        group share its representative light, so where a cluster's error can be most of its
-        bound their errors lean the same way and add up: split into n equal gather clusters,
-        their bounds fall to 1/n each, and so would the root-sum-square of their bounds and
-        the largest, although nothing about the light was refined. With the factor the n
-        pairs' root-sum-square stays the one pair's bound (measured without it: 80.7% of
-        many_lamps' lit pixels within 2t at 16 points, 66.8% at 64, glossy_plates 81.8% /
-        68.1%, the error leaning positive)."""
+        cluster's, e :data:`SHARE_EXPONENT`). The pairs of one light cluster with the gather
+        clusters that partition a group share its representative light, so where a
+        cluster's error can be most of its bound their errors lean the same way and add up:
+        split into n equal gather clusters, their bounds fall to 1/n each, and so would the
+        root-sum-square of their bounds and the largest, although nothing about the light was
+        refined. With e = 0.5 the n pairs' root-sum-square stays the one pair's bound; 0.35
+        lets it fall by n^-0.15 (measured without the factor: 80.7% of many_lamps' lit
+        pixels within 2t at 16 points, 66.8% at 64, glossy_plates 81.8% / 68.1%, the error
+        leaning positive)."""
         shared = self.shared(lnode)
         if shared is False:
             return bound
         w = mi.luminance(grec.w)
-        scaled = bound * dr.sqrt(self.root_y / dr.maximum(w, 1e-30))
+        ratio = self.root_y / dr.maximum(w, 1e-30)
+        scaled = bound * dr.power(ratio, SHARE_EXPONENT)
         return dr.select((w > 0) & shared, scaled, bound)
 
     def pair(self, lnode, k):
@@ -383,16 +409,19 @@ class ProductGraph:
         the node's (a hash of the lane and ``seed``): each pair gets a representative point
         of its own, so that the errors of the pairs of one gather cluster do not all lean the
         same way (one shared point would make them add up across its light clusters)."""
-        P, y = self.tree.P, self.tree.weight_y
+        P, share = self.tree.P, self.tree.left_share
         lane = dr.arange(mi.UInt32, dr.width(self.group))
+        # One uniform number for the whole descent, rescaled at each level to the branch
+        # taken (24 bits of it spent by at most 6 levels of a balanced tree).
+        u = mi.sample_tea_float32(lane, seed, 4)
         node = k
-        for level in range(self.tree.levels):
+        for _ in range(self.tree.levels):
             inner = m & (node < P)
-            a = 2 * node
-            ya = dr.gather(mi.Float, y, self.group + a, inner)
-            yb = dr.gather(mi.Float, y, self.group + a + 1, inner)
-            u = mi.sample_tea_float32(lane, seed * 8 + level, 4)
-            node = dr.select(inner, dr.select(u * (ya + yb) < ya, a, a + 1), node)
+            a = dr.gather(mi.Float, share, self.group + node, inner)
+            left = u < a
+            u = dr.select(left, u / dr.maximum(a, 1e-30), (u - a) / dr.maximum(1 - a, 1e-30))
+            u = dr.minimum(u, 0.99999994)
+            node = dr.select(inner, dr.select(left, 2 * node, 2 * node + 1), node)
         return node - P
 
     def child_towards(self, k, leaf):
@@ -447,11 +476,15 @@ class _PairRule(StoppingRule):
     largest-bound rule alone each of them may have ``threshold × L``, G of them G times that
     (measured, cornell_box 32²: points' pairs counted by their light kind, as a single
     point's clusters are, 98.5% of the lit pixels within 2t at 2 and 4 points; counted, 99.6–
-    100% at 2–64, at 2.1× / 1.34× / 1.08× the rays at 4 / 16 / 64)."""
+    100% at 2–64, at 2.1× / 1.34× / 1.08× the rays at 4 / 16 / 64). Its k is
+    :data:`PAIR_RMS_FACTOR` where no key carries the gather share."""
 
     def __init__(self, f: LightForest, mat: MaterialBound, criterion, *args):
         super().__init__(f, mat, criterion, *args)
         self.rms = criterion == "rms"
+        # Where no key carries the gather share (:meth:`ProductGraph.key`).
+        if not StoppingRule.kinds(f, mat, [k for k in f.kinds if k.is_vpl]):
+            self.rms_factor = PAIR_RMS_FACTOR
 
     def should_refine(self, s: _State, active):
         # A cut that found no light in ``dark_cut`` pairs stops there, as a single point's

@@ -341,6 +341,8 @@ class StoppingRule:
             self.scale = ENV_SCALE if self.glossy is None else \
                 dr.select(self.glossy, 1.0, ENV_SCALE)
         self.base_y = mi.Float(0.0) if base is None else mi.luminance(base)
+        #: k of the root-sum-square limit (the product graph's rule sets its own)
+        self.rms_factor = RMS_FACTOR
 
     @staticmethod
     def kinds(f: LightForest, mat: MaterialBound | None, vpl_kinds):
@@ -381,7 +383,7 @@ class StoppingRule:
         go = top > (limit if self.scale is None else self.scale * limit)
         if self.rms:
             # top > 0: a cut of clamping leaves only has nothing left to refine.
-            go |= (top > 0) & _Squares.exceeds(s.squares, RMS_FACTOR * limit)
+            go |= (top > 0) & _Squares.exceeds(s.squares, self.rms_factor * limit)
         return active & (s.count > 0) & (s.cut < self.max_cut) & go
 
 
