@@ -73,8 +73,8 @@ PAIR_RMS_FACTOR = 3.5
 
 #: floats per gather-node record and the offsets of its fields
 G_RECORD = 32
-G_BMIN, G_BMAX, G_W, G_N, G_NCOS, G_R, G_RCOS, G_B, G_BCOS, G_KD, G_COSI, G_REP, G_FLAGS = \
-    0, 3, 6, 9, 12, 13, 16, 17, 20, 21, 24, 25, 26
+G_BMIN, G_BMAX, G_W, G_N, G_NCOS, G_R, G_RCOS, G_B, G_BCOS, G_KD, G_COSI, G_REP, G_FLAGS, \
+    G_SHARE = 0, 3, 6, 9, 12, 13, 16, 17, 20, 21, 24, 25, 26, 27
 #: flag bits: the cluster has no bound (its points differ in BSDF); it has no points
 MIXED, EMPTY = 1, 2
 
@@ -256,6 +256,11 @@ class GatherTree:
         y = dr.gather(mi.Float, self.weight_y, k, inner)
         left = dr.gather(mi.Float, self.weight_y, k + (k & (TP - 1)), inner)
         self.left_share = dr.select(inner & (y > 0), left / dr.maximum(y, 1e-30), 0.0)
+        # The gather share of the keys (ProductGraph.key), once per node rather than per pair.
+        y = dr.gather(mi.Float, self.weight_y, k)
+        root = dr.gather(mi.Float, self.weight_y, k - (k & (TP - 1)) + 1)
+        share = dr.select(y > 0, dr.power(root / dr.maximum(y, 1e-30), SHARE_EXPONENT), 1.0)
+        dr.scatter(self.record, share, k * G_RECORD + G_SHARE)
         dr.eval(self.record, self.left_share)
 
     def _write(self, node: _Nodes, m: int):
@@ -290,6 +295,7 @@ class GatherRecord:
         self.b, self.bcos = p3(G_B), v[G_BCOS]
         self.kd, self.cos_i = p3(G_KD, mi.Color3f), v[G_COSI]
         self.rep = dr.reinterpret_array(mi.UInt32, v[G_REP])
+        self.share = v[G_SHARE]
         flags = dr.reinterpret_array(mi.UInt32, v[G_FLAGS])
         self.mixed = (flags & MIXED) != 0
         self.empty = (flags & EMPTY) != 0
@@ -381,10 +387,7 @@ class ProductGraph:
         shared = self.shared(lnode)
         if shared is False:
             return bound
-        w = mi.luminance(grec.w)
-        ratio = self.root_y / dr.maximum(w, 1e-30)
-        scaled = bound * dr.power(ratio, SHARE_EXPONENT)
-        return dr.select((w > 0) & shared, scaled, bound)
+        return dr.select(shared, bound * grec.share, bound)
 
     def pair(self, lnode, k):
         return (lnode << self.shift) | k
