@@ -71,7 +71,7 @@ traced together.
      light; ``rms`` counts every pair (a gather cluster's errors are often most of their
      bounds, and the pairs of one light cluster with single points err alike), and where a light cluster's error can be most of its bound
      (wide cones, glossy lobes, sky directions, VPLs) a pair's key is its bound ×
-     √(group weight / gather cluster's weight), so that splitting the gather side alone
+     (group weight / gather cluster's weight)^0.35, so that splitting the gather side alone
      does not end the cut; ``max`` is the per-pair rule alone (fewer rays, the criterion
      against ``linear`` not held: docs). With VPLs, ``clamp`` caps each gather point's leaf
      VPLs against that point's own total, as ``linear`` does. Needs a box reconstruction
@@ -100,7 +100,7 @@ import numpy as np
 from lightcuts import errors
 from lightcuts.arrays import floats
 from lightcuts.cut.refine import CRITERIA, Refiner, refine
-from lightcuts.cut.multidim import MAX_GATHER, GatherTree, ProductGraph, refine_pairs
+from lightcuts.cut.multidim import MAX_GATHER, GatherTree, ProductGraph, refine_pairs, tile_order
 from lightcuts.tree.forest import LightForest
 from lightcuts.materials.bounds import MaterialTable
 from lightcuts.cut.reconstruction import Reconstruction
@@ -193,6 +193,7 @@ class LightcutsIntegrator(ManyLightIntegrator):
                              f"(the film's is {rfilter.class_name()}): a group's gather points "
                              "share one estimate, splatted into their pixel")
         self._gather_waves = 0
+        self._crop_width = int(sensor.film().crop_size()[0])
         try:
             return super().render(scene, sensor, seed, spp, develop, evaluate)
         finally:
@@ -249,9 +250,11 @@ class LightcutsIntegrator(ManyLightIntegrator):
         weight = dr.select(active, throughput / G, 0.0)
         self._gather_waves += 1
         tree = GatherTree(si, mat, weight, active, G)
-        graph = ProductGraph(scene, self.forest, tree, self.atten, self.shadow_rays(scene))
         first = dr.arange(mi.UInt32, tree.n_groups) * G
-        threshold = self.thresholds(dr.gather(mi.UInt32, pixel, first))
+        group_pixel = dr.gather(mi.UInt32, pixel, first)
+        graph = ProductGraph(scene, self.forest, tree, self.atten, self.shadow_rays(scene),
+                             tile_order(group_pixel, self._crop_width))
+        threshold = self.thresholds(group_pixel)
         base = dr.block_sum(weight * dr.select(active, si.emitter(scene).eval(si, active), 0.0),
                             G)
         points = dr.block_sum(dr.select(active & dr.any(weight > 0), 1.0, 0.0), G)

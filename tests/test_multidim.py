@@ -17,6 +17,7 @@ import lightcuts
 from lightcuts.cut import multidim as md
 from lightcuts.cut.multidim import GatherRecord, GatherTree, ProductGraph
 from lightcuts.cut.refine import StoppingRule
+from lightcuts.plugins import lightcuts as plugin
 from lightcuts.lights.evaluate import material_geometric, sample_light
 from lightcuts.lights.light_set import Kind, LightSet
 from lightcuts.materials.bounds import MaterialTable
@@ -204,6 +205,33 @@ def test_draw_picks_each_point_by_its_weight():
         x2 += np.sum((counts[:, first:last][some] - e) ** 2 / e)
         dof += some.sum() - groups
     assert abs(x2 - dof) < 5 * np.sqrt(2 * dof), (x2, dof)
+
+
+def test_lanes_in_tiles_change_no_bit(monkeypatch):
+    """The groups are refined in 4 × 4 pixel tiles (:func:`tile_order`: a permutation whose
+    runs of 16 lanes are tiles, where the width allows), and the image, its statistics
+    included, is the same to the bit as with the groups in row order: each lane's work and
+    its representative draws depend on its group only."""
+    pixel = np.arange(8 * 6)
+    order = np.array(md.tile_order(mi.UInt32(pixel.astype(np.uint32)), 8))
+    assert sorted(order) == list(range(48))
+    x, y = order % 8, order // 8
+    for run in range(2):  # the two full tiles of the first four rows
+        t = slice(16 * run, 16 * run + 16)
+        assert set(x[t] // 4) == {run} and set(y[t] // 4) == {0}
+    d = glossy_room(10, gather_points=4, stats=True)
+    tiles = S.render(d)[0]
+    lanes = []
+
+    def rows(p, w):
+        lanes.append(dr.width(p))
+        return dr.arange(mi.UInt32, dr.width(p))
+
+    monkeypatch.setattr(plugin, "tile_order", rows)
+    rows = S.render(d)[0]
+    assert lanes and lanes[0] > 16  # the row order was the one used
+    assert_nontrivial(rows[..., :3])
+    assert np.array_equal(tiles, rows)
 
 
 def glossy_room(res: int, spp: int = 1, **integrator):

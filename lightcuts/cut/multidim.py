@@ -347,12 +347,17 @@ class ProductGraph:
     """Evaluation and bounds of pairs (gather node, light node) for a batch of groups."""
 
     def __init__(self, scene, forest: LightForest, tree: GatherTree,
-                 atten: Attenuation = Attenuation(), shadow: ShadowRays | None = None):
+                 atten: Attenuation = Attenuation(), shadow: ShadowRays | None = None,
+                 order=None):
         self.scene, self.forest, self.tree, self.atten = scene, forest, tree, atten
         self.shadow = shadow or ShadowRays(scene, MAX_CROSSINGS)
+        #: the group each lane refines (:func:`refine_pairs` takes and returns its arrays in
+        #: group order): a lock-step packet of lanes waits for its longest cut, and groups
+        #: of neighbouring pixels have cuts of similar length (:func:`tile_order`)
+        self.order = dr.arange(mi.UInt32, tree.n_groups) if order is None else order
         self.ctx = mi.BSDFContext()
         self.shift = (tree.TP - 1).bit_length()
-        self.group = dr.arange(mi.UInt32, tree.n_groups) * tree.TP
+        self.group = self.order * tree.TP
         self.root_y = dr.gather(mi.Float, tree.weight_y, self.group + 1)
         #: the light kinds whose pairs' keys carry the gather share: those whose clusters can
         #: err by most of their bound (the ``rms`` rule's own choice of what it sums: VPLs
@@ -409,14 +414,14 @@ class ProductGraph:
 
     def draw(self, k, seed, m):
         """A leaf below each lane's gather node ``k``, drawn with probability its weight over
-        the node's (a hash of the lane and ``seed``): each pair gets a representative point
+        the node's (a hash of the group and ``seed``): each pair gets a representative point
         of its own, so that the errors of the pairs of one gather cluster do not all lean the
         same way (one shared point would make them add up across its light clusters)."""
         P, share = self.tree.P, self.tree.left_share
-        lane = dr.arange(mi.UInt32, dr.width(self.group))
         # One uniform number for the whole descent, rescaled at each level to the branch
-        # taken (24 bits of it spent by at most 6 levels of a balanced tree).
-        u = mi.sample_tea_float32(lane, seed, 4)
+        # taken (24 bits of it spent by at most 6 levels of a balanced tree); hashed from
+        # the group, not the lane, so that the image does not depend on the lanes' order.
+        u = mi.sample_tea_float32(self.order, seed, 4)
         node = k
         for _ in range(self.tree.levels):
             inner = m & (node < P)
@@ -625,6 +630,18 @@ class _PairClamp(VplClamp):
         return s.L - excess
 
 
+def tile_order(pixel, width: int):
+    """The groups (their first lanes' row-major crop pixels ``pixel``, ``width`` wide) in
+    4 × 4 pixel tiles, row-major within a tile (a stable sort on the host): a packet of 16
+    lanes then holds a tile rather than a row's run, whose cut lengths differ less (measured,
+    cornell_box 64², mean cut over the mean of each packet's longest: 0.42 → 0.56 at 16
+    points, 0.33 → 0.47 at 64; many_lamps 0.60 → 0.64, 0.55 → 0.60)."""
+    p = np.array(pixel, np.int64)
+    x, y = p % width, p // width
+    key = ((y >> 2) * ((width + 3) >> 2) + (x >> 2)) * 16 + (y & 3) * 4 + (x & 3)
+    return uints(np.argsort(key, kind="stable").astype(np.uint32))
+
+
 def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None,
                  criterion: str = "rms", seed: int = 0, clamp: float = 0.0) -> CutResult:
     """Refines each active group's cut in the product graph (one lane per group) up to
@@ -640,6 +657,9 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
     (:meth:`ProductGraph.key`)."""
     f, tree = graph.forest, graph.tree
     n = tree.n_groups
+    # Lane i refines group order[i]: the per-group inputs in lane order.
+    lanes = lambda v: v if v is None or dr.width(v) == 1 else dr.gather(type(v), v, graph.order)
+    active, threshold, base = lanes(active), lanes(threshold), lanes(base)
     cap = max(min(max_cut * math.isqrt(tree.G - 1) + max_cut, MAX_PAIRS), len(f.roots))
     store = CutStore(f, cap, n_ids=f.n_nodes << graph.shift)
     clamping = _PairClamp(graph, clamp)
@@ -683,7 +703,9 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
 
     s, = dr.while_loop((s,), lambda s: s.go, body, label="multidim_refine")
     L = clamping.finish(store, s, active, n) if clamping.on else s.L
-    res = CutResult(dr.maximum(L, 0.0), s.cut, s.rays)
+    res = CutResult(dr.zeros(mi.Color3f, n), dr.zeros(mi.UInt32, n), dr.zeros(mi.UInt32, n))
+    for out, v in ((res.L, dr.maximum(L, 0.0)), (res.cut_size, s.cut), (res.shadow_rays, s.rays)):
+        dr.scatter(out, v, graph.order)
     # The caller gathers these per gather point, and a gather evaluates its source alone:
     # unevaluated, the loop would run once per array (five times: L's channels, cut, rays).
     dr.eval(res.L, res.cut_size, res.shadow_rays)
