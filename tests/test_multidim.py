@@ -219,7 +219,7 @@ def test_lanes_in_tiles_change_no_bit(monkeypatch):
     for run in range(2):  # the two full tiles of the first four rows
         t = slice(16 * run, 16 * run + 16)
         assert set(x[t] // 4) == {run} and set(y[t] // 4) == {0}
-    d = glossy_room(10, gather_points=4, stats=True)
+    d = glossy_room(8, gather_points=4, stats=True)
     tiles = S.render(d)[0]
     lanes = []
 
