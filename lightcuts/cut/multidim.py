@@ -15,7 +15,8 @@ most of their bounds (:meth:`ProductGraph.key`), and VPL clamping per gather poi
 (or, with a transmission lobe, hold more than one point) has no bound here: it is split first,
 so those points get cuts of their own (never a wrong image). The gather tree is a balanced
 binary tree over the points sorted by BSDF and Morton code, built on the device once per
-shading wave (the sort per group on the host).
+shading wave (the sort per group on the host); the lanes take the groups in 4 × 4 pixel tiles
+(:func:`tile_order`), whose cuts end at more similar steps than a row's.
 """
 from __future__ import annotations
 
