@@ -231,6 +231,12 @@ def street_table(args):
             print(f"| {spp} | light_tree_path {label} | {q[0]:.2f} | "
                   f"{q[1]:.4g} | {p[1] / q[1]:.1f} | {eq} | {p[0] * p[1] / (q[0] * q[1]):.1f} | "
                   f"{share(q)} |")
+    # the lamp hits make relMSE heavy-tailed over seeds: the medians above hide how much
+    print("\nrelMSE per seed (in --seeds order):")
+    for c, (t, p) in enumerate(configs):
+        label = " ".join(f"{k}={v}" for k, v in p.items())
+        for spp in spps:
+            print(f"- {t} {label} {spp} spp: " + ", ".join(f"{v[1]:.4g}" for v in res[c][spp]))
     print(f"\n`uptime` after: {load()}\n")
     return ratios
 
