@@ -112,6 +112,7 @@ class LightcutsIntegrator(ManyLightIntegrator):
     PLUGIN = "lightcuts"
     STATS_AOVS = ("cut_size", "shadow_rays")
     STATS_MAX = ("cut_size",)
+    TILE_LANES = True  # a lane's cut is its own: refined in pixel tiles (lightcuts/cut/tiles.py)
 
     def parse(self, p):
         super().parse(p)

@@ -51,6 +51,7 @@ from lightcuts.lights.evaluate import Attenuation
 from lightcuts.lights.visibility import ShadowRays
 from lightcuts.materials.bounds import SharpLobes
 from lightcuts.lights.vpl import generate_vpls
+from lightcuts.cut.tiles import TileOrder, tile_shape
 from lightcuts.integrators.scene_cache import SceneCache
 from lightcuts.scene import bsdfs, hit_shapes, null_bsdfs
 
@@ -75,6 +76,10 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
     #: those of them that a sample with several shading points (delta paths out of mixed
     #: BSDFs) reports as the largest, not the sum
     STATS_MAX: tuple[str, ...] = ()
+    #: whether :meth:`shade` runs on its lanes in pixel tiles (:mod:`lightcuts.cut.tiles`):
+    #: for integrators whose lanes' work varies in length and depends on nothing but the
+    #: lane's own inputs (so any order gives the same image to the bit)
+    TILE_LANES = False
 
     def __init__(self, props):
         check_variant(self.PLUGIN)
@@ -95,6 +100,8 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         #: crop (None: all do; False only for samples in the border of a film that
         #: has ``sample_border`` set, whose ``pixel`` is the nearest crop pixel)
         self.in_crop = None
+        #: the batch's :class:`TileOrder` (or what builds it) while one renders with TILE_LANES
+        self._tiles = None
         #: where the rough conductors and dielectrics of the scene being rendered are deltas
         self.sharp = SharpLobes(())
 
@@ -269,7 +276,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
             if 0 < self.timeout < time.perf_counter() - t1:
                 break
         bar.close()
-        self.in_crop = None
+        self.in_crop = self._tiles = None
         if emission:
             block = emission.added_to(block, sensor)
         film.put_block(block)
@@ -322,6 +329,9 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         si = scene.ray_intersect(ray) if emission is None else \
             first_hits(scene, sensor, ray, idx, emission)
         pixel, self.in_crop = grid.crop_pixel(idx)
+        # A packet's worth of one pixel's samples is a tile already.
+        self._tiles = (grid.width, spp) if self.TILE_LANES and tile_shape(spp) != (1, 1) \
+            else None
         L, stats = self.radiance(scene, sampler, si, pixel)
         channels = [c for c in (L * weight)]
         if mi.has_flag(sensor.film().flags(), mi.FilmFlags.Alpha):
@@ -414,10 +424,39 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
 
     def shade_into(self, scene, si, active, pixel, L, throughput):
         """``L`` plus ``throughput`` × :meth:`shade` at ``si``, and the statistics: a hook for
-        shading that shares work between lanes (gather points)."""
-        Ls, stats = self.shade(scene, si, si.bsdf(), active, pixel)
+        shading that shares work between lanes (gather points). With :attr:`TILE_LANES`,
+        :meth:`shade` sees the lanes in pixel tiles and its results return to the batch's
+        order (camera rays, sampler and film keep Mitsuba's)."""
+        tiles = self.tile_order(pixel)
+        if tiles is None:
+            Ls, stats = self.shade(scene, si, si.bsdf(), active, pixel)
+        else:
+            # One kernel for everything the gathers read (each would evaluate its own source
+            # apart, tracing the camera rays once per field), and for what else the batch
+            # keeps of that kernel.
+            dr.eval(si, active, pixel, L, throughput, self.in_crop)
+            in_crop, self.in_crop = self.in_crop, tiles.tiled(self.in_crop)
+            try:
+                si_t = tiles.tiled(si)
+                Ls, stats = self.shade(scene, si_t, si_t.bsdf(), tiles.tiled(active),
+                                       tiles.tiled(pixel))
+            finally:
+                self.in_crop = in_crop
+            dr.eval(Ls, stats)  # one refinement kernel for all of them (as above)
+            Ls, stats = tiles.back(Ls), [tiles.back(s) for s in stats]
         L += throughput * Ls
         return L, stats
+
+    def tile_order(self, pixel) -> TileOrder | None:
+        """The batch's lanes (in pixels ``pixel``) in tiles of one packet's samples, built
+        once per batch; None without :attr:`TILE_LANES` or outside the render loop."""
+        tiles = self._tiles
+        if tiles is None:
+            return None
+        if not isinstance(tiles, TileOrder):
+            width, spp = tiles
+            tiles = self._tiles = TileOrder(pixel, width, spp)
+        return tiles
 
     def follow_delta(self, scene, sampler, si, active):
         """Follows the camera rays whose first hits are ``si`` through purely delta surfaces
