@@ -100,7 +100,8 @@ import numpy as np
 from lightcuts import errors
 from lightcuts.arrays import floats
 from lightcuts.cut.refine import CRITERIA, Refiner, refine
-from lightcuts.cut.multidim import MAX_GATHER, GatherTree, ProductGraph, refine_pairs, tile_order
+from lightcuts.cut.multidim import MAX_GATHER, GatherTree, ProductGraph, refine_pairs
+from lightcuts.cut.tiles import tile_order, tile_shape
 from lightcuts.tree.forest import LightForest
 from lightcuts.materials.bounds import MaterialTable
 from lightcuts.cut.reconstruction import Reconstruction
@@ -254,7 +255,7 @@ class LightcutsIntegrator(ManyLightIntegrator):
         first = dr.arange(mi.UInt32, tree.n_groups) * G
         group_pixel = dr.gather(mi.UInt32, pixel, first)
         graph = ProductGraph(scene, self.forest, tree, self.atten, self.shadow_rays(scene),
-                             tile_order(group_pixel, self._crop_width))
+                             tile_order(group_pixel, self._crop_width, tile_shape()))
         threshold = self.thresholds(group_pixel)
         base = dr.block_sum(weight * dr.select(active, si.emitter(scene).eval(si, active), 0.0),
                             G)

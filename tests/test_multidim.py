@@ -17,6 +17,7 @@ import lightcuts
 from lightcuts.cut import multidim as md
 from lightcuts.cut.multidim import GatherRecord, GatherTree, ProductGraph
 from lightcuts.cut.refine import StoppingRule
+from lightcuts.cut.tiles import tile_order
 from lightcuts.plugins import lightcuts as plugin
 from lightcuts.lights.evaluate import material_geometric, sample_light
 from lightcuts.lights.light_set import Kind, LightSet
@@ -208,12 +209,12 @@ def test_draw_picks_each_point_by_its_weight():
 
 
 def test_lanes_in_tiles_change_no_bit(monkeypatch):
-    """The groups are refined in 4 × 4 pixel tiles (:func:`tile_order`: a permutation whose
+    """The groups are refined in 4 × 4 pixel tiles (:func:`lightcuts.cut.tiles.tile_order`: a permutation whose
     runs of 16 lanes are tiles, where the width allows), and the image, its statistics
     included, is the same to the bit as with the groups in row order: each lane's work and
     its representative draws depend on its group only."""
     pixel = np.arange(8 * 6)
-    order = np.array(md.tile_order(mi.UInt32(pixel.astype(np.uint32)), 8))
+    order = np.array(tile_order(mi.UInt32(pixel.astype(np.uint32)), 8))
     assert sorted(order) == list(range(48))
     x, y = order % 8, order // 8
     for run in range(2):  # the two full tiles of the first four rows
@@ -223,7 +224,7 @@ def test_lanes_in_tiles_change_no_bit(monkeypatch):
     tiles = S.render(d)[0]
     lanes = []
 
-    def rows(p, w):
+    def rows(p, w, shape):
         lanes.append(dr.width(p))
         return dr.arange(mi.UInt32, dr.width(p))
 

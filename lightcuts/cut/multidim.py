@@ -16,7 +16,7 @@ most of their bounds (:meth:`ProductGraph.key`), and VPL clamping per gather poi
 so those points get cuts of their own (never a wrong image). The gather tree is a balanced
 binary tree over the points sorted by BSDF and Morton code, built on the device once per
 shading wave (the sort per group on the host); the lanes take the groups in 4 × 4 pixel tiles
-(:func:`tile_order`), whose cuts end at more similar steps than a row's.
+(:func:`lightcuts.cut.tiles.tile_order`), whose cuts end at more similar steps than a row's.
 """
 from __future__ import annotations
 
@@ -354,7 +354,7 @@ class ProductGraph:
         self.shadow = shadow or ShadowRays(scene, MAX_CROSSINGS)
         #: the group each lane refines (:func:`refine_pairs` takes and returns its arrays in
         #: group order): a lock-step packet of lanes waits for its longest cut, and groups
-        #: of neighbouring pixels have cuts of similar length (:func:`tile_order`)
+        #: of neighbouring pixels have cuts of similar length (:func:`lightcuts.cut.tiles.tile_order`)
         self.order = dr.arange(mi.UInt32, tree.n_groups) if order is None else order
         self.ctx = mi.BSDFContext()
         self.shift = (tree.TP - 1).bit_length()
@@ -629,18 +629,6 @@ class _PairClamp(VplClamp):
         excess, s.acc, _ = store.entries(s, "multidim_clamp", visit,
                                          (dr.zeros(mi.Color3f, n), acc, low_y), active)
         return s.L - excess
-
-
-def tile_order(pixel, width: int):
-    """The groups (their first lanes' row-major crop pixels ``pixel``, ``width`` wide) in
-    4 × 4 pixel tiles, row-major within a tile (a stable sort on the host): a packet of 16
-    lanes then holds a tile rather than a row's run, whose cut lengths differ less (measured,
-    cornell_box 64², mean cut over the mean of each packet's longest: 0.42 → 0.56 at 16
-    points, 0.33 → 0.47 at 64; many_lamps 0.60 → 0.64, 0.55 → 0.60)."""
-    p = np.array(pixel, np.int64)
-    x, y = p % width, p // width
-    key = ((y >> 2) * ((width + 3) >> 2) + (x >> 2)) * 16 + (y & 3) * 4 + (x & 3)
-    return uints(np.argsort(key, kind="stable").astype(np.uint32))
 
 
 def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None,
