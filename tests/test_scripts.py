@@ -75,6 +75,8 @@ JOBS = {
                        ("--only", "diffuse,homogeneous", "--res", "8",
                         "--ref-spp", "16", "--out", "{out}/matrix.md")),
     "power_sampling_error": ("benchmarks", "power_sampling_error.py", ("64",)),
+    "tile_lanes": ("benchmarks", "tile_lanes.py",
+                   ("--scenes", "cornell_box", "--res", "16", "--spp", "1", "--repeats", "1")),
     "make_assets": ("scenes", "make_assets.py", ("--out", "{out}")),
     "make_glossy_plates": ("scenes", "make_glossy_plates.py", ("--out", "{out}/plates.xml")),
 }
@@ -285,6 +287,14 @@ def test_power_sampling_error_runs(batch):
     assert line.startswith("64 ")
     errors = json.loads(line[3:])
     assert set(errors) == {"small", "smallest", "large", "point_rms", "point_max"}
+
+
+def test_tile_lanes_benchmark_runs(batch):
+    out, _ = batch("tile_lanes")
+    row = next(line for line in out.splitlines() if line.startswith("| cornell_box | 1 |"))
+    efficiencies = [float(v) for v in row.split("|")[-2].split("→")]
+    assert all(0 < e <= 1 for e in efficiencies), row
+    assert "nan" not in out.lower()
 
 
 def test_scene_asset_generator_reproduces_the_shipped_assets(batch):
