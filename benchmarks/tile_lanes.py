@@ -70,10 +70,13 @@ def main():
                                         spp=spp)
             integ = lightcuts.load_dict({"type": "lightcuts"})
             eff = {}
-            for tiles in (False, True):  # the first frames compile and give the cut sizes
+            for tiles in (False, True):
                 cuts = []
-                render(scene, integ, tiles, cuts)
+                render(scene, integ, tiles, cuts)  # the cut sizes (read inside the frame)
                 eff[tiles] = efficiency(np.concatenate(cuts), width)
+                # Reading them splits the frame's kernel: the timed frames' own kernel
+                # compiles here, not in the first timed frame.
+                render(scene, integ, tiles)
             times = {False: [], True: []}
             for _ in range(args.repeats):
                 for tiles in (False, True):
