@@ -55,10 +55,13 @@ import gc
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from lightcuts import errors
+from lightcuts.arrays import uints
 from lightcuts.integrators.base import (EMISSION_STREAM, MAX_EMISSION_SPP, SampleGrid,
                                         camera_ray, refuse_media)
+from lightcuts.integrators.emitter_coverage import emitter_positions
 from lightcuts.integrators.scene_cache import SceneCache
 from lightcuts.tree.emitter_tree import LightTreeSampler, facing_normal
 from lightcuts.params import Params, check_hide_emitters
@@ -132,7 +135,10 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
             # integrator per frame, as `lightcuts compare` times them) pays nothing extra.
             seed = mi.UInt32(seed)  # an int, or mi.render's UInt32
             dr.make_opaque(seed)
-            film = (scene.sensors()[sensor] if isinstance(sensor, int) else sensor).film()
+            camera = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+            film = camera.film()
+            # An input, as the tree: a replay reads this camera's positions.
+            positions = self._emission_positions(scene, camera)
             key = (id(tree), spp, id(film), tuple(film.size()))
             first = key not in self._configurations
             if first:
@@ -141,9 +147,9 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
                 self._configurations.add(key)
             freeze = dr.flag(dr.JitFlag.KernelFreezing) and not first
             with dr.scoped_set_flag(dr.JitFlag.KernelFreezing, freeze), no_collection():
-                return self._frozen(scene, sensor, seed, spp, tree.device_state())
+                return self._frozen(scene, sensor, seed, spp, tree.device_state(), positions)
 
-    def _render_frame(self, scene, sensor, seed, spp, tree_state):
+    def _render_frame(self, scene, sensor, seed, spp, tree_state, positions):
         self._in_frame = True
         sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         try:
@@ -151,7 +157,8 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
                 img = super().render(scene, sensor, seed, spp, True, True)
             else:
                 super().render(scene, sensor, seed, spp, False, True)
-                self._put_emission(scene, sensor, seed, spp or sensor.sampler().sample_count())
+                self._put_emission(scene, sensor, seed, spp or sensor.sampler().sample_count(),
+                                   positions)
                 img = sensor.film().develop()
         finally:
             self._in_frame = False
@@ -166,13 +173,28 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         samples (only frames that develop, all of which run in :meth:`_render_frame`)."""
         return self._in_frame and self.emission_spp > 0 and not self.hide_emitters
 
-    def _put_emission(self, scene, sensor, seed, spp: int) -> None:
-        """Splats ``emission_spp`` camera rays a pixel, each the emission it hits, into the
-        film the paths filled. Their weight channel gets nothing and each value is scaled by
-        spp / emission_spp, so the film's normalisation by the paths' weights leaves the
-        paths' mean plus the emission rays' mean (exact for the box filter, whose weights
-        are the sample counts). Lanes: ``_EMISSION_LANES`` a pixel, each looping over its
-        share, which bounds memory."""
+    def _emission_positions(self, scene, sensor):
+        """The film positions that may see an emitter (:mod:`lightcuts.integrators.
+        emitter_coverage`) first, the rest of the array (one entry a position, so a recorded
+        frame fits every camera) an invalid position; None without emission samples."""
+        if not (self.emission_spp and not self.hide_emitters):
+            return None
+        grid = SampleGrid.of(sensor.film())
+        positions = emitter_positions(scene, sensor, grid)
+        if positions is None:
+            positions = np.arange(grid.count, dtype=np.uint32)
+        padded = np.full(grid.count, grid.count, np.uint32)
+        padded[:len(positions)] = positions
+        return uints(padded)
+
+    def _put_emission(self, scene, sensor, seed, spp: int, positions) -> None:
+        """Splats ``emission_spp`` camera rays at each valid one of ``positions``, each the
+        emission it hits, into the film the paths filled. Their weight channel gets nothing
+        and each value is scaled by spp / emission_spp, so the film's normalisation by the
+        paths' weights leaves the paths' mean plus the emission rays' mean (exact for the box
+        filter, whose weights are the sample counts); the positions left out see no
+        emission. Lanes: ``_EMISSION_LANES`` a position, each looping over its share, which
+        bounds memory; the invalid positions' lanes, at the end, do nothing."""
         film = sensor.film()
         grid = SampleGrid.of(film)
         lanes = min(self.emission_spp, _EMISSION_LANES)
@@ -185,6 +207,8 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         index = lane // lanes
         per, extra = divmod(self.emission_spp, lanes)
         share = per + dr.select(lane % lanes < extra, 1, 0)
+        index = dr.gather(mi.UInt32, positions, index)
+        share = dr.select(index < grid.count, share, 0)
         block = film.create_block()
         zeros = [mi.Float(0.0)] * (block.channel_count() - 3)
         scale = spp / self.emission_spp

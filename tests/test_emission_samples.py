@@ -25,18 +25,20 @@ LUMINANCE = np.array([0.212671, 0.715160, 0.072169])
 BASE = {"area_samples": 64, "env_samples": 64, "batch_size": 256}
 
 
-def lamps(res=16, spp=4, rfilter="box", pixel_format="rgb"):
+def lamps(res=16, spp=4, rfilter="box", pixel_format="rgb", sky=True):
     """A floor and a ball under a sphere lamp and a panel, both in view (interiors and
-    edges), in front of a dim constant sky."""
+    edges), in front of a dim constant sky (without it, only the pixels near the lamps trace
+    emission samples: lightcuts/integrators/emitter_coverage.py)."""
     sensor = perspective(res, origin=(0, 1.0, 4.0), target=(0, 0.5, 0), spp=spp)
     sensor["film"].update(rfilter={"type": rfilter}, pixel_format=pixel_format)
     bulb = {"type": "sphere", "center": [-0.45, 0.75, 0], "radius": 0.3,
             "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [8, 6, 4]}}}
-    return lightcuts.load_dict(scene(
-        {"type": "linear"}, sensor, floor=floor(), bulb=bulb,
-        panel=area_rect((0.55, 0.9, -0.5), 0.35, (3, 4, 5)),
-        ball={"type": "sphere", "center": [0.1, 0.25, 0.3], "radius": 0.25, "bsdf": diffuse()},
-        sky={"type": "constant", "radiance": {"type": "rgb", "value": [0.1, 0.15, 0.2]}}))
+    content = dict(floor=floor(), bulb=bulb, panel=area_rect((0.55, 0.9, -0.5), 0.35, (3, 4, 5)),
+                   ball={"type": "sphere", "center": [0.1, 0.25, 0.3], "radius": 0.25,
+                         "bsdf": diffuse()})
+    if sky:
+        content["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.1, 0.15, 0.2]}}
+    return lightcuts.load_dict(scene({"type": "linear"}, sensor, **content))
 
 
 def render(s, seed=0, **params):
@@ -67,8 +69,13 @@ def block_z(diff, scale):
     return np.abs(mean[live]) / se[live], mean[~live], scale[~live]
 
 
-def test_expectation_unchanged_and_a_5_percent_bias_is_caught():
-    s, seeds = lamps(), 24
+@pytest.mark.parametrize("sky, rfilter", [(True, "box"), (False, "gaussian")])
+def test_expectation_unchanged_and_a_5_percent_bias_is_caught(sky, rfilter):
+    """Without the sky the emission samples visit only the positions near the lamps, grown by
+    twice the Gaussian's radius: a pixel one reaches has its whole footprint sampled. Fewer
+    blocks see emission there; 40 seeds keep the power (24 gave z = 3.98 for the 5% bias
+    against a critical 4.00)."""
+    s, seeds = lamps(sky=sky, rfilter=rfilter), 24 if sky else 40
     with_e, without, emission = [], [], []
     for seed in range(seeds):
         a, _ = render(s, seed, emission_spp=16)
@@ -79,7 +86,7 @@ def test_expectation_unchanged_and_a_5_percent_bias_is_caught():
         emission.append(luminance(a - hidden))  # the emission samples' estimate alone
     with_e, without, emission = map(np.array, (with_e, without, emission))
     scale = blocks(without).mean((0, 2))
-    assert (blocks(emission).mean((0, 2)) > 0.2 * scale).sum() >= 8  # emission matters
+    assert (blocks(emission).mean((0, 2)) > 0.2 * scale).sum() >= 5  # emission matters
     z, exact, exact_scale = block_z(with_e - without, scale)
     assert len(z) >= 8  # most blocks hold lamp edges or shading noise
     crit = statistics.NormalDist().inv_cdf(1 - FAMILY_ALPHA / (2 * (len(z) + len(exact))))

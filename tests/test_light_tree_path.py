@@ -416,11 +416,11 @@ def test_hide_emitters_matches_path(kinds_scene):
     assert_same_expectation(kinds_scene, seeds=8, hide_emitters=True)
 
 
-def tiny_lamps(res=16, spp=4):
+def tiny_lamps(res=16, spp=4, sky=True):
     """A floor under a dim rectangle light, seen with two bright sphere lamps that each cover
     a few percent of a pixel (the street's sub-pixel lamps) and a sky (emission the camera
-    rays miss into)."""
-    return {"type": "scene", "sensor": perspective(res, origin=(0, 1.0, 3.0), target=(0, 0.6, 0),
+    rays miss into; without it the emission rays visit only the positions near the lamps)."""
+    d = {"type": "scene", "sensor": perspective(res, origin=(0, 1.0, 3.0), target=(0, 0.6, 0),
                                                    spp=spp, fov=40),
             "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(3),
                       "bsdf": diffuse()},
@@ -431,19 +431,24 @@ def tiny_lamps(res=16, spp=4):
             "panel": _area([1, 1, 1], {"type": "rectangle", "to_world": T().translate(
                 [0, 2.5, 0]).rotate([1, 0, 0], 90).scale(0.5)}),
             "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.1, 0.2, 0.3]}}}
+    if not sky:
+        del d["sky"]
+    return d
 
 
-def test_emission_spp_matches_path():
+@pytest.mark.parametrize("sky", [True, False])
+def test_emission_spp_matches_path(sky):
     """With ``emission_spp`` the directly seen emission comes from the extra camera rays and
     the paths leave it out: the expected image is still path's (Welch's t per 4² block, as
     above; a scale error or emission counted twice moves the lamps' blocks by ≥ 100%, ~10
     standard errors at 8 seeds), and the lamp pixels' variance across seeds falls: 64
     emission rays against 4 paths a pixel should cut the coverage noise ~16×; asserted > 4×."""
-    scene = mi.load_dict(tiny_lamps())
-    ref = np.array(mi.render(scene, integrator=mi.load_dict({"type": "path"}), spp=256))
+    scene = mi.load_dict(tiny_lamps(sky=sky))
+    ref, hidden = (np.array(mi.render(scene, integrator=mi.load_dict(
+        {"type": "path", "hide_emitters": h}), spp=256)) for h in (False, True))
     scene.sensors()[0].sampler().set_sample_count(4)  # mi.render's spp stays in the sampler
     assert_nontrivial(ref)
-    lamps = ref.max(-1) > 5 * np.median(ref.max(-1))
+    lamps = (ref - hidden).max(-1) > 5 * np.median(ref.max(-1))
     assert 1 <= lamps.sum() <= 8, lamps.sum()  # sub-pixel lamps, each in a pixel or two
     assert_same_expectation(scene, seeds=8, block=4, ours_params={"emission_spp": 64})
     variances = []

@@ -36,6 +36,7 @@ as much as a separate emission pass took in all (README, "Time to error").
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 import time
 
@@ -44,6 +45,7 @@ import mitsuba as mi
 from tqdm import tqdm
 
 from lightcuts import errors, memory
+from lightcuts.arrays import uints
 from lightcuts.lights.emitters import light_set_from_scene
 from lightcuts.lights.light_set import Kind, LightSet
 from lightcuts.params import Params, check_hide_emitters
@@ -52,6 +54,7 @@ from lightcuts.lights.visibility import ShadowRays
 from lightcuts.materials.bounds import SharpLobes
 from lightcuts.lights.vpl import generate_vpls
 from lightcuts.cut.tiles import TileOrder, tile_shape
+from lightcuts.integrators.emitter_coverage import emitter_positions
 from lightcuts.integrators.scene_cache import SceneCache
 from lightcuts.scene import bsdfs, hit_shapes, null_bsdfs
 
@@ -249,8 +252,9 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         totals = {name: 0.0 for name in self.STATS_AOVS}
         maxima = {name: 0.0 for name in self.STATS_AOVS}
         t1 = time.perf_counter()
-        emission = _EmissionSamples(sensor, grid, self.emission_samples, lanes, n_passes,
-                                    seed, block.has_border()) if self.emission_samples else None
+        emission = _EmissionSamples(scene, sensor, grid, self.emission_samples, lanes,
+                                    n_passes, seed, block.has_border()) \
+            if self.emission_samples else None
         bar = tqdm(total=n_pixels * n_passes, unit="px", delay=3.0, leave=False,
                    desc=self.PLUGIN, disable=not self.progress)
         passes = emission_spp = 0
@@ -286,7 +290,8 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         render_seconds = time.perf_counter() - t1
         self.stats = self.summarize(lights, totals, maxima, n_pixels * lanes * passes,
                                     build_seconds=build_seconds, render_seconds=render_seconds)
-        self.stats.update(emission_rays=n_pixels * emission_spp, spp=spp_pass * passes,
+        self.stats.update(emission_rays=(emission.positions if emission else 0) * emission_spp,
+                          spp=spp_pass * passes,
                           passes=passes)
         return image
 
@@ -610,11 +615,23 @@ def camera_ray(sensor, sampler, index, active=True, grid=None):
 class _EmissionSamples:
     """The emission samples' block (RGB + weight, the film's size, filter and border) and
     their sampler, seeded per shading batch from its own stream. With several passes, pass p
-    traces its share of ``emission_spp`` (:meth:`pass_spp`)."""
+    traces its share of ``emission_spp`` (:meth:`pass_spp`). Only the positions that may see
+    an emitter trace them (:mod:`lightcuts.integrators.emitter_coverage`); with a filter wider
+    than a pixel those are grown by twice its radius, so that every pixel an emission sample
+    reaches has its whole footprint sampled (each pixel is normalised by its own weights)."""
 
-    def __init__(self, sensor, grid: SampleGrid, emission_spp: int, spp: int, n_passes: int,
-                 seed: int, border: bool):
+    def __init__(self, scene, sensor, grid: SampleGrid, emission_spp: int, spp: int,
+                 n_passes: int, seed: int, border: bool):
         film = sensor.film()
+        rfilter = film.rfilter()
+        dilate = 0 if rfilter.is_box_filter() else 2 * math.ceil(rfilter.radius())
+        positions = emitter_positions(scene, sensor, grid, dilate)
+        self.positions = grid.count if positions is None else len(positions)
+        self.covered = None  # every position, or a mask over the grid
+        if positions is not None:
+            self.covered = dr.zeros(mi.Bool, grid.count)
+            if len(positions):
+                dr.scatter(self.covered, True, uints(positions))
         self.seed = seed
         self.grid = grid
         self.emission_spp, self.n_passes = emission_spp, n_passes
@@ -663,6 +680,8 @@ def first_hits(scene, sensor, ray, pixel, emission: _EmissionSamples):
     lane = dr.arange(mi.UInt32, n) % dr.opaque(mi.UInt32, emission.shading_spp)
     share = dr.opaque(mi.UInt32, emission.per_lane) + \
         dr.select(lane < dr.opaque(mi.UInt32, emission.extra), 1, 0)
+    if emission.covered is not None:
+        share = dr.select(dr.gather(mi.Bool, emission.covered, pixel), share, 0)
     hit = dr.zeros(mi.SurfaceInteraction3f, n)
     dr.make_opaque(hit)
 
