@@ -20,6 +20,7 @@ shading wave (the sort per group on the host); the lanes take the groups in 4 ×
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -71,6 +72,13 @@ SHARE_EXPONENT = 0.35
 #: 32²), ≥ 99.2% of the lit pixels within 2t at both representatives; 3.75 (another 8–10%
 #: fewer) 99.1%, 4 lost cornell_box at 64 points (98.2%, brightest)
 PAIR_RMS_FACTOR = 3.5
+
+#: lanes per group with a cut to refine, by backend; each lane takes a new group from a global
+#: counter whenever its cut is final (:func:`refine_pairs`). 1: one lane per group, in the
+#: order of :attr:`ProductGraph.order` (a lock-step packet waits for its longest cut)
+LANE_SHARE = {"llvm": 1 / 8, "cuda": 1 / 4}
+#: fewest lanes where the counter hands out groups (a packet per thread and more)
+MIN_LANES = 1024
 
 #: floats per gather-node record and the offsets of its fields
 G_RECORD = 32
@@ -370,6 +378,14 @@ class ProductGraph:
         self.shared_kinds = StoppingRule.kinds(forest, tree.mat,
                                                [k for k in forest.kinds if k.is_vpl])
 
+    def lanes(self, groups) -> "ProductGraph":
+        """The graph as lanes see it that refine the groups ``groups`` (persistent lanes
+        change groups as they go: :func:`refine_pairs`)."""
+        view = copy.copy(self)
+        view.order, view.group = groups, groups * self.tree.TP
+        view.root_y = dr.gather(mi.Float, self.tree.weight_y, view.group + 1)
+        return view
+
     def shared(self, lnode):
         """Whether each lane's light node is of :attr:`shared_kinds` (a Python bool where the
         answer is the same for every node)."""
@@ -515,6 +531,14 @@ class _PairState(_State):
     leaf_of: dr.Local = None
     spike_share: mi.Float = None
     acc: dr.Local = ()
+    #: the group the lane refines, whether it holds one, whether the counter may still give
+    #: it one (:func:`refine_pairs`); the group's threshold and emission luminance, or ()
+    #: where they are the same for every group
+    group: mi.UInt32 = None
+    holds: mi.Bool = None
+    alive: mi.Bool = None
+    threshold: mi.Float = ()
+    base_y: mi.Float = ()
 
 
 class _PairClamp(VplClamp):
@@ -633,80 +657,141 @@ class _PairClamp(VplClamp):
 
 def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None,
                  criterion: str = "rms", seed: int = 0, clamp: float = 0.0) -> CutResult:
-    """Refines each active group's cut in the product graph (one lane per group) up to
-    ``max_cut`` × ⌈√G⌉ pairs (at most :data:`MAX_PAIRS`), or ``max_cut`` while it has found
-    no light; ``base``: the group's weighted emission, which counts in the stopping
-    criterion; ``clamp`` > 0: leaf VPLs clamped per gather point (:class:`_PairClamp`). The
-    cap: groups of deep penumbra refine on (their total is tiny) and a
-    lock-step packet waits for its longest cut; at 16 points on cornell_box (24²) × 4
-    took 338 rays/px and 98.5% of the lit pixels within 2t, × 16 more rays for the
-    criterion (99.4% at 32², 485 rays, twice the time), × 1 266 rays and 97.8%. On
-    many_lamps at 16 points the failing pixels stopped below the cap (× 4 more: 84.6% →
-    85.0% within 2t at 24²): what they lacked was the keys' gather share
-    (:meth:`ProductGraph.key`)."""
+    """Refines each active group's cut in the product graph up to ``max_cut`` × ⌈√G⌉ pairs
+    (at most :data:`MAX_PAIRS`), or ``max_cut`` while it has found no light; ``base``: the
+    group's weighted emission, which counts in the stopping criterion; ``clamp`` > 0: leaf
+    VPLs clamped per gather point (:class:`_PairClamp`). The cap: groups of deep penumbra
+    refine on (their total is tiny); at 16 points on cornell_box (24²) × 4 took 338 rays/px
+    and 98.5% of the lit pixels within 2t, × 16 more rays for the criterion (99.4% at 32², 485
+    rays, twice the time), × 1 266 rays and 97.8%. On many_lamps at 16 points the failing
+    pixels stopped below the cap (× 4 more: 84.6% → 85.0% within 2t at 24²): what they lacked
+    was the keys' gather share (:meth:`ProductGraph.key`).
+
+    Persistent lanes (:data:`LANE_SHARE`): a lane takes the next group from a global counter
+    (in the order of :attr:`ProductGraph.order`) whenever its cut is final, so that a packet
+    of lanes no longer waits for its longest cut. A group's first steps push its roots: the
+    same evaluation, shadow ray and bound as a split's other child, so that the code every
+    lane runs each step holds one copy of them. A group's pairs are refined as they would be
+    in a lane of their own (the draws are hashed by group): the image does not depend on
+    which lane took which group, nor on their number."""
     f, tree = graph.forest, graph.tree
     n = tree.n_groups
-    # Lane i refines group order[i]: the per-group inputs in lane order.
-    lanes = lambda v: v if v is None or dr.width(v) == 1 else dr.gather(type(v), v, graph.order)
-    active, threshold, base = lanes(active), lanes(threshold), lanes(base)
-    cap = max(min(max_cut * math.isqrt(tree.G - 1) + max_cut, MAX_PAIRS), len(f.roots))
+    roots = f.roots
+    cap = max(min(max_cut * math.isqrt(tree.G - 1) + max_cut, MAX_PAIRS), len(roots))
     store = CutStore(f, cap, n_ids=f.n_nodes << graph.shift)
+    res = CutResult(dr.zeros(mi.Color3f, n), dr.zeros(mi.UInt32, n), dr.zeros(mi.UInt32, n))
+    # The groups with a cut to refine, in lane order.
+    lane_active = active if dr.width(active) == 1 else dr.gather(mi.Bool, active, graph.order)
+    live = lane_active & ~graph.gather(dr.full(mi.UInt32, 1, n), lane_active).empty
+    groups = dr.gather(mi.UInt32, graph.order, dr.compress(live))
+    n_live = dr.width(groups)
+    if n_live == 0:
+        return res
+    share = LANE_SHARE["cuda" if dr.backend_v(mi.Float) == dr.JitBackend.CUDA else "llvm"]
+    fetching = share < 1
+    n_lanes = max(math.ceil(n_live * share), min(n_live, MIN_LANES)) if fetching else n_live
+
+    per_group = lambda v: isinstance(v, (int, float)) or dr.width(v) == 1
     clamping = _PairClamp(graph, clamp)
     rule = _PairRule(f, tree.mat, criterion, clamping, threshold, cap, base)
     rule.dark_cut = max_cut
-    s = _PairState(**vars(_State.start(store, rule, n)),
+    s = _PairState(**vars(_State.start(store, rule, n_lanes)),
                    leaf_of=dr.alloc_local(mi.UInt32, store.cap),
-                   spike_share=dr.zeros(mi.Float, n),
+                   spike_share=dr.zeros(mi.Float, n_lanes),
                    acc=dr.alloc_local(mi.Color3f, tree.TP, mi.Color3f(0.0))
-                   if clamping.on else ())
+                   if clamping.on else (),
+                   group=dr.zeros(mi.UInt32, n_lanes) if fetching else groups,
+                   holds=dr.full(mi.Bool, not fetching, n_lanes),
+                   alive=dr.full(mi.Bool, True, n_lanes),
+                   threshold=() if per_group(threshold) else mi.Float(0.0),
+                   base_y=() if base is None else mi.Float(0.0))
+    counter = dr.zeros(mi.UInt32, 1)
+    zero = dr.zeros(mi.UInt32, n_lanes)
+    # A Local allocated without a value has width 1 until a full-width write; one that enters
+    # the loop so is read there as one lane's (Dr.Jit 1.5, LLVM: every lane would use the
+    # largest active lane's index). Entry 0 is written before it is read, in every Local.
+    for local, t in ((s.heap.key, mi.UInt64), (s.node_of, mi.UInt32), (s.mgv_of, mi.Color3f),
+                     (s.slots.stack, mi.UInt32), (s.leaf_of, mi.UInt32)) + \
+            (((s.acc, mi.Color3f),) if clamping.on else ()):
+        local.write(dr.zeros(t, n_lanes), zero)
     seed = dr.opaque(mi.UInt32, seed * 65536)
-    one = dr.full(mi.UInt32, 1, n)
-    root = graph.gather(one, active)
-    active = active & ~root.empty
-    leaf_g = mi.Bool(tree.P == 1) | dr.zeros(mi.Bool, n)
-    for r, lroot in enumerate(f.roots):
-        lnode = dr.full(mi.UInt32, lroot, n)
-        lrec = NodeRecord(f, lnode, active)
-        leaf = graph.draw(one, seed + r, active)
-        mg, ray = graph.evaluate(leaf, lrec.rep, active)
-        trace = active & dr.any(mg * lrec.intensity > 0)
-        c = ShadowRays.apply(mg, graph.shadow(ray, trace))
-        s.L += root.w * lrec.intensity * c
-        clamping.add(s, one, lrec.intensity * c, active)
-        s.rays += dr.select(trace, 1, 0)
-        leaf_l = f.is_leaf(lnode)
-        b = graph.key(root, lnode, graph.bound(root, lnode, lrec, leaf_g, leaf_l, active))
-        b, keep = clamping.pair_entry(s, lnode, leaf_g, leaf_l, b, root, c, lrec.intensity,
-                                      active)
-        rule.enter(s, b, rule.counts(graph.pair(lnode, one), keep))
-        s.leaf_of.write(leaf, s.count, keep)
-        store.push(s, graph.pair(lnode, one), b, c, keep)
-    s.cut = dr.select(active, len(f.roots), 0) + dr.zeros(mi.UInt32, n)
-    s.go = rule.should_refine(s, active)
-    seed = seed + len(f.roots)
+
+    def inputs(s: _PairState, m):
+        """The per-group inputs of the groups in ``s.group`` where ``m``."""
+        if not isinstance(s.threshold, tuple):
+            s.threshold = dr.select(m, dr.gather(mi.Float, threshold, s.group, m), s.threshold)
+        if not isinstance(s.base_y, tuple):
+            s.base_y = dr.select(m, mi.luminance(dr.gather(mi.Color3f, base, s.group, m)),
+                                 s.base_y)
+
+    if not fetching:
+        inputs(s, True)
+    s.go = dr.full(mi.Bool, not fetching, n_lanes)
 
     def body(s: _PairState):
-        _pair_step(graph, store, rule, clamping, s, seed)
-        s.go = rule.should_refine(s, active)
+        lanes = graph.lanes(s.group)
+        clamp_lanes = _PairClamp(lanes, clamp)
+        # The rule reads the lanes' current groups' inputs.
+        if not isinstance(s.threshold, tuple):
+            rule.threshold = s.threshold
+        if not isinstance(s.base_y, tuple):
+            rule.base_y = s.base_y
+        _pair_step(lanes, store, rule, clamp_lanes, s, seed, roots)
+        more = s.holds & ((s.cut < len(roots)) | rule.should_refine(s, s.holds))
+        done = s.holds & ~more
+        L = clamp_lanes.finish(store, s, done, n_lanes) if clamping.on else s.L
+        for out, v in ((res.L, dr.maximum(L, 0.0)), (res.cut_size, s.cut),
+                       (res.shadow_rays, s.rays)):
+            dr.scatter(out, v, s.group, done)
+        # The next group, where the cut is final (the first, where the lane has none yet).
+        need = s.alive & ~more
+        j = dr.scatter_inc(counter, zero, need) if fetching else mi.UInt32(n_live)
+        got = need & (j < n_live)
+        s.alive = dr.select(need, got, s.alive)
+        s.holds = more | got
+        s.group = dr.select(got, dr.gather(mi.UInt32, groups, j, got), s.group)
+        inputs(s, got)
+        _restart(s, got, clamping.on, tree.TP)
+        s.go = s.holds
         return (s,)
 
-    s, = dr.while_loop((s,), lambda s: s.go, body, label="multidim_refine")
-    L = clamping.finish(store, s, active, n) if clamping.on else s.L
-    res = CutResult(dr.zeros(mi.Color3f, n), dr.zeros(mi.UInt32, n), dr.zeros(mi.UInt32, n))
-    for out, v in ((res.L, dr.maximum(L, 0.0)), (res.cut_size, s.cut), (res.shadow_rays, s.rays)):
-        dr.scatter(out, v, graph.order)
+    s, = dr.while_loop((s,), lambda s: s.alive, body, label="multidim_refine")
     # The caller gathers these per gather point, and a gather evaluates its source alone:
     # unevaluated, the loop would run once per array (five times: L's channels, cut, rays).
     dr.eval(res.L, res.cut_size, res.shadow_rays)
     return res
 
 
+def _restart(s: _PairState, m, clamping: bool, TP: int):
+    """An empty cut where ``m`` (a group's start: the heap's words and the side arrays by slot
+    are written before they are read)."""
+    for name in ("count", "cut", "rays"):
+        setattr(s, name, dr.select(m, 0, getattr(s, name)))
+    s.slots.size = dr.select(m, 0, s.slots.size)
+    s.L = dr.select(m, 0.0, s.L)
+    s.spike = dr.select(m, 0.0, s.spike)
+    s.spike_share = dr.select(m, 0.0, s.spike_share)
+    s.squares = tuple(dr.select(m, 0, v) for v in s.squares)
+    if clamping:
+        def clear(acc, k):
+            acc.write(mi.Color3f(0.0), k, m & (k < TP))
+            return acc, k + 1
+
+        s.acc, _ = dr.while_loop((s.acc, dr.zeros(mi.UInt32, dr.width(m))),
+                                 lambda acc, k: m & (k < TP), clear, label="multidim_restart")
+
+
 def _pair_step(graph: ProductGraph, store: CutStore, rule: StoppingRule, clamping: _PairClamp,
-               s: _PairState, seed):
+               s: _PairState, seed, roots):
     """Pops each lane's worst pair and replaces it by the two pairs of the side it splits:
     the child that holds both representatives keeps the M·G·V, the other draws a gather
-    point of its own (:meth:`ProductGraph.draw`) and traces one ray."""
+    point of its own (:meth:`ProductGraph.draw`) and traces one ray. A lane whose cut holds
+    fewer than ``len(roots)`` steps pushes the next root instead (gather root × light root),
+    through the other child's evaluation, ray and bound."""
     f, tree, go = graph.forest, graph.tree, s.go
+    n_roots = len(roots)
+    start = go & (s.cut < n_roots)
+    go = go & ~start
     popped, slot, pid = store.top(s, go)
     lnode, k = graph.split_id(pid)
     parent_mgv = s.mgv_of.read(slot, go)
@@ -717,25 +802,33 @@ def _pair_step(graph: ProductGraph, store: CutStore, rule: StoppingRule, clampin
     split_g = go & graph.split_gather(g, lrec, lnode, leaf_g, leaf_l)
     towards = graph.child_towards(dr.select(split_g, k, 1), leaf)
     k_s = dr.select(split_g, towards, k)
-    k_o = dr.select(split_g, towards ^ 1, k)
+    k_o = dr.select(start, 1, dr.select(split_g, towards ^ 1, k))
     l_s = dr.select(split_g, lnode, lrec.shared)
-    l_o = dr.select(split_g, lnode, lrec.other)
-    g_s, g_o = graph.gather(k_s, go), graph.gather(k_o, go)
-    r_s, r_o = NodeRecord(f, l_s, go), NodeRecord(f, l_o, go)
+    root = roots[0] if n_roots == 1 else \
+        dr.gather(mi.UInt32, mi.UInt32(roots), dr.minimum(s.cut, n_roots - 1), start)
+    l_o = dr.select(start, root, dr.select(split_g, lnode, lrec.other))
+    g_s, g_o = graph.gather(k_s, go), graph.gather(k_o, go | start)
+    r_s, r_o = NodeRecord(f, l_s, go), NodeRecord(f, l_o, go | start)
 
-    live = go & ~g_o.empty
-    leaf_o = graph.draw(k_o, seed + s.cut, live)
+    live = (go | start) & ~g_o.empty
+    draw_seed = seed + dr.select(start, s.cut, s.cut + n_roots)
+    leaf_o = graph.draw(k_o, draw_seed, live)
     mg, ray = graph.evaluate(leaf_o, r_o.rep, live)
     trace = live & dr.any(mg * r_o.intensity > 0)
     other_mgv = ShadowRays.apply(mg, graph.shadow(ray, trace))
     s.rays[trace] = s.rays + 1
-    s.L[go] = s.L + g_s.w * r_s.intensity * parent_mgv + g_o.w * r_o.intensity * other_mgv \
-        - g.w * lrec.intensity * parent_mgv
+    o_part = g_o.w * r_o.intensity * other_mgv
+    s.L[go | start] = dr.select(
+        start, s.L + o_part,
+        s.L + g_s.w * r_s.intensity * parent_mgv + o_part - g.w * lrec.intensity * parent_mgv)
     # The points' totals change below k (a light split) or below the other child alone (a
     # gather split: the shared child's points keep the parent's value): one write.
-    i_o = r_o.intensity * other_mgv - lrec.intensity * parent_mgv
-    clamping.add(s, dr.select(split_g, k_o, k),
-                 dr.select(split_g, i_o, i_o + r_s.intensity * parent_mgv), go)
+    i_o = r_o.intensity * other_mgv
+    i_step = i_o - lrec.intensity * parent_mgv
+    clamping.add(s, dr.select(start | split_g, k_o, k),
+                 dr.select(start, i_o, dr.select(split_g, i_step,
+                                                 i_step + r_s.intensity * parent_mgv)),
+                 go | start)
 
     gleaf_s, gleaf_o, lleaf_s, lleaf_o = k_s >= tree.P, k_o >= tree.P, f.is_leaf(l_s), \
         f.is_leaf(l_o)
@@ -755,5 +848,8 @@ def _pair_step(graph: ProductGraph, store: CutStore, rule: StoppingRule, clampin
     store.replace_top(s, slot, (p_s, b_s, in_s, None), (p_o, b_o, in_o, other_mgv),
                       reorder=not (rule.rms or clamping.on), m=go,
                       side=((s.leaf_of, leaf_o),))
-    s.cut[go] = s.cut + 1
+    pushed = start & in_o
+    s.leaf_of.write(leaf_o, s.count, pushed)
+    store.push(s, p_o, b_o, other_mgv, pushed)
+    s.cut[go | start] = s.cut + 1
     rule.settle(store, s, go)
