@@ -79,6 +79,8 @@ PAIR_RMS_FACTOR = 3.5
 LANE_SHARE = {"llvm": 1 / 8, "cuda": 1 / 4}
 #: fewest lanes where the counter hands out groups (a packet per thread and more)
 MIN_LANES = 1024
+#: iterations of the refinement loop between the VPL clamp's passes over the final cuts
+CLAMP_EVERY = 1024
 
 #: floats per gather-node record and the offsets of its fields
 G_RECORD = 32
@@ -539,6 +541,8 @@ class _PairState(_State):
     alive: mi.Bool = None
     threshold: mi.Float = ()
     base_y: mi.Float = ()
+    #: the loop's iterations, with VPL clamping
+    steps: mi.UInt32 = ()
 
 
 class _PairClamp(VplClamp):
@@ -704,7 +708,8 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
                    holds=dr.full(mi.Bool, not fetching, n_lanes),
                    alive=dr.full(mi.Bool, True, n_lanes),
                    threshold=() if per_group(threshold) else mi.Float(0.0),
-                   base_y=() if base is None else mi.Float(0.0))
+                   base_y=() if base is None else mi.Float(0.0),
+                   steps=dr.zeros(mi.UInt32, n_lanes) if clamping.on else ())
     counter = dr.zeros(mi.UInt32, 1)
     zero = dr.zeros(mi.UInt32, n_lanes)
     # A Local allocated without a value has width 1 until a full-width write; one that enters
@@ -737,23 +742,36 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
         if not isinstance(s.base_y, tuple):
             rule.base_y = s.base_y
         _pair_step(lanes, store, rule, clamp_lanes, s, seed, roots)
-        more = s.holds & ((s.cut < len(roots)) | rule.should_refine(s, s.holds))
-        done = s.holds & ~more
-        L = clamp_lanes.finish(store, s, done, n_lanes) if clamping.on else s.L
+        s.go = s.holds & ((s.cut < len(roots)) | rule.should_refine(s, s.holds))
+        turn = s.alive & ~s.go
+        if clamping.on:
+            # A lane whose cut is final waits for the packet's next clamping pass (module
+            # constant CLAMP_EVERY): alone, a lane's pass would keep its packet's other lanes
+            # from refining for as long as the pass takes. Packet-uniform: every lane of a
+            # packet counts the same iterations.
+            s.steps = s.steps + 1
+            turn &= ~s.holds | (s.steps % CLAMP_EVERY == 0)
+        # The lanes' turn (a loop of one iteration: a packet none of whose lanes has a final
+        # cut, or no cut yet, skips it): the final cut's results, the next group.
+        s, _ = dr.while_loop((s, turn), lambda s, turn: turn, turn_body, label="multidim_turn")
+        return (s,)
+
+    def turn_body(s: _PairState, turn):
+        done = turn & s.holds
+        L = _PairClamp(graph.lanes(s.group), clamp).finish(store, s, done, n_lanes) \
+            if clamping.on else s.L
         for out, v in ((res.L, dr.maximum(L, 0.0)), (res.cut_size, s.cut),
                        (res.shadow_rays, s.rays)):
             dr.scatter(out, v, s.group, done)
-        # The next group, where the cut is final (the first, where the lane has none yet).
-        need = s.alive & ~more
-        j = dr.scatter_inc(counter, zero, need) if fetching else mi.UInt32(n_live)
-        got = need & (j < n_live)
-        s.alive = dr.select(need, got, s.alive)
-        s.holds = more | got
+        j = dr.scatter_inc(counter, zero, turn) if fetching else mi.UInt32(n_live)
+        got = turn & (j < n_live)
+        s.alive = dr.select(turn, got, s.alive)
+        s.holds = dr.select(turn, got, s.holds)
         s.group = dr.select(got, dr.gather(mi.UInt32, groups, j, got), s.group)
         inputs(s, got)
         _restart(s, got, clamping.on, tree.TP)
-        s.go = s.holds
-        return (s,)
+        s.go = dr.select(turn, got, s.go)
+        return s, dr.zeros(mi.Bool, n_lanes)
 
     s, = dr.while_loop((s,), lambda s: s.alive, body, label="multidim_refine")
     # The caller gathers these per gather point, and a gather evaluates its source alone:
