@@ -19,30 +19,35 @@ def _area(shape, rgb=(50.0, 40.0, 30.0)):
     return dict(shape, emitter={"type": "area", "radiance": {"type": "rgb", "value": list(rgb)}})
 
 
-def lamps_scene(sensor, sky=False):
+def lamps_scene(sensor, sky=False, k=1.0):
     """Sub-pixel sphere lamps, a lamp cut by the image's edge, a panel that reaches behind the
-    camera through its near plane, a mesh (cube) emitter, a lamp behind the camera, a floor."""
+    camera through its near plane, a mesh (cube) emitter, a lamp behind the camera, a floor;
+    the emitters scaled by ``k`` about the origin (the sensor is the caller's)."""
+    sphere = lambda c, r: _area({"type": "sphere", "center": [k * x for x in c], "radius": k * r})
     d = {"type": "scene", "sensor": sensor,
-         "floor": {"type": "rectangle", "to_world": T().rotate([1, 0, 0], -90).scale(4),
+         "floor": {"type": "rectangle", "to_world": T().scale(k).rotate([1, 0, 0], -90).scale(4),
                    "bsdf": diffuse()},
-         "tiny_a": _area({"type": "sphere", "center": [0.3, 0.8, 0], "radius": 0.012}),
-         "tiny_b": _area({"type": "sphere", "center": [-0.5, 0.4, -0.8], "radius": 0.02}),
-         "edge": _area({"type": "sphere", "center": [1.05, 0.5, 0.4], "radius": 0.1}),
-         "through": _area({"type": "rectangle", "to_world": T().translate([-0.6, 0.6, 2.5])
-                           .rotate([0, 1, 0], 90).scale([3, 0.05, 1])}),
-         "cube": _area({"type": "cube", "to_world": T().translate([0.2, 0.2, -0.4]).scale(0.03)}),
-         "behind": _area({"type": "sphere", "center": [0, 1, 6], "radius": 0.3})}
+         "tiny_a": sphere([0.3, 0.8, 0], 0.012),
+         "tiny_b": sphere([-0.5, 0.4, -0.8], 0.02),
+         "edge": sphere([1.05, 0.5, 0.4], 0.1),
+         "through": _area({"type": "rectangle", "to_world": T().scale(k).translate(
+             [-0.6, 0.6, 2.5]).rotate([0, 1, 0], 90).scale([3, 0.05, 1])}),
+         "cube": _area({"type": "cube", "to_world": T().scale(k).translate([0.2, 0.2, -0.4])
+                        .scale(0.03)}),
+         "behind": sphere([0, 1, 6], 0.3)}
     if sky:
         d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.1, 0.1, 0.1]}}
     return d
 
 
-def cameras():
-    plain = perspective(24, origin=(0, 1.0, 3.0), target=(0, 0.5, 0), fov=40)
-    odd = perspective(24, origin=(0, 1.0, 3.0), target=(0, 0.5, 0), fov=40)
+def cameras(k=1.0):
+    plain = perspective(24, origin=(0, k, 3 * k), target=(0, 0.5 * k, 0), fov=40)
+    plain.update(near_clip=0.01 * k, far_clip=1e4 * k)
+    odd = perspective(24, origin=(0, k, 3 * k), target=(0, 0.5 * k, 0), fov=40)
     # mirrored, off-centre, a crop window, a Gaussian film that samples its border
     odd["to_world"] = odd["to_world"] @ T().scale([-1, 1, 1])
-    odd.update(principal_point_offset_x=0.1, principal_point_offset_y=-0.05, near_clip=0.05)
+    odd.update(principal_point_offset_x=0.1, principal_point_offset_y=-0.05, near_clip=0.05 * k,
+               far_clip=1e4 * k)
     odd["film"].update(width=32, height=28, crop_offset_x=5, crop_offset_y=3, crop_width=22,
                        crop_height=20, sample_border=True, rfilter={"type": "gaussian"})
     return {"plain": plain, "odd": odd}
@@ -62,9 +67,11 @@ def seen_positions(scene, sensor, grid):
     return np.unique(np.array(index)[e > 0])
 
 
-@pytest.mark.parametrize("camera", ["plain", "odd"])
-def test_every_position_that_sees_emission_is_listed(camera):
-    scene = mi.load_dict(lamps_scene(cameras()[camera]))
+@pytest.mark.parametrize("camera, k", [("plain", 1.0), ("odd", 1.0), ("plain", 1e-4),
+                                       ("odd", 1e5)])
+def test_every_position_that_sees_emission_is_listed(camera, k):
+    """``k``: the whole scene scaled (tiny and huge scenes in float32)."""
+    scene = mi.load_dict(lamps_scene(cameras(k)[camera], k=k))
     sensor = scene.sensors()[0]
     grid = SampleGrid.of(sensor.film())
     listed = emitter_positions(scene, sensor, grid)

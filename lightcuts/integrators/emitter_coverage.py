@@ -10,7 +10,6 @@ every position. The boxes are conservative and each rectangle is grown by :data:
 float rounding."""
 from __future__ import annotations
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 
@@ -39,6 +38,8 @@ def emitter_positions(scene, sensor, grid, dilate: int = 0) -> np.ndarray | None
             return None
         b = e.bbox()
         boxes.append(tuple(b.min) + tuple(b.max))
+    if not np.isfinite(boxes).all():
+        return None
     project = _pinhole(sensor)
     if project is None:
         return None
