@@ -10,6 +10,25 @@ import lightcuts  # noqa: E402,F401  (sets up LLVM and the variant before any te
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
+def pytest_collection_finish(session):
+    """Starts the benchmark scripts' batch (test_scripts.py) as soon as the tests are known, if
+    any of them will run: it works on the second core while the other files' tests run."""
+    if any(item.path.name == "test_scripts.py" for item in session.items):
+        import tempfile
+
+        import test_scripts
+        session.config.script_batch_dir = tempfile.TemporaryDirectory(prefix="lc-scripts-")
+        session.config.script_batch = test_scripts.Batch(
+            pathlib.Path(session.config.script_batch_dir.name))
+
+
+def pytest_sessionfinish(session):
+    batch = getattr(session.config, "script_batch", None)
+    if batch is not None:
+        batch.stop()
+        session.config.script_batch_dir.cleanup()
+
+
 @pytest.fixture(scope="session")
 def repo():
     return REPO

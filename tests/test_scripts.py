@@ -2,7 +2,7 @@
 numbers are in the README, not asserted here. The scene generators in scenes/ reproduce the
 shipped files (make_many_lamps.py in test_many_lamps.py).
 
-All the scripts run in one subprocess (``batch``), one after the other, each as
+All the scripts run in one subprocess (the batch), one after the other, each as
 ``python SCRIPT ARGS`` would run it (``runpy`` with ``__name__ == "__main__"``, its argv, its
 folder first on sys.path, its stdout captured, the modules it imported and what they cached
 dropped after it); the tests then read each script's output. One subprocess instead of one per
@@ -10,7 +10,9 @@ script saves 3–5 s of imports and Dr.Jit start-up per script; a fresh process,
 process, because the test process slows down as the suite goes on (measured in a full run:
 crowd_pipeline.py 93 s in the test process, 10 s in a fresh one, the other scripts 2–10×).
 What the scripts print is the same; only their process-wide readings (batch_size.py's peak
-RSS) describe the batch process, and they are not asserted.
+RSS) describe the batch process, and they are not asserted. The batch starts when the
+session's tests are collected (conftest.py), so it runs on the second core while the other
+test files run (its ~35 s were the suite's largest wait); the ``batch`` fixture waits for it.
 """
 import contextlib
 import gc
@@ -96,26 +98,54 @@ for name, (folder, script, args) in jobs.items():
 """
 
 
+class Batch:
+    """Every job of JOBS in one subprocess, started at once, its outputs in ``base``."""
+
+    def __init__(self, base: pathlib.Path):
+        self.base = base
+        self.folders = {name: base / name for name in JOBS}
+        jobs = {}
+        for name, (folder, script, args) in JOBS.items():
+            self.folders[name].mkdir()
+            jobs[name] = (folder, script, [a.replace("{out}", str(self.folders[name]))
+                                           for a in args])
+        (base / "jobs.json").write_text(json.dumps(jobs))
+        # stderr to a file: a pipe nobody reads until the tests need the batch would fill up
+        # and stall it
+        with open(base / "stderr.txt", "w") as err:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-c", _DRIVER, str(ROOT / "tests"), str(base / "jobs.json"),
+                 str(base)], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
+
+    def wait(self) -> str:
+        """Waits for the batch (killed after 15 minutes); its stderr."""
+        try:
+            self.proc.wait(timeout=900)
+        except subprocess.TimeoutExpired:
+            self.stop()
+        return (self.base / "stderr.txt").read_text()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
 @pytest.fixture(scope="module")
-def batch(tmp_path_factory):
-    """Runs every job of JOBS in one subprocess; ``batch(name)`` → (what the script printed,
-    its folder). A script that failed fails its test with its traceback."""
-    base = tmp_path_factory.mktemp("scripts")
-    folders = {name: base / name for name in JOBS}
-    jobs = {}
-    for name, (folder, script, args) in JOBS.items():
-        folders[name].mkdir()
-        jobs[name] = (folder, script, [a.replace("{out}", str(folders[name])) for a in args])
-    (base / "jobs.json").write_text(json.dumps(jobs))
-    proc = subprocess.run([sys.executable, "-c", _DRIVER, str(ROOT / "tests"),
-                           str(base / "jobs.json"), str(base)], cwd=ROOT, capture_output=True,
-                          text=True, timeout=900)
+def batch(request, tmp_path_factory):
+    """``batch(name)`` → (what the script printed, its folder), from the batch conftest.py
+    started (or one started here when this file runs alone). A script that failed fails its
+    test with its traceback."""
+    job = getattr(request.config, "script_batch", None) or \
+        Batch(tmp_path_factory.mktemp("scripts"))
+    stderr = job.wait()
+    base, folders, proc = job.base, job.folders, job.proc
 
     def get(name):
         result = base / f"{name}.json"
         if not result.exists():
             pytest.fail(f"the batch stopped before {name} finished (exit {proc.returncode}): "
-                        f"{proc.stderr[-3000:]}")
+                        f"{stderr[-3000:]}")
         r = json.loads(result.read_text())
         if not r["ok"]:
             pytest.fail(f"{JOBS[name][1]} failed:\n{r['out']}")
