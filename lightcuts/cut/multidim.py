@@ -684,16 +684,13 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
     cap = max(min(max_cut * math.isqrt(tree.G - 1) + max_cut, MAX_PAIRS), len(roots))
     store = CutStore(f, cap, n_ids=f.n_nodes << graph.shift)
     res = CutResult(dr.zeros(mi.Color3f, n), dr.zeros(mi.UInt32, n), dr.zeros(mi.UInt32, n))
-    # The groups with a cut to refine, in lane order.
+    # The groups with a cut to refine, in lane order (no compaction: its count would wait
+    # for the kernels before it).
     lane_active = active if dr.width(active) == 1 else dr.gather(mi.Bool, active, graph.order)
     live = lane_active & ~graph.gather(dr.full(mi.UInt32, 1, n), lane_active).empty
-    groups = dr.gather(mi.UInt32, graph.order, dr.compress(live))
-    n_live = dr.width(groups)
-    if n_live == 0:
-        return res
     share = LANE_SHARE["cuda" if dr.backend_v(mi.Float) == dr.JitBackend.CUDA else "llvm"]
     fetching = share < 1
-    n_lanes = max(math.ceil(n_live * share), min(n_live, MIN_LANES)) if fetching else n_live
+    n_lanes = max(math.ceil(n * share), min(n, MIN_LANES)) if fetching else n
 
     per_group = lambda v: isinstance(v, (int, float)) or dr.width(v) == 1
     clamping = _PairClamp(graph, clamp)
@@ -704,9 +701,9 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
                    spike_share=dr.zeros(mi.Float, n_lanes),
                    acc=dr.alloc_local(mi.Color3f, tree.TP, mi.Color3f(0.0))
                    if clamping.on else (),
-                   group=dr.zeros(mi.UInt32, n_lanes) if fetching else groups,
-                   holds=dr.full(mi.Bool, not fetching, n_lanes),
-                   alive=dr.full(mi.Bool, True, n_lanes),
+                   group=dr.zeros(mi.UInt32, n_lanes) if fetching else graph.order,
+                   holds=dr.zeros(mi.Bool, n_lanes) if fetching else live,
+                   alive=dr.full(mi.Bool, True, n_lanes) if fetching else live,
                    threshold=() if per_group(threshold) else mi.Float(0.0),
                    base_y=() if base is None else mi.Float(0.0),
                    steps=dr.zeros(mi.UInt32, n_lanes) if clamping.on else ())
@@ -730,8 +727,8 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
                                  s.base_y)
 
     if not fetching:
-        inputs(s, True)
-    s.go = dr.full(mi.Bool, not fetching, n_lanes)
+        inputs(s, live)
+    s.go = dr.zeros(mi.Bool, n_lanes) if fetching else live
 
     def body(s: _PairState):
         lanes = graph.lanes(s.group)
@@ -763,15 +760,25 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
         for out, v in ((res.L, dr.maximum(L, 0.0)), (res.cut_size, s.cut),
                        (res.shadow_rays, s.rays)):
             dr.scatter(out, v, s.group, done)
-        j = dr.scatter_inc(counter, zero, turn) if fetching else mi.UInt32(n_live)
-        got = turn & (j < n_live)
-        s.alive = dr.select(turn, got, s.alive)
-        s.holds = dr.select(turn, got, s.holds)
-        s.group = dr.select(got, dr.gather(mi.UInt32, groups, j, got), s.group)
+        s.holds = dr.select(turn, False, s.holds)
+        s.alive = dr.select(turn, fetching, s.alive)
+        if fetching:
+            s.group, s.alive, s.holds, _ = dr.while_loop(
+                (s.group, s.alive, s.holds, turn), lambda g, a, h, seek: seek, take,
+                label="multidim_take")
+        got = turn & s.holds
         inputs(s, got)
         _restart(s, got, clamping.on, tree.TP)
         s.go = dr.select(turn, got, s.go)
         return s, dr.zeros(mi.Bool, n_lanes)
+
+    def take(group, alive, holds, seek):
+        """The counter's next group, past those without a cut to refine."""
+        j = dr.scatter_inc(counter, zero, seek)
+        some = seek & (j < n)
+        ok = some & dr.gather(mi.Bool, live, j, some)
+        return dr.select(ok, dr.gather(mi.UInt32, graph.order, j, ok), group), \
+            dr.select(seek, some, alive), dr.select(seek, ok, holds), some & ~ok
 
     s, = dr.while_loop((s,), lambda s: s.alive, body, label="multidim_refine")
     # The caller gathers these per gather point, and a gather evaluates its source alone:
