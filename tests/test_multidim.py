@@ -235,22 +235,21 @@ def test_lanes_in_tiles_change_no_bit(monkeypatch):
     assert np.array_equal(tiles, rows)
 
 
-@pytest.mark.parametrize("case", ["room", "gi_clamp"])
+@pytest.mark.parametrize("case", ["room", "gi"])
 def test_persistent_lanes_change_no_bit(monkeypatch, case):
     """Persistent lanes (fewer lanes than groups, each taking the next group from a counter
     when its cut is final) render the same image, statistics included, to the bit as one
     lane per group (``LANE_SHARE`` 1): a group's pairs, draws and sums do not depend on the
     lane nor on the groups refined before it in that lane. Two cases: the room (two light
-    roots, so the roots' pushes are steps of the loop), and the GI box with clamped VPLs
-    (each final cut waits for its packet's clamping pass, here every 8 iterations, several
-    per lane). A reset left out of a lane's next group (its heap, squares, spike or
-    per-point totals) changes the image."""
+    roots, so the roots' pushes are steps of the loop; glossy, so the ``rms`` rule sums every
+    pair) and the GI box's VPLs unclamped (with clamping a lane keeps its group). A reset left
+    out of a lane's next group (its heap's free slots, its squares) changes the image."""
     if case == "room":
         render = lambda: S.render(glossy_room(12, gather_points=4, stats=True))[0]
     else:
         scene = gi_box(8)
         render = lambda: render_gi(scene, "lightcuts", 1, threshold=T, gather_points=4,
-                                   vpls=60, area_samples=16, clamp=0.01)
+                                   vpls=60, area_samples=16, clamp=0.0)
     lanes = []
     step = md._pair_step
 
@@ -259,7 +258,6 @@ def test_persistent_lanes_change_no_bit(monkeypatch, case):
         return step(graph, store, rule, clamping, s, *args)
 
     monkeypatch.setattr(md, "_pair_step", counted)
-    monkeypatch.setattr(md, "CLAMP_EVERY", 8)
     monkeypatch.setattr(md, "MIN_LANES", 16)
     monkeypatch.setattr(md, "LANE_SHARE", {"llvm": 1 / 8, "cuda": 1 / 8})
     persistent = render()

@@ -7,8 +7,9 @@ the pair's representatives, its error bound the weight × the material bound ove
 cluster (the largest BSDF term of its points, cones of their normals, mirror and view
 directions) × G^bound between the two boxes × the intensity, V ≤ 1. Refinement pops the worst
 pair and splits its gather or its light side (the paper's rule: the side that is larger against
-their distance), in the lock-step batches and per-lane heaps of :mod:`lightcuts.cut.refine` (one
-lane per camera sample, pairs packed into heap words), with the same stopping rules over pairs,
+their distance), in the per-lane heaps of :mod:`lightcuts.cut.refine` (pairs packed into heap
+words) and persistent lanes (each takes the next group when its cut is final), with the same
+stopping rules over pairs,
 whose keys carry the gather cluster's share of the group where the light kind's errors can be
 most of their bounds (:meth:`ProductGraph.key`), and VPL clamping per gather point
 (:class:`_PairClamp`). A gather cluster whose points differ in BSDF
@@ -16,7 +17,7 @@ most of their bounds (:meth:`ProductGraph.key`), and VPL clamping per gather poi
 so those points get cuts of their own (never a wrong image). The gather tree is a balanced
 binary tree over the points sorted by BSDF and Morton code, built on the device once per
 shading wave (the sort per group on the host); the lanes take the groups in 4 × 4 pixel tiles
-(:func:`lightcuts.cut.tiles.tile_order`), whose cuts end at more similar steps than a row's.
+(:func:`lightcuts.cut.tiles.tile_order`), whose shadow rays are more coherent than a row's.
 """
 from __future__ import annotations
 
@@ -73,14 +74,15 @@ SHARE_EXPONENT = 0.35
 #: fewer) 99.1%, 4 lost cornell_box at 64 points (98.2%, brightest)
 PAIR_RMS_FACTOR = 3.5
 
-#: lanes per group with a cut to refine, by backend; each lane takes a new group from a global
-#: counter whenever its cut is final (:func:`refine_pairs`). 1: one lane per group, in the
-#: order of :attr:`ProductGraph.order` (a lock-step packet waits for its longest cut)
+#: lanes launched per group of a batch, by backend; each lane takes the next group from a
+#: global counter whenever its cut is final (:func:`refine_pairs`). 1: one lane per group, in
+#: the order of :attr:`ProductGraph.order`, and a lock-step packet waits for its longest cut
+#: (packet efficiency 0.44 against 0.92, cornell_box 64², 64 points). On the CPU a thread runs
+#: one packet of lanes at a time and its first packet takes groups until none is left, so the
+#: share matters little there; on a GPU every lane runs at once
 LANE_SHARE = {"llvm": 1 / 8, "cuda": 1 / 4}
-#: fewest lanes where the counter hands out groups (a packet per thread and more)
+#: fewest lanes where the counter hands out groups (a packet for each thread of a machine)
 MIN_LANES = 1024
-#: iterations of the refinement loop between the VPL clamp's passes over the final cuts
-CLAMP_EVERY = 1024
 
 #: floats per gather-node record and the offsets of its fields
 G_RECORD = 32
@@ -541,8 +543,6 @@ class _PairState(_State):
     alive: mi.Bool = None
     threshold: mi.Float = ()
     base_y: mi.Float = ()
-    #: the loop's iterations, with VPL clamping
-    steps: mi.UInt32 = ()
 
 
 class _PairClamp(VplClamp):
@@ -688,12 +688,16 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
     # for the kernels before it).
     lane_active = active if dr.width(active) == 1 else dr.gather(mi.Bool, active, graph.order)
     live = lane_active & ~graph.gather(dr.full(mi.UInt32, 1, n), lane_active).empty
+    clamping = _PairClamp(graph, clamp)
     share = LANE_SHARE["cuda" if dr.backend_v(mi.Float) == dr.JitBackend.CUDA else "llvm"]
-    fetching = share < 1
+    # With VPL clamping a lane keeps its group: the clamp's pass over a final cut is a loop
+    # over its pairs that a lane would run alone, its packet's other lanes waiting (GI box,
+    # 128², 64 points: persistent lanes that finished together every 1,024 iterations took
+    # 6.4 s, one lane per group 5.8–6.1 s).
+    fetching = share < 1 and not clamping.on
     n_lanes = max(math.ceil(n * share), min(n, MIN_LANES)) if fetching else n
 
     per_group = lambda v: isinstance(v, (int, float)) or dr.width(v) == 1
-    clamping = _PairClamp(graph, clamp)
     rule = _PairRule(f, tree.mat, criterion, clamping, threshold, cap, base)
     rule.dark_cut = max_cut
     s = _PairState(**vars(_State.start(store, rule, n_lanes)),
@@ -705,8 +709,7 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
                    holds=dr.zeros(mi.Bool, n_lanes) if fetching else live,
                    alive=dr.full(mi.Bool, True, n_lanes) if fetching else live,
                    threshold=() if per_group(threshold) else mi.Float(0.0),
-                   base_y=() if base is None else mi.Float(0.0),
-                   steps=dr.zeros(mi.UInt32, n_lanes) if clamping.on else ())
+                   base_y=() if base is None else mi.Float(0.0))
     counter = dr.zeros(mi.UInt32, 1)
     zero = dr.zeros(mi.UInt32, n_lanes)
     # A Local allocated without a value has width 1 until a full-width write; one that enters
@@ -741,36 +744,31 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
         _pair_step(lanes, store, rule, clamp_lanes, s, seed, roots)
         s.go = s.holds & ((s.cut < len(roots)) | rule.should_refine(s, s.holds))
         turn = s.alive & ~s.go
-        if clamping.on:
-            # A lane whose cut is final waits for the packet's next clamping pass (module
-            # constant CLAMP_EVERY): alone, a lane's pass would keep its packet's other lanes
-            # from refining for as long as the pass takes. Packet-uniform: every lane of a
-            # packet counts the same iterations.
-            s.steps = s.steps + 1
-            turn &= ~s.holds | (s.steps % CLAMP_EVERY == 0)
         # The lanes' turn (a loop of one iteration: a packet none of whose lanes has a final
         # cut, or no cut yet, skips it): the final cut's results, the next group.
         s, _ = dr.while_loop((s, turn), lambda s, turn: turn, turn_body, label="multidim_turn")
         return (s,)
 
     def turn_body(s: _PairState, turn):
-        done = turn & s.holds
-        L = _PairClamp(graph.lanes(s.group), clamp).finish(store, s, done, n_lanes) \
-            if clamping.on else s.L
-        for out, v in ((res.L, dr.maximum(L, 0.0)), (res.cut_size, s.cut),
-                       (res.shadow_rays, s.rays)):
-            dr.scatter(out, v, s.group, done)
-        s.holds = dr.select(turn, False, s.holds)
         s.alive = dr.select(turn, fetching, s.alive)
         if fetching:
+            write(s, turn & s.holds)
+            s.holds = dr.select(turn, False, s.holds)
             s.group, s.alive, s.holds, _ = dr.while_loop(
                 (s.group, s.alive, s.holds, turn), lambda g, a, h, seek: seek, take,
                 label="multidim_take")
-        got = turn & s.holds
-        inputs(s, got)
-        _restart(s, got, clamping.on, tree.TP)
-        s.go = dr.select(turn, got, s.go)
+            got = turn & s.holds
+            inputs(s, got)
+            _restart(s, got)
+            s.go = dr.select(turn, got, s.go)
         return s, dr.zeros(mi.Bool, n_lanes)
+
+    def write(s: _PairState, m):
+        """The results of the lanes' cuts where ``m``."""
+        L = clamping.finish(store, s, m, n_lanes) if clamping.on else s.L
+        for out, v in ((res.L, dr.maximum(L, 0.0)), (res.cut_size, s.cut),
+                       (res.shadow_rays, s.rays)):
+            dr.scatter(out, v, s.group, m)
 
     def take(group, alive, holds, seek):
         """The counter's next group, past those without a cut to refine."""
@@ -781,29 +779,23 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
             dr.select(seek, some, alive), dr.select(seek, ok, holds), some & ~ok
 
     s, = dr.while_loop((s,), lambda s: s.alive, body, label="multidim_refine")
+    if not fetching:
+        write(s, live)
     # The caller gathers these per gather point, and a gather evaluates its source alone:
     # unevaluated, the loop would run once per array (five times: L's channels, cut, rays).
     dr.eval(res.L, res.cut_size, res.shadow_rays)
     return res
 
 
-def _restart(s: _PairState, m, clamping: bool, TP: int):
+def _restart(s: _PairState, m):
     """An empty cut where ``m`` (a group's start: the heap's words and the side arrays by slot
-    are written before they are read)."""
+    are written before they are read; no VPL clamping, whose spike and per-point totals a lane
+    that changes groups would have to clear too)."""
     for name in ("count", "cut", "rays"):
         setattr(s, name, dr.select(m, 0, getattr(s, name)))
     s.slots.size = dr.select(m, 0, s.slots.size)
     s.L = dr.select(m, 0.0, s.L)
-    s.spike = dr.select(m, 0.0, s.spike)
-    s.spike_share = dr.select(m, 0.0, s.spike_share)
     s.squares = tuple(dr.select(m, 0, v) for v in s.squares)
-    if clamping:
-        def clear(acc, k):
-            acc.write(mi.Color3f(0.0), k, m & (k < TP))
-            return acc, k + 1
-
-        s.acc, _ = dr.while_loop((s.acc, dr.zeros(mi.UInt32, dr.width(m))),
-                                 lambda acc, k: m & (k < TP), clear, label="multidim_restart")
 
 
 def _pair_step(graph: ProductGraph, store: CutStore, rule: StoppingRule, clamping: _PairClamp,
