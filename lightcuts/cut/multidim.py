@@ -77,7 +77,8 @@ PAIR_RMS_FACTOR = 3.5
 #: lanes launched per group of a batch, by backend; each lane takes the next group from a
 #: global counter whenever its cut is final (:func:`refine_pairs`). 1: one lane per group, in
 #: the order of :attr:`ProductGraph.order`, and a lock-step packet waits for its longest cut
-#: (packet efficiency 0.44 against 0.92, cornell_box 64², 64 points). On the CPU a thread runs
+#: (packet efficiency, 64², 16 and 64 points: 0.47–0.70 against 0.92–1.00 on cornell_box,
+#: many_lights, many_lamps, glossy_plates). On the CPU a thread runs
 #: one packet of lanes at a time and its first packet takes groups until none is left, so the
 #: share matters little there; on a GPU every lane runs at once
 LANE_SHARE = {"llvm": 1 / 8, "cuda": 1 / 4}
@@ -677,7 +678,8 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
     same evaluation, shadow ray and bound as a split's other child, so that the code every
     lane runs each step holds one copy of them. A group's pairs are refined as they would be
     in a lane of their own (the draws are hashed by group): the image does not depend on
-    which lane took which group, nor on their number."""
+    which lane took which group, nor on their number. With VPL clamping each lane keeps its
+    group, and the clamp's pass over the final cuts runs after the loop."""
     f, tree = graph.forest, graph.tree
     n = tree.n_groups
     roots = f.roots
@@ -734,8 +736,9 @@ def refine_pairs(graph: ProductGraph, active, threshold, max_cut: int, base=None
     s.go = dr.zeros(mi.Bool, n_lanes) if fetching else live
 
     def body(s: _PairState):
-        lanes = graph.lanes(s.group)
-        clamp_lanes = _PairClamp(lanes, clamp)
+        # One lane per group: the lanes' groups are the graph's own order.
+        lanes = graph.lanes(s.group) if fetching else graph
+        clamp_lanes = _PairClamp(lanes, clamp) if fetching else clamping
         # The rule reads the lanes' current groups' inputs.
         if not isinstance(s.threshold, tuple):
             rule.threshold = s.threshold
