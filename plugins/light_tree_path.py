@@ -61,7 +61,7 @@ from lightcuts import errors
 from lightcuts.arrays import uints
 from lightcuts.integrators.base import (EMISSION_STREAM, MAX_EMISSION_SPP, SampleGrid,
                                         camera_ray, refuse_media)
-from lightcuts.integrators.emitter_coverage import emitter_positions
+from lightcuts.integrators.emitter_coverage import emitter_boxes, emitter_positions
 from lightcuts.integrators.scene_cache import SceneCache
 from lightcuts.tree.emitter_tree import LightTreeSampler, facing_normal
 from lightcuts.params import Params, check_hide_emitters
@@ -91,6 +91,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         p.known.update({"samples_per_pass", "timeout"})  # read by mi.SamplingIntegrator
         p.check_unknown()
         self._trees = SceneCache()
+        self._emitter_boxes = SceneCache()  # the emission rays' (_emission_positions)
         # A few recordings (LRU): a user alternating sensors, spp or scenes keeps them warm.
         self._in_frame = False
         self._configurations = set()
@@ -105,6 +106,7 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
 
     def invalidate(self) -> None:
         self._trees.clear()
+        self._emitter_boxes.clear()
 
     def check_scene(self, scene) -> None:
         """Refuses (one line naming it) a participating medium: this path tracer has no
@@ -180,7 +182,8 @@ class LightTreePathIntegrator(mi.SamplingIntegrator):
         if not (self.emission_spp and not self.hide_emitters):
             return None
         grid = SampleGrid.of(sensor.film())
-        positions = emitter_positions(scene, sensor, grid)
+        boxes = self._emitter_boxes.get(scene, None, lambda: emitter_boxes(scene))
+        positions = emitter_positions(boxes, sensor, grid)
         if positions is None:
             positions = np.arange(grid.count, dtype=np.uint32)
         padded = np.full(grid.count, grid.count, np.uint32)

@@ -9,7 +9,7 @@ import pytest
 
 import lightcuts
 from lightcuts.integrators.base import SampleGrid, camera_ray
-from lightcuts.integrators.emitter_coverage import emitter_positions
+from lightcuts.integrators.emitter_coverage import emitter_boxes, emitter_positions
 from scenes import T, assert_nontrivial, diffuse, perspective
 
 RAYS = 256  # camera rays a position for the brute force
@@ -53,6 +53,11 @@ def cameras(k=1.0):
     return {"plain": plain, "odd": odd}
 
 
+def listed(scene, dilate=0):
+    sensor = scene.sensors()[0]
+    return emitter_positions(emitter_boxes(scene), sensor, SampleGrid.of(sensor.film()), dilate)
+
+
 def seen_positions(scene, sensor, grid):
     """Positions of ``grid`` one of whose RAYS camera rays hits emission."""
     n = grid.count * RAYS
@@ -74,21 +79,19 @@ def test_every_position_that_sees_emission_is_listed(camera, k):
     scene = mi.load_dict(lamps_scene(cameras(k)[camera], k=k))
     sensor = scene.sensors()[0]
     grid = SampleGrid.of(sensor.film())
-    listed = emitter_positions(scene, sensor, grid)
+    shown = listed(scene)
     seen = seen_positions(scene, sensor, grid)
     # the tiny lamps, the edge lamp, the cube, and the panel's strip: all in view
     assert len(seen) >= 20, len(seen)
-    assert np.isin(seen, listed).all(), np.setdiff1d(seen, listed)
+    assert np.isin(seen, shown).all(), np.setdiff1d(seen, shown)
     # and not everything: the lamps are small, the one behind the camera is left out
-    assert len(listed) < 0.5 * grid.count, (len(listed), grid.count)
-    assert (np.diff(listed) > 0).all() and listed.max() < grid.count
+    assert len(shown) < 0.5 * grid.count, (len(shown), grid.count)
+    assert (np.diff(shown) > 0).all() and shown.max() < grid.count
 
 
 def test_dilation_grows_the_set():
     scene = mi.load_dict(lamps_scene(cameras()["plain"]))
-    sensor = scene.sensors()[0]
-    grid = SampleGrid.of(sensor.film())
-    a, b = (emitter_positions(scene, sensor, grid, d) for d in (0, 2))
+    a, b = (listed(scene, d) for d in (0, 2))
     assert np.isin(a, b).all() and len(b) > 2 * len(a)
 
 
@@ -101,8 +104,7 @@ def test_every_position_where_it_cannot_tell(case):
         sensor["type"] = "orthographic"
         del sensor["fov"]
     scene = mi.load_dict(lamps_scene(sensor, sky=case == "sky"))
-    assert emitter_positions(scene, scene.sensors()[0], SampleGrid.of(
-        scene.sensors()[0].film())) is None
+    assert listed(scene) is None
 
 
 def test_no_emitter_in_view_lists_nothing():
@@ -110,21 +112,17 @@ def test_no_emitter_in_view_lists_nothing():
     d = lamps_scene(perspective(8, origin=(0, 1.0, 3.0), target=(0, 1.0, 0.0)))
     for key in ("tiny_a", "tiny_b", "edge", "through", "cube"):
         del d[key]
-    scene = mi.load_dict(d)
-    sensor = scene.sensors()[0]
-    assert len(emitter_positions(scene, sensor, SampleGrid.of(sensor.film()))) == 0
+    assert len(listed(mi.load_dict(d))) == 0
 
 
 def test_lightcuts_emission_rays_only_where_listed():
     """The stats count the rays traced: the listed positions' share of a full grid's."""
     scene = lightcuts.load_dict(lamps_scene(perspective(16, origin=(0, 1.0, 3.0),
                                                         target=(0, 0.5, 0), fov=40)))
-    sensor = scene.sensors()[0]
-    listed = emitter_positions(scene, sensor, SampleGrid.of(sensor.film()))
     integ = lightcuts.load_dict({"type": "lightcuts", "emission_spp": 8, "area_samples": 64})
     img = np.array(lightcuts.render(scene, integrator=integ, spp=2))
     assert_nontrivial(img)
-    assert integ.stats["emission_rays"] == 8 * len(listed) < 8 * 16 * 16 / 2
+    assert integ.stats["emission_rays"] == 8 * len(listed(scene)) < 8 * 16 * 16 / 2
 
 
 def test_light_tree_path_replays_a_moved_camera():

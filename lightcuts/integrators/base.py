@@ -54,7 +54,7 @@ from lightcuts.lights.visibility import ShadowRays
 from lightcuts.materials.bounds import SharpLobes
 from lightcuts.lights.vpl import generate_vpls
 from lightcuts.cut.tiles import TileOrder, tile_shape
-from lightcuts.integrators.emitter_coverage import emitter_positions
+from lightcuts.integrators.emitter_coverage import emitter_boxes, emitter_positions
 from lightcuts.integrators.scene_cache import SceneCache
 from lightcuts.scene import bsdfs, hit_shapes, null_bsdfs
 
@@ -290,7 +290,7 @@ class ManyLightIntegrator(mi.SamplingIntegrator):
         render_seconds = time.perf_counter() - t1
         self.stats = self.summarize(lights, totals, maxima, n_pixels * lanes * passes,
                                     build_seconds=build_seconds, render_seconds=render_seconds)
-        self.stats.update(emission_rays=(emission.positions if emission else 0) * emission_spp,
+        self.stats.update(emission_rays=(emission.n_positions if emission else 0) * emission_spp,
                           spp=spp_pass * passes,
                           passes=passes)
         return image
@@ -625,8 +625,8 @@ class _EmissionSamples:
         film = sensor.film()
         rfilter = film.rfilter()
         dilate = 0 if rfilter.is_box_filter() else 2 * math.ceil(rfilter.radius())
-        positions = emitter_positions(scene, sensor, grid, dilate)
-        self.positions = grid.count if positions is None else len(positions)
+        positions = emitter_positions(emitter_boxes(scene), sensor, grid, dilate)
+        self.n_positions = grid.count if positions is None else len(positions)
         self.covered = None  # every position, or a mask over the grid
         if positions is not None:
             self.covered = dr.zeros(mi.Bool, grid.count)

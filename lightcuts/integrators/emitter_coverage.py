@@ -21,13 +21,13 @@ SLACK = 0.01
 _EDGES = np.array([(a, a | bit) for bit in (1, 2, 4) for a in range(8) if not a & bit])
 
 
-def emitter_positions(scene, sensor, grid, dilate: int = 0) -> np.ndarray | None:
-    """Sorted indices of the positions of ``grid`` (a :class:`~lightcuts.integrators.base.
-    SampleGrid`: row-major, border included) whose pixel, grown by ``dilate`` pixels, may show an
-    emitter to a camera ray; None where every position may (an environment, a sensor that is
-    not a pinhole camera, an emitter of unknown kind)."""
-    if scene.environment() is not None or sensor.class_name() != "PerspectiveCamera" \
-            or sensor.needs_aperture_sample():
+def emitter_boxes(scene) -> np.ndarray | None:
+    """The boxes (n, 2, 3) of the emitters a camera ray can hit (the area emitters' shapes);
+    None where a camera ray may see emission that no box bounds (an environment, an emitter
+    of another kind, a box that is not finite). They depend on the scene alone, the positions
+    on the camera too: a path tracer rendering frames of one scene keeps them (one loop over
+    the emitters: ~50 ms for 10,000)."""
+    if scene.environment() is not None:
         return None
     boxes = []
     for e in scene.emitters():
@@ -38,14 +38,24 @@ def emitter_positions(scene, sensor, grid, dilate: int = 0) -> np.ndarray | None
             return None
         b = e.bbox()
         boxes.append(tuple(b.min) + tuple(b.max))
-    if not np.isfinite(boxes).all():
+    boxes = np.array(boxes, np.float64).reshape(-1, 2, 3)
+    return boxes if np.isfinite(boxes).all() else None
+
+
+def emitter_positions(boxes, sensor, grid, dilate: int = 0) -> np.ndarray | None:
+    """Sorted indices of the positions of ``grid`` (a :class:`~lightcuts.integrators.base.
+    SampleGrid`: row-major, border included) whose pixel, grown by ``dilate`` pixels, may show
+    one of the emitter ``boxes`` (:func:`emitter_boxes`) to a camera ray; None where every
+    position may (``boxes`` None, a sensor that is not a pinhole camera)."""
+    if boxes is None or sensor.class_name() != "PerspectiveCamera" \
+            or sensor.needs_aperture_sample():
         return None
     project = _pinhole(sensor)
     if project is None:
         return None
     mask = np.zeros((grid.rows, grid.columns), bool)
-    if boxes:
-        lo, hi, seen = _screen_rects(np.array(boxes, np.float64).reshape(-1, 2, 3), *project)
+    if len(boxes):
+        lo, hi, seen = _screen_rects(boxes, *project)
         lo = np.floor(lo[seen] - SLACK).astype(np.int64) - dilate + grid.border
         hi = np.floor(hi[seen] + SLACK).astype(np.int64) + dilate + grid.border
         size = np.array([grid.columns, grid.rows])
